@@ -1,0 +1,29 @@
+# The two commands of the README:  `make repro` (set up + run the pipeline)  and  `make test`.
+SHELL := /bin/bash
+export PATH := $(CURDIR)/.venv/bin:$(PATH)
+
+.PHONY: setup repro test test-fast params check-params lint format
+
+setup:                ## create/refresh .venv from uv.lock (idempotent)
+	@bash tools/setup.sh
+
+repro: setup          ## run the whole DVC pipeline on the embedded synthetic default
+	dvc repro
+
+test: setup           ## run the whole test suite (real-fixture tests need TERRAINRISK_REAL_FIXTURES)
+	python -m pytest
+
+test-fast: setup      ## skip the slow end-to-end and remote tests
+	python -m pytest -m "not slow"
+
+params:               ## regenerate params.yaml from conf/ (as `dvc exp run` does)
+	python tools/compose_params.py
+
+check-params:
+	python tools/compose_params.py --check
+
+lint:
+	ruff check . && ruff format --check .
+
+format:
+	ruff check --fix . && ruff format .

@@ -1,0 +1,19 @@
+# Root of the Hydra configuration. `make params` (or `dvc exp run`) composes it into params.yaml.
+# One name everywhere: stage `labels` <-> stages/labels.py <-> params.labels <-> conf/labels/.
+defaults:
+  - dataset: synthetic          # which bags, training sites and test sets the pipeline runs on
+  - site@sites.arroyo: arroyo   # synthetic world presets, one simulate@<site> stage each
+  - site@sites.mojave: mojave
+  - sensors: rzr                # topics, frames and sensor models of the vehicle's recorder
+  - vehicle: rzr                # wheel geometry and body of the vehicle
+  - model: resnet18
+  - train: default
+  - simulate: default
+  - extract: default
+  - poses: default
+  - clouds: default
+  - labels: default
+  - evaluate: default
+  - score: default
+  - report: default
+  - _self_

@@ -1,0 +1,204 @@
+# The pipeline (see README "Pipeline"). Every stage is `python -m stages.<name>`, reads only its own
+# params sections from params.yaml (composed from conf/ by `make params` or `dvc exp run`).
+stages:
+  simulate:
+    # synthetic sites only: a training drive rendered into a ROS bag with its ground truth, and a
+    # labelled test region
+    foreach: ${sites}
+    do:
+      cmd: python -m stages.simulate --site ${key} --bag data/raw/${key}_train.bag --truth data/truth/${key}_train --testset data/testsets/${key}
+      deps:
+        - stages/simulate.py
+        - src/terrainrisk/sim
+        - src/terrainrisk/pointcloud2.py
+        - src/terrainrisk/pcd.py
+        - src/terrainrisk/geometry.py
+        - src/terrainrisk/camera.py
+        - src/terrainrisk/ontology.py
+      params:
+        - sites.${key}
+        - simulate
+        - sensors
+        - vehicle
+      outs:
+        - data/raw/${key}_train.bag
+        - data/truth/${key}_train
+        - data/testsets/${key}
+
+  extract:
+    foreach: ${dataset.bags}
+    do:
+      cmd: python -m stages.extract --bag-id ${key} --out data/extracted/${key}
+      deps:
+        - ${item.path}
+        - stages/extract.py
+        - src/terrainrisk/bags.py
+        - src/terrainrisk/images.py
+        - src/terrainrisk/pointcloud2.py
+        - src/terrainrisk/tf.py
+        - src/terrainrisk/camera.py
+      params:
+        - dataset.bags.${key}
+        - sensors
+        - extract
+      outs:
+        - data/extracted/${key}
+
+  poses:
+    foreach: ${dataset.bags}
+    do:
+      cmd: python -m stages.poses --bag-id ${key} --extracted data/extracted/${key} --out data/poses/${key}
+      deps:
+        - ${item.path}
+        - data/extracted/${key}
+        - stages/poses.py
+        - src/terrainrisk/bags.py
+        - src/terrainrisk/poses.py
+        - src/terrainrisk/pcd.py
+        - src/terrainrisk/tf.py
+        - src/terrainrisk/geometry.py
+      params:
+        - dataset.bags.${key}
+        - sensors
+        - poses
+      outs:
+        - data/poses/${key}
+
+  clouds:
+    foreach: ${dataset.bags}
+    do:
+      cmd: python -m stages.clouds --bag-id ${key} --extracted data/extracted/${key} --poses data/poses/${key} --out data/clouds/${key}
+      deps:
+        - data/extracted/${key}
+        - data/poses/${key}
+        - stages/clouds.py
+        - src/terrainrisk/clouds.py
+        - src/terrainrisk/poses.py
+        - src/terrainrisk/geometry.py
+      params:
+        - dataset.bags.${key}
+        - vehicle.body_box
+        - clouds
+      outs:
+        - data/clouds/${key}
+
+  labels:
+    foreach: ${dataset.bags}
+    do:
+      cmd: python -m stages.labels --bag-id ${key} --extracted data/extracted/${key} --poses data/poses/${key} --clouds data/clouds/${key} --out data/labels/${item.site}/${key}
+      deps:
+        - data/extracted/${key}
+        - data/poses/${key}
+        - data/clouds/${key}
+        - stages/labels.py
+        - src/terrainrisk/labels.py
+        - src/terrainrisk/occlusion.py
+        - src/terrainrisk/camera.py
+        - src/terrainrisk/poses.py
+        - src/terrainrisk/geometry.py
+      params:
+        - dataset.bags.${key}
+        - sensors.camera.hood_polygon
+        - vehicle
+        - labels
+      outs:
+        - data/labels/${item.site}/${key}
+
+  score:
+    # label and cloud quality against the simulator's truth (synthetic drives only)
+    foreach: ${dataset.truth}
+    do:
+      cmd: python -m stages.score --bag-id ${key} --truth ${item.path} --extracted data/extracted/${key} --poses data/poses/${key} --clouds data/clouds/${key} --labels data/labels/${item.site}/${key} --out metrics/score/${key}
+      deps:
+        - ${item.path}
+        - data/extracted/${key}
+        - data/poses/${key}
+        - data/clouds/${key}
+        - data/labels/${item.site}/${key}
+        - stages/score.py
+        - src/terrainrisk/scoring.py
+        - src/terrainrisk/labels.py
+        - src/terrainrisk/occlusion.py
+      params:
+        - dataset.bags.${key}
+        - vehicle
+        - labels
+        - score
+      metrics:
+        - metrics/score/${key}/metrics.json:
+            cache: false
+
+  train:
+    foreach: ${dataset.train_sites}
+    do:
+      cmd: python -m stages.train --site ${key} --labels data/labels/${key} --out models/${key}
+      deps:
+        - data/labels/${key}
+        - stages/train.py
+        - src/terrainrisk/model.py
+        - src/terrainrisk/dataset.py
+        - src/terrainrisk/training.py
+        - src/terrainrisk/risk.py
+        - src/terrainrisk/export.py
+      params:
+        - model
+        - train
+      outs:
+        - models/${key}/model.pt
+        - models/${key}/model.ts
+        - models/${key}/model.onnx
+        - models/${key}/checkpoints:
+            persist: true
+            cache: false
+      metrics:
+        - models/${key}/metrics.json:
+            cache: false
+      plots:
+        - models/${key}/live/plots/metrics:
+            x: step
+            cache: false
+
+  evaluate:
+    matrix:
+      model: ${dataset.train_sites}
+      testset: ${dataset.testsets}
+    cmd: python -m stages.evaluate --model models/${item.model}/model.pt --testset-id ${item.testset} --out eval/${item.model}__${item.testset}
+    deps:
+      - models/${item.model}/model.pt
+      - data/testsets/${item.testset}
+      - stages/evaluate.py
+      - src/terrainrisk/evaluation.py
+      - src/terrainrisk/roc.py
+      - src/terrainrisk/risk.py
+      - src/terrainrisk/testsets.py
+    params:
+      - dataset.testsets.${item.testset}
+      - evaluate
+    outs:
+      - eval/${item.model}__${item.testset}/figures
+    metrics:
+      - eval/${item.model}__${item.testset}/metrics.json:
+          cache: false
+    plots:
+      - eval/${item.model}__${item.testset}/roc.csv:
+          x: fpr
+          y: tpr
+          x_label: false positive rate (ground flagged high-risk)
+          y_label: true positive rate (vegetation flagged high-risk)
+          cache: false
+
+  report:
+    cmd: python -m stages.report --eval eval --out reports
+    deps:
+      - eval
+      - stages/report.py
+      - src/terrainrisk/report.py
+    params:
+      - report
+    outs:
+      - reports/figures
+      - reports/table1.md:
+          cache: false
+      - reports/table1.csv:
+          cache: false
+
