@@ -116,12 +116,17 @@ stages:
         - data/clouds/${key}
         - data/labels/${item.site}/${key}
         - stages/score.py
+        - stages/clouds.py
+        - stages/labels.py
         - src/terrainrisk/scoring.py
+        - src/terrainrisk/clouds.py
         - src/terrainrisk/labels.py
         - src/terrainrisk/occlusion.py
       params:
         - dataset.bags.${key}
+        - sensors.camera.hood_polygon
         - vehicle
+        - clouds
         - labels
         - score
       metrics:

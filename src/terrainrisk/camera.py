@@ -70,9 +70,8 @@ class CameraModel:
         if self.distortion_model == "equidistant":
             norm = cv2.fisheye.undistortPoints(pix, self.K, self.D[:4])
         else:
-            norm = cv2.undistortPointsIter(
-                pix, self.K, self.D, None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
-            )
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
+            norm = cv2.undistortPoints(pix, self.K, self.D, None, None, criteria=crit)
         norm = norm.reshape(-1, 2)
         rays = np.concatenate([norm, np.ones((len(norm), 1))], 1)
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)

@@ -1,0 +1,25 @@
+# The clouds stage: per camera frame, the scans of every LiDAR in a window around its time,
+# deskewed, filtered, merged, voxelised and segmented into ground / obstacle.
+window_before_s: 0.3      # scans up to this long before the camera time
+window_after_s: 1.0       # and after it (later scans see the terrain ahead from closer)
+deskew: true              # motion-compensate points with their `time` field
+deskew_slices: 16
+min_range: 1.0            # range crop (m from the sensor)
+max_range: 80.0
+remove_body: true         # drop returns inside vehicle.body_box
+body_box_min: [-0.6, -0.85, 0.0]   # replaced by vehicle.body_box at run time
+body_box_max: [3.3, 0.85, 2.1]
+dust:                     # dust and outlier removal per scan (open3d)
+  enabled: true
+  radius: 0.5
+  radius_nb_points: 4
+  statistical_nb_neighbors: 0
+  std_ratio: 2.0
+voxel: 0.15               # voxel size of the merged frame cloud (m)
+ground_cell: 0.5          # ground/obstacle segmentation grid (m)
+ground_window: 4.0        # morphological opening width (m): wider objects than this stay ground
+obstacle_height: 0.25     # points higher above the ground estimate are obstacles (m)
+crop_to_camera: true      # keep what the camera can see (plus margins)
+crop_margin_deg: 5.0
+segment_margin_deg: 30.0
+max_pose_gap_s: 0.5       # scans in a longer pose gap are skipped, never misplaced

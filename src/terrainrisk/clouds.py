@@ -1,0 +1,374 @@
+"""A 3D terrain model per camera frame from several LiDARs and scans.
+
+Each scan is loaded, deskewed, transformed into odom and filtered exactly once (``ScanCache``),
+even though it belongs to the windows of several camera frames; a frame's cloud is the union of
+its window's processed scans, voxel-downsampled and segmented into ground and obstacle points.
+
+Per-frame output (``data/clouds/<bag>/frames/<stamp_ns>.npz``):
+    ``xyz`` float32 (N, 3) in odom; ``cls`` uint8 (0 ground, 1 obstacle); ``lidar`` uint8 (index
+    into ``meta.json``'s ``lidars``); ``src`` int32 (index of the point in that LiDAR's
+    concatenated scan arrays of ``extract``, so any per-point truth can be looked up).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+from scipy import ndimage
+
+from terrainrisk.errors import InputError
+from terrainrisk.geometry import invert
+
+log = logging.getLogger(__name__)
+
+GROUND, OBSTACLE = 0, 1
+CLASS_NAMES = {GROUND: "ground", OBSTACLE: "obstacle"}
+
+
+# --------------------------------------------------------------------------------------------
+# scans as written by `extract`
+# --------------------------------------------------------------------------------------------
+@dataclass
+class LidarScans:
+    """All scans of one LiDAR: concatenated per-point fields and per-scan offsets."""
+
+    lidar_id: str
+    stamp_ns: np.ndarray
+    offsets: np.ndarray
+    fields: dict[str, np.ndarray]
+
+    @classmethod
+    def load(cls, path: str | Path, lidar_id: str) -> LidarScans:
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(
+                f"LiDAR '{lidar_id}' is configured but extract wrote no scans for it ({path} not found)"
+            )
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+        for key in ("stamp_ns", "offsets", "x", "y", "z"):
+            if key not in data:
+                raise InputError(f"{path}: scans file lacks array '{key}'")
+        meta = {"stamp_ns", "offsets", "dropped"}
+        return cls(lidar_id, data["stamp_ns"].astype(np.int64), data["offsets"].astype(np.int64),
+                   {k: v for k, v in data.items() if k not in meta})
+
+    def __len__(self) -> int:
+        return len(self.stamp_ns)
+
+    def xyz(self, i: int) -> np.ndarray:
+        a, b = self.offsets[i], self.offsets[i + 1]
+        return np.stack([self.fields["x"][a:b], self.fields["y"][a:b], self.fields["z"][a:b]], 1)
+
+    def point_times_ns(self, i: int) -> np.ndarray | None:
+        """Per-point absolute times (ns) from the ``time`` field (seconds since the stamp)."""
+        if "time" not in self.fields:
+            return None
+        a, b = self.offsets[i], self.offsets[i + 1]
+        return self.stamp_ns[i] + np.round(self.fields["time"][a:b].astype(np.float64) * 1e9).astype(np.int64)
+
+
+# --------------------------------------------------------------------------------------------
+# filters (each returns a boolean keep-mask)
+# --------------------------------------------------------------------------------------------
+def range_mask(xyz_sensor: np.ndarray, min_range: float, max_range: float) -> np.ndarray:
+    r = np.linalg.norm(xyz_sensor, axis=1)
+    return (r >= min_range) & (r <= max_range)
+
+
+def outside_box_mask(xyz: np.ndarray, box_min, box_max) -> np.ndarray:
+    inside = np.all((xyz >= np.asarray(box_min)) & (xyz <= np.asarray(box_max)), axis=1)
+    return ~inside
+
+
+def finite_mask(xyz: np.ndarray) -> np.ndarray:
+    return np.isfinite(xyz).all(1)
+
+
+def outlier_mask(xyz: np.ndarray, cfg: DustFilter) -> np.ndarray:
+    """open3d statistical and/or radius outlier removal; True = keep."""
+    keep = np.ones(len(xyz), bool)
+    if len(xyz) == 0 or not cfg.enabled:
+        return keep
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+    idx = np.arange(len(xyz))
+    if cfg.radius_nb_points > 0:
+        pcd, kept = pcd.remove_radius_outlier(nb_points=cfg.radius_nb_points, radius=cfg.radius)
+        idx = idx[np.asarray(kept, int)]
+    if cfg.statistical_nb_neighbors > 0 and len(idx) > cfg.statistical_nb_neighbors:
+        pcd, kept = pcd.remove_statistical_outlier(nb_neighbors=cfg.statistical_nb_neighbors, std_ratio=cfg.std_ratio)
+        idx = idx[np.asarray(kept, int)]
+    keep[:] = False
+    keep[idx] = True
+    return keep
+
+
+def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point per occupied voxel (the first), so per-point attributes stay exact."""
+    if voxel <= 0 or len(xyz) == 0:
+        return np.arange(len(xyz))
+    keys = np.floor(xyz / voxel).astype(np.int64)
+    keys -= keys.min(0)
+    span = keys.max(0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one int64 per voxel
+    _, first = np.unique(flat, return_index=True)
+    return np.sort(first)
+
+
+def segment_ground(xyz: np.ndarray, cell: float, window: float, height_threshold: float) -> np.ndarray:
+    """Ground (0) / obstacle (1) by height above a morphological ground estimate on a grid.
+
+    The lowest point per ``cell`` is opened (grey erosion then dilation) with a ``window``-wide
+    structuring element: objects narrower than the window vanish from the estimate while slopes
+    survive unchanged, so rolling terrain stays ground and bushes, rocks and logs stand out.
+    """
+    cls = np.zeros(len(xyz), np.uint8)
+    if len(xyz) == 0:
+        return cls
+    ij = np.floor(xyz[:, :2] / cell).astype(np.int64)
+    ij -= ij.min(0)
+    shape = tuple(ij.max(0) + 1)
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    zmin = np.full(shape[0] * shape[1], np.inf)
+    np.minimum.at(zmin, flat, xyz[:, 2])
+    zmin = zmin.reshape(shape)
+    empty = ~np.isfinite(zmin)
+    if empty.all():
+        return cls
+    if empty.any():  # fill empty cells from the nearest occupied one
+        _, (ii, jj) = ndimage.distance_transform_edt(empty, return_indices=True)
+        zmin = zmin[ii, jj]
+    size = max(1, int(round(window / cell)) | 1)
+    # odd reflection continues slopes linearly past the border, so the opening does not cut
+    # the uphill edge of the region (an even reflection would turn a ramp into a ridge there)
+    pad = size // 2
+    padded = np.pad(zmin, pad, mode="reflect", reflect_type="odd") if min(zmin.shape) > 1 else np.pad(zmin, pad, mode="edge")
+    ground = ndimage.grey_opening(padded, size=(size, size), mode="nearest")[pad:-pad or None, pad:-pad or None]
+    height = xyz[:, 2] - ground.ravel()[flat]
+    cls[height > height_threshold] = OBSTACLE
+    return cls
+
+
+# --------------------------------------------------------------------------------------------
+# configuration (validated by the stage's schema; plain dataclasses here)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class DustFilter:
+    enabled: bool = True
+    """remove dust and outliers (open3d) from each scan"""
+    radius: float = 0.5
+    """radius outlier removal: neighbourhood radius (m)"""
+    radius_nb_points: int = 4
+    """radius outlier removal: minimum neighbours within radius (0 disables)"""
+    statistical_nb_neighbors: int = 0
+    """statistical outlier removal: neighbours considered (0 disables)"""
+    std_ratio: float = 2.0
+    """statistical outlier removal: standard-deviation ratio"""
+
+
+@dataclass
+class CloudParams:
+    window_before_s: float = 0.3
+    """scans up to this long before the camera time belong to its cloud"""
+    window_after_s: float = 1.0
+    """scans up to this long after the camera time (they see the terrain ahead closer)"""
+    deskew: bool = True
+    """motion-compensate each point with its `time` field where present"""
+    deskew_slices: int = 16
+    """poses interpolated per scan for deskewing (points take the nearest slice)"""
+    min_range: float = 1.0
+    """range crop, minimum (m, from the sensor)"""
+    max_range: float = 80.0
+    """range crop, maximum (m)"""
+    remove_body: bool = True
+    """drop returns inside the vehicle's body box (base_link)"""
+    body_box_min: list[float] = field(default_factory=lambda: [-0.6, -0.85, 0.0])
+    body_box_max: list[float] = field(default_factory=lambda: [3.3, 0.85, 2.1])
+    dust: DustFilter = field(default_factory=DustFilter)
+    voxel: float = 0.15
+    """voxel size (m) of the merged frame cloud; 0 keeps every point"""
+    ground_cell: float = 0.5
+    """segmentation grid cell (m)"""
+    ground_window: float = 4.0
+    """width (m) of the opening that removes objects from the ground estimate"""
+    obstacle_height: float = 0.25
+    """points higher than this above the ground estimate are obstacles (m)"""
+
+
+# --------------------------------------------------------------------------------------------
+# scan processing with a cache: each scan once
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ProcessedScan:
+    xyz: np.ndarray  # float32 (M, 3) in odom
+    src: np.ndarray  # int32 (M,) index into the LiDAR's concatenated arrays
+    counts: dict[str, int]
+    keep: np.ndarray  # bool over the raw points of the scan (after all per-scan filters)
+
+
+class ScanCache:
+    """Processes scans on demand, once each, and forgets those that left every window."""
+
+    def __init__(self, scans: dict[str, LidarScans], T_base_lidar: dict[str, np.ndarray], poses, params: CloudParams):
+        self.scans = scans
+        self.T_base_lidar = T_base_lidar
+        self.poses = poses
+        self.p = params
+        self._cache: OrderedDict[tuple[str, int], ProcessedScan | None] = OrderedDict()
+        self.processed = 0  # how many scans were processed (tests check: once each)
+        self.skipped_no_pose: list[tuple[str, int]] = []
+        self.stats: list[dict] = []
+        # per scan: points left after range + body filters, and after dust removal too
+        self.keep_flags: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def get(self, lidar: str, i: int) -> ProcessedScan | None:
+        key = (lidar, i)
+        if key not in self._cache:
+            self._cache[key] = self._process(lidar, i)
+        return self._cache[key]
+
+    def evict_before(self, t_ns: int) -> None:
+        for key in [k for k in self._cache if self.scans[k[0]].stamp_ns[k[1]] < t_ns]:
+            del self._cache[key]
+
+    def _process(self, lidar: str, i: int) -> ProcessedScan | None:
+        self.processed += 1
+        sc = self.scans[lidar]
+        xyz = sc.xyz(i).astype(np.float64)
+        n_raw = len(xyz)
+        counts = {"raw": n_raw}
+        keep = finite_mask(xyz)
+        counts["finite"] = int(keep.sum())
+        keep &= range_mask(np.where(keep[:, None], xyz, 0.0), self.p.min_range, self.p.max_range)
+        counts["range"] = int(keep.sum())
+        T_bl = self.T_base_lidar[lidar]
+        xyz_base = xyz @ T_bl[:3, :3].T + T_bl[:3, 3]
+        if self.p.remove_body:
+            keep &= outside_box_mask(xyz_base, self.p.body_box_min, self.p.body_box_max)
+        counts["body"] = int(keep.sum())
+        # poses at the points' times (deskew) or at the scan stamp
+        times = sc.point_times_ns(i) if self.p.deskew else None
+        stamp = int(sc.stamp_ns[i])
+        if times is None or len(times) == 0:
+            T, ok = self.poses.interpolate(np.array([stamp]), return_valid=True)
+            if not ok[0]:
+                return self._skip(lidar, i, counts)
+            xyz_odom = xyz_base @ T[0, :3, :3].T + T[0, :3, 3]
+        else:
+            t0, t1 = int(times.min()), int(times.max())
+            slices = np.linspace(t0, t1, max(2, self.p.deskew_slices)) if t1 > t0 else np.array([t0])
+            T, ok = self.poses.interpolate(slices.astype(np.int64), return_valid=True)
+            if not ok.all():
+                return self._skip(lidar, i, counts)
+            which = np.clip(np.round((times - t0) / max(1, t1 - t0) * (len(slices) - 1)).astype(int), 0, len(slices) - 1)
+            xyz_odom = np.einsum("nij,nj->ni", T[which, :3, :3], xyz_base) + T[which, :3, 3]
+        pre_dust = keep.copy()
+        dust_keep = np.zeros(n_raw, bool)
+        dust_keep[keep] = outlier_mask(xyz_odom[keep], self.p.dust)
+        keep &= dust_keep
+        counts["dust"] = int(keep.sum())
+        idx = np.flatnonzero(keep)
+        self.keep_flags[(lidar, i)] = (pre_dust, keep)
+        self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": True, **counts})
+        return ProcessedScan(xyz_odom[idx].astype(np.float32), (sc.offsets[i] + idx).astype(np.int32), counts, keep)
+
+    def _skip(self, lidar: str, i: int, counts: dict) -> None:
+        self.skipped_no_pose.append((lidar, i))
+        self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": int(self.scans[lidar].stamp_ns[i]),
+                           "pose_ok": False, **counts, "dust": 0})
+        return None
+
+
+@dataclass
+class FrameCloud:
+    xyz: np.ndarray
+    cls: np.ndarray
+    lidar: np.ndarray
+    src: np.ndarray
+    summary: dict
+
+
+def build_frame_cloud(cache: ScanCache, stamp_ns: int, lidar_ids: list[str],
+                      pre_crop=None, crop=None) -> FrameCloud:
+    """Merge the processed scans of every LiDAR in the window around ``stamp_ns``.
+
+    Args:
+        pre_crop: optional callable ``xyz_odom -> keep mask`` applied to the merged window before
+            downsampling and segmentation (a generous region around the camera's view: the ground
+            estimate needs the terrain around what the camera sees, not behind the vehicle).
+        crop: optional callable applied after segmentation (the camera's view itself), so a
+            frame keeps only what its image can see.
+    """
+    p = cache.p
+    lo = stamp_ns - int(p.window_before_s * 1e9)
+    hi = stamp_ns + int(p.window_after_s * 1e9)
+    parts, n_scans, n_skipped = [], 0, 0
+    for li, lidar in enumerate(lidar_ids):
+        st = cache.scans[lidar].stamp_ns
+        for i in range(np.searchsorted(st, lo, "left"), np.searchsorted(st, hi, "right")):
+            ps = cache.get(lidar, i)
+            if ps is None:
+                n_skipped += 1
+                continue
+            n_scans += 1
+            parts.append((ps.xyz, np.full(len(ps.xyz), li, np.uint8), ps.src))
+    if parts:
+        xyz = np.concatenate([a for a, _, _ in parts])
+        lid = np.concatenate([b for _, b, _ in parts])
+        src = np.concatenate([c for _, _, c in parts])
+    else:
+        xyz, lid, src = np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.int32)
+    summary = {"stamp_ns": int(stamp_ns), "scans": n_scans, "scans_without_pose": n_skipped, "merged": len(xyz)}
+    if pre_crop is not None and len(xyz):
+        m = pre_crop(xyz)
+        xyz, lid, src = xyz[m], lid[m], src[m]
+    summary["pre_crop"] = len(xyz)
+    keep = voxel_keep_first(xyz, p.voxel)
+    xyz, lid, src = xyz[keep], lid[keep], src[keep]
+    summary["voxel"] = len(xyz)
+    cls = segment_ground(xyz.astype(np.float64), p.ground_cell, p.ground_window, p.obstacle_height)
+    if crop is not None and len(xyz):
+        m = crop(xyz)
+        xyz, lid, src, cls = xyz[m], lid[m], src[m], cls[m]
+    summary["kept"] = len(xyz)
+    summary["ground"] = int((cls == GROUND).sum())
+    summary["obstacle"] = int((cls == OBSTACLE).sum())
+    summary["flags"] = "empty" if len(xyz) == 0 else ""
+    return FrameCloud(xyz.astype(np.float32), cls, lid, src.astype(np.int32), summary)
+
+
+def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_deg: float = 5.0):
+    """A crop keeping points in front of the camera, within its field of view plus a margin."""
+    T_cam_odom = invert(T_odom_cam)
+    fx, fy = camera.K[0, 0], camera.K[1, 1]
+    half_h = np.arctan2(camera.width / 2, fx) + np.radians(margin_deg)
+    half_v = np.arctan2(camera.height / 2, fy) + np.radians(margin_deg)
+
+    def crop(xyz: np.ndarray) -> np.ndarray:
+        pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
+        z = pc[:, 2]
+        return (
+            (z > 0.05)
+            & (np.abs(np.arctan2(pc[:, 0], z)) < half_h)
+            & (np.abs(np.arctan2(pc[:, 1], z)) < half_v)
+            & (np.linalg.norm(pc, axis=1) < max_range)
+        )
+
+    return crop
+
+
+def save_frame_cloud(path: Path, fc: FrameCloud) -> None:
+    np.savez(path, xyz=fc.xyz, cls=fc.cls, lidar=fc.lidar, src=fc.src)
+
+
+def load_frame_cloud(path: str | Path) -> dict[str, np.ndarray]:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"frame cloud {path} not found")
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}

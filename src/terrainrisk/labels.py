@@ -1,0 +1,198 @@
+"""Self-supervised labels: the vehicle's future wheel contact lines projected into each image.
+
+For the image at time t the contact points of t, t + step, ..., t + horizon are mapped into the
+camera frame of time t (``T_cam_base · T_odom_base(t)^-1 · T_odom_base(t+k) · p``), tested for
+occlusion against the frame's cloud (``occlusion.py``), and consecutive contact lines of each wheel
+are joined into quadrilaterals that are clipped at a near plane, projected with the camera's
+distortion (OpenCV) and filled. A quadrilateral is drawn only where its four corners are visible,
+so occluded stretches leave gaps (the paper's Figure 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from terrainrisk.camera import CameraModel
+from terrainrisk.errors import ConfigError
+from terrainrisk.geometry import invert
+from terrainrisk.occlusion import occluded_points
+
+WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
+FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
+
+
+@dataclass
+class VehicleGeometry:
+    wheelbase: float
+    track: float
+    tyre_width: float
+    body_box_min: list[float]
+    body_box_max: list[float]
+    projected_wheels: list[str]
+
+    def validate(self) -> None:
+        for key in ("wheelbase", "track", "tyre_width"):
+            if getattr(self, key) <= 0:
+                raise ConfigError(f"params 'vehicle.{key}' must be positive, got {getattr(self, key)}")
+        unknown = [w for w in self.projected_wheels if w not in WHEELS]
+        if unknown or not self.projected_wheels:
+            raise ConfigError(
+                f"params 'vehicle.projected_wheels': {unknown or 'empty'}; expected some of {', '.join(WHEELS)}"
+            )
+        pts = self.contact_points().reshape(-1, 3)
+        lo, hi = np.asarray(self.body_box_min), np.asarray(self.body_box_max)
+        if np.any(pts[:, :2] < lo[:2] - 0.5) or np.any(pts[:, :2] > hi[:2] + 0.5):
+            raise ConfigError(
+                "params 'vehicle': wheels lie outside the vehicle's body_box (check wheelbase, track, body_box)"
+            )
+
+    def contact_points(self) -> np.ndarray:
+        """(W, 2, 3) contact points in base_link: per projected wheel, the two sides of the tyre."""
+        out = []
+        for w in self.projected_wheels:
+            x = self.wheelbase if w.startswith("front") else 0.0
+            y = self.track / 2 if w.endswith("left") else -self.track / 2
+            out.append([[x, y + self.tyre_width / 2, 0.0], [x, y - self.tyre_width / 2, 0.0]])
+        return np.asarray(out, float)
+
+
+def horizon_offsets_ns(horizon_s: float, step_s: float) -> np.ndarray:
+    """Time offsets (ns) of the contact lines: 0, step, ..., horizon."""
+    n = int(round(horizon_s / step_s))
+    return (np.arange(n + 1) * step_s * 1e9).round().astype(np.int64)
+
+
+def future_poses(poses, stamp_ns: int, offsets_ns: np.ndarray) -> np.ndarray:
+    """Poses T_odom_base at t + offsets, up to the first time the poses do not cover.
+
+    Returns an empty (0, 4, 4) array when t itself is not covered.
+    """
+    T, valid = poses.interpolate(stamp_ns + offsets_ns, return_valid=True)
+    covered = len(valid) if valid.all() else int(np.argmin(valid))
+    return T[:covered]
+
+
+def contacts_in_camera(T_cam_base: np.ndarray, T_odom_base_t: np.ndarray, T_odom_base_future: np.ndarray,
+                       contacts_base: np.ndarray) -> np.ndarray:
+    """Contact points (K, W, 2, 3) of the future poses in the camera frame of time t."""
+    T_cam_future = T_cam_base @ invert(T_odom_base_t) @ T_odom_base_future  # (K, 4, 4)
+    return np.einsum("kij,wsj->kwsi", T_cam_future[:, :3, :3], contacts_base) + T_cam_future[:, None, None, :3, 3]
+
+
+def clip_polygon_near(poly: np.ndarray, near: float) -> np.ndarray:
+    """Clip a 3D polygon (V, 3) to the half-space z >= near (Sutherland-Hodgman, one plane)."""
+    out = []
+    n = len(poly)
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        ina, inb = a[2] >= near, b[2] >= near
+        if ina:
+            out.append(a)
+        if ina != inb:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.asarray(out).reshape(-1, 3)
+
+
+def quad_polygons(p_cam: np.ndarray, visible: np.ndarray) -> list[np.ndarray]:
+    """3D quadrilaterals between consecutive contact lines whose four corners are visible.
+
+    Args:
+        p_cam: (K, W, 2, 3) contact points in the camera frame.
+        visible: (K, W, 2) bool.
+    """
+    ok = visible[:-1, :, 0] & visible[:-1, :, 1] & visible[1:, :, 0] & visible[1:, :, 1]  # (K-1, W)
+    k, w = np.nonzero(ok)
+    quads = np.stack([p_cam[k, w, 0], p_cam[k, w, 1], p_cam[k + 1, w, 1], p_cam[k + 1, w, 0]], 1)
+    return list(quads)
+
+
+def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) -> np.ndarray:
+    """Fill 3D polygons (camera frame) into a uint8 mask (255 inside), clipping at ``near``."""
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    if not polygons:
+        return mask
+    polys = np.stack(polygons) if len({len(p) for p in polygons}) == 1 else None
+    front = polys is not None and bool((polys[..., 2] >= near).all())
+    if front:  # common case: everything in front of the near plane, project in one call
+        uv = camera.project(polys.reshape(-1, 3)).reshape(len(polys), -1, 2)
+        pix = list(uv)
+    else:
+        pix = []
+        for poly in polygons:
+            clipped = clip_polygon_near(poly, near)
+            if len(clipped) >= 3:
+                pix.append(camera.project(clipped))
+    lim = 4.0 * max(camera.width, camera.height)  # far-off vertices only slow the rasteriser down
+    scaled = [np.round(np.clip(p, -lim, lim) * (1 << FILL_SHIFT)).astype(np.int32) for p in pix]
+    cv2.fillPoly(mask, scaled, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT)
+    return mask
+
+
+@dataclass
+class FrameLabel:
+    mask: np.ndarray  # uint8 (H, W) 0/255
+    uv: np.ndarray  # (K, W, 2, 2) projected contact points (NaN where behind the camera)
+    in_view: np.ndarray  # (K, W, 2) bool
+    occluded: np.ndarray  # (K, W, 2) bool
+    evidence: np.ndarray  # (K, W, 2) bool
+    p_cam: np.ndarray  # (K, W, 2, 3)
+
+
+def label_frame(
+    camera: CameraModel,
+    T_cam_base: np.ndarray,
+    T_odom_base_t: np.ndarray,
+    T_odom_base_future: np.ndarray,
+    contacts_base: np.ndarray,
+    cloud_odom: np.ndarray | None,
+    hood_mask: np.ndarray | None,
+    rho: float,
+    gate_deg: float,
+    method: str = "range_image",
+    cell_deg: float = 0.25,
+    near: float = 0.5,
+) -> FrameLabel:
+    """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O)."""
+    p_cam = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, contacts_base)
+    shape = p_cam.shape[:-1]
+    flat = p_cam.reshape(-1, 3)
+    in_front = flat[:, 2] >= near
+    uv = np.full((len(flat), 2), np.nan)
+    uv[in_front] = camera.project(flat[in_front])
+    in_view = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    if cloud_odom is not None and len(cloud_odom):
+        T_cam_odom = T_cam_base @ invert(T_odom_base_t)
+        cloud_cam = cloud_odom.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
+        cloud_cam = cloud_cam[cloud_cam[:, 2] > 0.05]
+        occ, ev = occluded_points(cloud_cam, flat, rho, gate_deg, method, cell_deg)
+    else:
+        occ = np.zeros(len(flat), bool)
+        ev = np.zeros(len(flat), bool)
+    occ &= in_front
+    visible = ~occ
+    mask = fill_polygons(camera, quad_polygons(p_cam, visible.reshape(shape)), near)
+    if hood_mask is not None:
+        mask[hood_mask > 0] = 0
+    return FrameLabel(mask, uv.reshape(*shape, 2), in_view.reshape(shape), occ.reshape(shape), ev.reshape(shape), p_cam)
+
+
+def overlay(image_rgb: np.ndarray, label: FrameLabel, alpha: float = 0.45) -> np.ndarray:
+    """The image with the visible trajectory in green and occluded contact points as red crosses."""
+    out = image_rgb.copy()
+    m = label.mask > 0
+    green = np.array([40, 220, 60], np.float32)
+    out[m] = (out[m].astype(np.float32) * (1 - alpha) + green * alpha).astype(np.uint8)
+    uv = label.uv.reshape(-1, 2)
+    inv = label.in_view.reshape(-1)
+    occ = label.occluded.reshape(-1)
+    for (u, v), is_occ in zip(uv[inv], occ[inv], strict=True):  # at most a few hundred markers
+        p = (int(round(u)), int(round(v)))
+        if is_occ:
+            cv2.drawMarker(out, p, (255, 40, 40), cv2.MARKER_TILTED_CROSS, 7, 2)
+        else:
+            cv2.circle(out, p, 2, (255, 255, 255), -1)
+    return out

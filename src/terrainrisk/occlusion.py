@@ -1,0 +1,99 @@
+"""Occlusion filtering of wheel contact points against a point cloud, in spherical coordinates.
+
+The paper's Algorithm 1 with the sign taken as physics requires (see DESIGN.md §1): a contact
+point p is **occluded** when a cloud point o near its ray (within an angular gate) lies closer to
+the camera than p by more than the fraction rho: ``(p_r - o_r) / p_r > rho``. Where no cloud point
+lies within the gate there is no evidence of occlusion and p counts as visible.
+
+Two implementations answer the same question, "the smallest range of a cloud point within the
+angular gate of each query ray": an exact one with a KD-tree over unit vectors (chord distance
+is monotonic in angle, so there is no wrap-around at +-180 deg), and a fast one with a spherical
+min-range image (cells of ``cell_deg``; the gate becomes the disk of cells within
+``ceil(gate / cell)`` of the query's cell).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+METHODS = ("range_image", "kdtree")
+
+
+def spherical(points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Range, azimuth and elevation (rad) of points in a camera optical frame (x right, y down, z fwd)."""
+    x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
+    horiz = np.hypot(x, z)
+    return np.hypot(horiz, y), np.arctan2(x, z), np.arctan2(-y, horiz)
+
+
+def min_range_kdtree(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float) -> np.ndarray:
+    """For each query ray, the smallest range among the cloud points within the angular gate (exact)."""
+    out = np.full(len(query_cam), np.inf)
+    if len(cloud_cam) == 0 or len(query_cam) == 0:
+        return out
+    r_cloud = np.linalg.norm(cloud_cam, axis=1)
+    ok = r_cloud > 1e-6
+    r_cloud = r_cloud[ok]
+    tree = cKDTree(cloud_cam[ok] / r_cloud[:, None])
+    q = query_cam / np.maximum(np.linalg.norm(query_cam, axis=1, keepdims=True), 1e-9)
+    chord = 2 * np.sin(np.radians(gate_deg) / 2)
+    hits = tree.query_ball_point(q, chord, return_sorted=False)
+    # one list per query ray (a few hundred per frame), not per cloud point
+    for i, idx in enumerate(hits):
+        if idx:
+            out[i] = r_cloud[idx].min()
+    return out
+
+
+def min_range_image(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float, cell_deg: float = 0.25) -> np.ndarray:
+    """The same as ``min_range_kdtree`` through a spherical min-range image around the queries."""
+    out = np.full(len(query_cam), np.inf)
+    if len(cloud_cam) == 0 or len(query_cam) == 0:
+        return out
+    cell = np.radians(cell_deg)
+    reach = int(np.ceil(gate_deg / cell_deg))
+    _, qa, qe = spherical(query_cam)
+    rc, ca, ce = spherical(cloud_cam)
+    # grid only over the queries' angular box (plus the gate): cheap whatever the cloud's extent
+    a0, e0 = qa.min() - (reach + 1) * cell, qe.min() - (reach + 1) * cell
+    na = int((qa.max() - a0) / cell) + reach + 2
+    ne = int((qe.max() - e0) / cell) + reach + 2
+    ia = np.floor((ca - a0) / cell).astype(np.int64)
+    ie = np.floor((ce - e0) / cell).astype(np.int64)
+    inside = (ia >= 0) & (ia < na) & (ie >= 0) & (ie < ne)
+    grid = np.full(na * ne, np.inf)
+    np.minimum.at(grid, ie[inside] * na + ia[inside], rc[inside])
+    yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    disk = xx**2 + yy**2 <= (reach + 0.5) ** 2  # the gate is a cone: a disk of cells
+    grid = ndimage.minimum_filter(grid.reshape(ne, na), footprint=disk, mode="constant", cval=np.inf)
+    qi = np.floor((qa - a0) / cell).astype(np.int64)
+    qj = np.floor((qe - e0) / cell).astype(np.int64)
+    return grid[qj, qi]
+
+
+def occluded_points(
+    cloud_cam: np.ndarray,
+    query_cam: np.ndarray,
+    rho: float = 0.35,
+    gate_deg: float = 0.5,
+    method: str = "range_image",
+    cell_deg: float = 0.25,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Occlusion test of contact points against a cloud, both in the camera frame.
+
+    Returns:
+        ``occluded`` (bool per query) and ``evidence`` (a cloud point was found within the gate).
+    """
+    if method == "kdtree":
+        o_r = min_range_kdtree(cloud_cam, query_cam, gate_deg)
+    elif method == "range_image":
+        o_r = min_range_image(cloud_cam, query_cam, gate_deg, cell_deg)
+    else:
+        raise ValueError(f"occlusion method '{method}' unknown; expected one of {', '.join(METHODS)}")
+    p_r = np.linalg.norm(query_cam, axis=1)
+    evidence = np.isfinite(o_r)
+    with np.errstate(invalid="ignore"):
+        occluded = evidence & ((p_r - o_r) / np.maximum(p_r, 1e-9) > rho)
+    return occluded, evidence

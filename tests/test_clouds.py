@@ -1,0 +1,154 @@
+"""The clouds library: transforms into odom, dust removal, ground/obstacle split, scan caching."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from terrainrisk.clouds import (
+    OBSTACLE,
+    CloudParams,
+    DustFilter,
+    LidarScans,
+    ScanCache,
+    build_frame_cloud,
+    outlier_mask,
+    segment_ground,
+    voxel_keep_first,
+)
+from terrainrisk.geometry import from_xyz_rpy, invert, to_pos_quat
+from terrainrisk.poses import PoseInterpolator
+
+S = 1_000_000_000
+
+
+def _poses(t_end_s=3.0, speed=5.0, yaw_rate=0.1):
+    """A vehicle driving an arc: base_link poses at 100 Hz."""
+    t = np.arange(0, t_end_s + 1e-9, 0.01)
+    yaw = yaw_rate * t
+    T = np.stack([from_xyz_rpy([speed * ti, 0.3 * ti, 0.05 * ti], [0, 0.02, y]) for ti, y in zip(t, yaw, strict=True)])
+    pos, quat = to_pos_quat(T)
+    return (t * S).astype(np.int64), pos, quat, T
+
+
+def _scans_of_point(p_odom, T_base_lidar, stamps_ns, interp, lidar_id):
+    """Scans each holding one known world point (+ filler) as seen from the LiDAR at its stamp."""
+    xs, ys, zs, offs = [], [], [], [0]
+    rng = np.random.default_rng(0)
+    for st in stamps_ns:
+        T_odom_base = interp.interpolate(np.array([st]))[0]
+        T_lidar_odom = invert(T_odom_base @ T_base_lidar)
+        pts = np.vstack([p_odom, rng.uniform(-20, 20, (50, 3))])
+        local = pts @ T_lidar_odom[:3, :3].T + T_lidar_odom[:3, 3]
+        xs.append(local[:, 0]), ys.append(local[:, 1]), zs.append(local[:, 2])
+        offs.append(offs[-1] + len(local))
+    cat = lambda a: np.concatenate(a).astype(np.float32)  # noqa: E731
+    return LidarScans(lidar_id, np.asarray(stamps_ns, np.int64), np.asarray(offs, np.int64),
+                      {"x": cat(xs), "y": cat(ys), "z": cat(zs)})
+
+
+def test_known_point_seen_by_two_lidars_lands_at_one_place():
+    t, pos, quat, _ = _poses()
+    interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
+    T_a = from_xyz_rpy([1.0, 0.0, 2.0], [0, 0, 0])
+    T_b = from_xyz_rpy([1.6, -0.55, 1.6], [0.0, 0.12, -0.6])
+    p = np.array([[12.0, 3.0, 0.5]])
+    scans = {
+        "a": _scans_of_point(p, T_a, np.arange(1, 20) * S // 10, interp, "a"),
+        "b": _scans_of_point(p, T_b, np.arange(1, 20) * S // 10 + S // 20, interp, "b"),
+    }
+    params = CloudParams(deskew=False, remove_body=False, dust=DustFilter(enabled=False), min_range=0.0, max_range=1e3)
+    cache = ScanCache(scans, {"a": T_a, "b": T_b}, interp, params)
+    for lid in ("a", "b"):
+        for i in range(len(scans[lid])):
+            ps = cache.get(lid, i)
+            np.testing.assert_allclose(ps.xyz[0], p[0], atol=1e-4)
+
+
+def test_dust_filter_removes_planted_outliers_and_keeps_surface():
+    rng = np.random.default_rng(3)
+    # a dense ground patch (like a LiDAR's near rings) and isolated dust specks in the air
+    g = np.stack([rng.uniform(-10, 10, 20000), rng.uniform(-10, 10, 20000), rng.normal(0, 0.02, 20000)], 1)
+    dust = np.stack([rng.uniform(-6, 6, 40), rng.uniform(-6, 6, 40), rng.uniform(0.5, 2.5, 40)], 1)
+    keep = outlier_mask(np.vstack([g, dust]), DustFilter(radius=0.5, radius_nb_points=4))
+    assert keep[len(g):].mean() < 0.05  # >= 95 % of the dust removed
+    assert keep[: len(g)].mean() > 0.98  # <= 2 % of the surface lost
+
+
+def test_ground_obstacle_split_on_slope_with_boxes():
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(0, 40, 40000), rng.uniform(-10, 10, 40000)
+    ground = np.stack([x, y, 0.15 * x + 0.5 * np.sin(x / 6)], 1)  # rolling slope, 15 % grade
+    boxes = []
+    for cx, cy, h in ((10, 2, 1.0), (25, -4, 0.6), (33, 5, 2.0)):
+        bx, by = rng.uniform(cx - 1, cx + 1, 1500), rng.uniform(cy - 1, cy + 1, 1500)
+        base = 0.15 * bx + 0.5 * np.sin(bx / 6)
+        boxes.append(np.stack([bx, by, base + rng.uniform(0.3, h, 1500)], 1))
+    boxes = np.vstack(boxes)
+    cls = segment_ground(np.vstack([ground, boxes]), cell=0.5, window=4.0, height_threshold=0.25)
+    truth = np.r_[np.zeros(len(ground)), np.ones(len(boxes))]
+    pred = cls == OBSTACLE
+    precision = (pred & (truth == 1)).sum() / pred.sum()
+    recall = (pred & (truth == 1)).sum() / (truth == 1).sum()
+    assert precision > 0.95 and recall > 0.95
+
+
+def test_each_scan_processed_once_across_overlapping_windows():
+    t, pos, quat, _ = _poses()
+    interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
+    T_a = from_xyz_rpy([1.0, 0.0, 2.0], [0, 0, 0])
+    scans = {"a": _scans_of_point(np.array([[5.0, 0, 0]]), T_a, np.arange(1, 25) * S // 10, interp, "a")}
+    params = CloudParams(window_before_s=0.3, window_after_s=1.0, dust=DustFilter(enabled=False), voxel=0.0)
+    cache = ScanCache(scans, {"a": T_a}, interp, params)
+    stamps = scans["a"].stamp_ns
+    touched = set()
+    for st in np.arange(3, 20) * S // 10:
+        cache.evict_before(int(st) - int(0.3 * S))
+        fc = build_frame_cloud(cache, int(st), ["a"])
+        in_window = np.flatnonzero((stamps >= st - 0.3 * S) & (stamps <= st + 1.0 * S))
+        assert fc.summary["scans"] == len(in_window) >= 9
+        touched.update(in_window.tolist())
+    # 17 frames x ~13 scans each, yet every scan was processed exactly once
+    assert cache.processed == len(touched) == len(cache.keep_flags)
+
+
+def test_scan_without_pose_is_skipped_and_counted():
+    t, pos, quat, _ = _poses(t_end_s=1.0)
+    interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
+    T_a = np.eye(4)
+    sc = _scans_of_point(np.array([[5.0, 0, 0]]), T_a, [S // 2], interp, "a")
+    sc.stamp_ns = np.array([5 * S])  # the scan claims a time the poses do not cover
+    cache = ScanCache({"a": sc}, {"a": T_a}, interp, CloudParams(dust=DustFilter(enabled=False)))
+    fc = build_frame_cloud(cache, 5 * S, ["a"])
+    assert fc.summary["scans_without_pose"] == 1 and fc.summary["flags"] == "empty"
+    assert cache.skipped_no_pose == [("a", 0)]
+
+
+def test_voxel_keeps_first_point_per_voxel():
+    xyz = np.array([[0.01, 0.01, 0.01], [0.02, 0.02, 0.02], [0.5, 0.0, 0.0]])
+    assert list(voxel_keep_first(xyz, 0.1)) == [0, 2]
+    assert list(voxel_keep_first(xyz, 0.0)) == [0, 1, 2]
+
+
+def test_nan_points_dropped_and_counted():
+    t, pos, quat, _ = _poses(t_end_s=1.0)
+    interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
+    sc = LidarScans("a", np.array([S // 2]), np.array([0, 3]),
+                    {"x": np.array([5, np.nan, 6], np.float32), "y": np.zeros(3, np.float32),
+                     "z": np.array([0, 0, np.inf], np.float32)})
+    cache = ScanCache({"a": sc}, {"a": np.eye(4)}, interp, CloudParams(dust=DustFilter(enabled=False), remove_body=False))
+    ps = cache.get("a", 0)
+    assert ps.counts["raw"] == 3 and ps.counts["finite"] == 1 and len(ps.xyz) == 1
+
+
+@pytest.mark.parametrize("missing", ["stamp_ns", "x"])
+def test_scan_file_errors(tmp_path, missing):
+    from terrainrisk.errors import InputError
+
+    arrays = {"stamp_ns": np.zeros(1, np.int64), "offsets": np.array([0, 0]), "x": np.zeros(0), "y": np.zeros(0), "z": np.zeros(0)}
+    del arrays[missing]
+    np.savez(tmp_path / "a.npz", **arrays)
+    with pytest.raises(InputError, match=missing):
+        LidarScans.load(tmp_path / "a.npz", "a")
+    with pytest.raises(InputError, match="LiDAR 'b' is configured"):
+        LidarScans.load(tmp_path / "b.npz", "b")
