@@ -75,6 +75,31 @@ def test_dust_filter_removes_planted_outliers_and_keeps_surface():
     assert keep[: len(g)].mean() > 0.98  # <= 2 % of the surface lost
 
 
+def test_temporal_dust_filter_on_planted_dust():
+    """Two consecutive scans of the same ground; dust clumps float in one of them only."""
+    t, pos, quat, _ = _poses(t_end_s=1.0, speed=0.0, yaw_rate=0.0)
+    interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
+    rng = np.random.default_rng(7)
+
+    def ground(n):  # ground 2 m below the sensor, within 8 m
+        r, a = np.sqrt(rng.uniform(1.5**2, 8**2, n)), rng.uniform(-np.pi, np.pi, n)
+        return np.stack([r * np.cos(a), r * np.sin(a), np.full(n, -2.0) + rng.normal(0, 0.02, n)], 1)
+
+    clumps = [c + rng.normal(0, 0.15, (12, 3)) for c in rng.uniform([-5, -5, -1.5], [5, 5, 0.5], (6, 3))]
+    dust = np.vstack(clumps)
+    scan0 = np.vstack([ground(15000), dust])
+    scan1 = ground(15000)
+    pts = np.vstack([scan0, scan1]).astype(np.float32)
+    sc = LidarScans("a", np.array([S // 10, 2 * S // 10]), np.array([0, len(scan0), len(pts)]),
+                    {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
+    params = CloudParams(deskew=False, remove_body=False, min_range=0.5, dust=DustFilter(temporal_radius=0.3))
+    cache = ScanCache({"a": sc}, {"a": np.eye(4)}, interp, params)
+    keep = cache.get("a", 0).keep
+    is_dust = np.r_[np.zeros(len(scan0) - len(dust), bool), np.ones(len(dust), bool)]
+    assert (~keep[is_dust]).mean() >= 0.95  # dust removed
+    assert (~keep[~is_dust]).mean() <= 0.02  # true points lost
+
+
 def test_ground_obstacle_split_on_slope_with_boxes():
     rng = np.random.default_rng(5)
     x, y = rng.uniform(0, 40, 40000), rng.uniform(-10, 10, 40000)
@@ -110,6 +135,7 @@ def test_each_scan_processed_once_across_overlapping_windows():
         touched.update(in_window.tolist())
     # 17 frames x ~13 scans each, yet every scan was processed exactly once
     assert cache.processed == len(touched) == len(cache.keep_flags)
+    assert cache.transformed <= len(stamps)  # the dust filter's neighbours are transformed once too
 
 
 def test_scan_without_pose_is_skipped_and_counted():

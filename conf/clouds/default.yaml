@@ -9,11 +9,13 @@ max_range: 80.0
 remove_body: true         # drop returns inside vehicle.body_box
 body_box_min: [-0.6, -0.85, 0.0]   # replaced by vehicle.body_box at run time
 body_box_max: [3.3, 0.85, 2.1]
-dust:                     # dust and outlier removal per scan (open3d)
+dust:                     # dust and outlier removal per scan, on near points only
   enabled: true
-  radius: 0.5
-  radius_nb_points: 4
-  statistical_nb_neighbors: 0
+  max_range: 10.0         # only points nearer than this to the sensor are tested (m)
+  temporal_radius: 0.3    # transient test: no point of the neighbouring scans within 0.3 m => dust
+  radius: 0.5             # open3d radius outlier removal (radius_nb_points 0 = off)
+  radius_nb_points: 0
+  statistical_nb_neighbors: 0   # open3d statistical outlier removal (0 = off)
   std_ratio: 2.0
 voxel: 0.15               # voxel size of the merged frame cloud (m)
 ground_cell: 0.5          # ground/obstacle segmentation grid (m)

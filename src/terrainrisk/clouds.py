@@ -13,13 +13,13 @@ Per-frame output (``data/clouds/<bag>/frames/<stamp_ns>.npz``):
 from __future__ import annotations
 
 import logging
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from terrainrisk.errors import InputError
 from terrainrisk.geometry import invert
@@ -93,7 +93,7 @@ def finite_mask(xyz: np.ndarray) -> np.ndarray:
 def outlier_mask(xyz: np.ndarray, cfg: DustFilter) -> np.ndarray:
     """open3d statistical and/or radius outlier removal; True = keep."""
     keep = np.ones(len(xyz), bool)
-    if len(xyz) == 0 or not cfg.enabled:
+    if len(xyz) == 0 or not cfg.enabled or (cfg.radius_nb_points <= 0 and cfg.statistical_nb_neighbors <= 0):
         return keep
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
     idx = np.arange(len(xyz))
@@ -106,6 +106,16 @@ def outlier_mask(xyz: np.ndarray, cfg: DustFilter) -> np.ndarray:
     keep[:] = False
     keep[idx] = True
     return keep
+
+
+def transient_mask(xyz: np.ndarray, reference: np.ndarray, radius: float) -> np.ndarray:
+    """True for points with no reference point within ``radius``: seen in this scan only."""
+    if len(xyz) == 0:
+        return np.zeros(0, bool)
+    if len(reference) == 0:
+        return np.zeros(len(xyz), bool)  # nothing to compare with: no evidence, keep
+    d, _ = cKDTree(reference).query(xyz, k=1, distance_upper_bound=radius)
+    return ~np.isfinite(d)
 
 
 def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
@@ -160,15 +170,22 @@ def segment_ground(xyz: np.ndarray, cell: float, window: float, height_threshold
 @dataclass
 class DustFilter:
     enabled: bool = True
-    """remove dust and outliers (open3d) from each scan"""
+    """remove dust and outliers from each scan (near points only, see max_range)"""
+    max_range: float = 10.0
+    """only points closer than this to the sensor are tested (m): dust is a near phenomenon, and
+    far returns are too sparse for neighbourhood tests"""
+    temporal_radius: float = 0.3
+    """temporal consistency: a near point with no point of the neighbouring scans (same LiDAR
+    before/after, other LiDARs nearest in time) within this radius (m) is transient: dust.
+    0 disables"""
     radius: float = 0.5
-    """radius outlier removal: neighbourhood radius (m)"""
-    radius_nb_points: int = 4
-    """radius outlier removal: minimum neighbours within radius (0 disables)"""
+    """open3d radius outlier removal: neighbourhood radius (m)"""
+    radius_nb_points: int = 0
+    """open3d radius outlier removal: minimum neighbours within radius (0 disables)"""
     statistical_nb_neighbors: int = 0
-    """statistical outlier removal: neighbours considered (0 disables)"""
+    """open3d statistical outlier removal: neighbours considered (0 disables)"""
     std_ratio: float = 2.0
-    """statistical outlier removal: standard-deviation ratio"""
+    """open3d statistical outlier removal: standard-deviation ratio"""
 
 
 @dataclass
@@ -212,15 +229,21 @@ class ProcessedScan:
 
 
 class ScanCache:
-    """Processes scans on demand, once each, and forgets those that left every window."""
+    """Processes scans on demand, once each, and forgets those that left every window.
+
+    Two cached phases: ``_transformed`` (deskew into odom, range and body filters) and ``get``
+    (dust removal, which compares a scan with its neighbours' transformed points).
+    """
 
     def __init__(self, scans: dict[str, LidarScans], T_base_lidar: dict[str, np.ndarray], poses, params: CloudParams):
         self.scans = scans
         self.T_base_lidar = T_base_lidar
         self.poses = poses
         self.p = params
-        self._cache: OrderedDict[tuple[str, int], ProcessedScan | None] = OrderedDict()
+        self._cache: dict[tuple[str, int], ProcessedScan | None] = {}
+        self._pre: dict[tuple[str, int], tuple | None] = {}
         self.processed = 0  # how many scans were processed (tests check: once each)
+        self.transformed = 0
         self.skipped_no_pose: list[tuple[str, int]] = []
         self.stats: list[dict] = []
         # per scan: points left after range + body filters, and after dust removal too
@@ -233,18 +256,25 @@ class ScanCache:
         return self._cache[key]
 
     def evict_before(self, t_ns: int) -> None:
-        for key in [k for k in self._cache if self.scans[k[0]].stamp_ns[k[1]] < t_ns]:
-            del self._cache[key]
+        # keep one scan of margin: the dust filter of the next scan still compares with it
+        margin = int(0.2e9)
+        for cache in (self._cache, self._pre):
+            for key in [k for k in cache if self.scans[k[0]].stamp_ns[k[1]] < t_ns - margin]:
+                del cache[key]
 
-    def _process(self, lidar: str, i: int) -> ProcessedScan | None:
-        self.processed += 1
+    def _transformed(self, lidar: str, i: int):
+        """(xyz_odom, keep, counts, sensor origin in odom) of a scan, or None without a pose."""
+        key = (lidar, i)
+        if key in self._pre:
+            return self._pre[key]
+        self.transformed += 1
         sc = self.scans[lidar]
         xyz = sc.xyz(i).astype(np.float64)
-        n_raw = len(xyz)
-        counts = {"raw": n_raw}
+        counts = {"raw": len(xyz)}
         keep = finite_mask(xyz)
         counts["finite"] = int(keep.sum())
-        keep &= range_mask(np.where(keep[:, None], xyz, 0.0), self.p.min_range, self.p.max_range)
+        xyz = np.where(keep[:, None], xyz, 0.0)
+        keep &= range_mask(xyz, self.p.min_range, self.p.max_range)
         counts["range"] = int(keep.sum())
         T_bl = self.T_base_lidar[lidar]
         xyz_base = xyz @ T_bl[:3, :3].T + T_bl[:3, 3]
@@ -256,32 +286,65 @@ class ScanCache:
         stamp = int(sc.stamp_ns[i])
         if times is None or len(times) == 0:
             T, ok = self.poses.interpolate(np.array([stamp]), return_valid=True)
-            if not ok[0]:
-                return self._skip(lidar, i, counts)
-            xyz_odom = xyz_base @ T[0, :3, :3].T + T[0, :3, 3]
+            which = np.zeros(len(xyz), int)
         else:
             t0, t1 = int(times.min()), int(times.max())
             slices = np.linspace(t0, t1, max(2, self.p.deskew_slices)) if t1 > t0 else np.array([t0])
             T, ok = self.poses.interpolate(slices.astype(np.int64), return_valid=True)
-            if not ok.all():
-                return self._skip(lidar, i, counts)
             which = np.clip(np.round((times - t0) / max(1, t1 - t0) * (len(slices) - 1)).astype(int), 0, len(slices) - 1)
-            xyz_odom = np.einsum("nij,nj->ni", T[which, :3, :3], xyz_base) + T[which, :3, 3]
+        if not ok.all():
+            self._pre[key] = None
+            self.skipped_no_pose.append(key)
+            self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": False, **counts, "dust": 0})
+            return None
+        xyz_odom = np.einsum("nij,nj->ni", T[which, :3, :3], xyz_base) + T[which, :3, 3]
+        origin = (T[0] @ T_bl)[:3, 3]
+        self._pre[key] = (xyz_odom, keep, counts, origin)
+        return self._pre[key]
+
+    def _neighbours(self, lidar: str, i: int) -> list[tuple[str, int]]:
+        """The scans a scan's dust test compares with: same LiDAR before/after, others nearest."""
+        out = [(lidar, j) for j in (i - 1, i + 1) if 0 <= j < len(self.scans[lidar])]
+        t = self.scans[lidar].stamp_ns[i]
+        for other, sc in self.scans.items():
+            if other != lidar and len(sc):
+                j = int(np.argmin(np.abs(sc.stamp_ns - t)))
+                if abs(int(sc.stamp_ns[j]) - int(t)) < 0.2e9:
+                    out.append((other, j))
+        return out
+
+    def _process(self, lidar: str, i: int) -> ProcessedScan | None:
+        pre = self._transformed(lidar, i)
+        if pre is None:
+            return None
+        self.processed += 1
+        xyz_odom, keep, counts, origin = pre
+        keep = keep.copy()
         pre_dust = keep.copy()
-        dust_keep = np.zeros(n_raw, bool)
-        dust_keep[keep] = outlier_mask(xyz_odom[keep], self.p.dust)
-        keep &= dust_keep
-        counts["dust"] = int(keep.sum())
+        d = self.p.dust
+        if d.enabled:
+            near = keep & (np.linalg.norm(xyz_odom - origin, axis=1) < d.max_range)
+            if d.temporal_radius > 0:
+                refs = []
+                for key in self._neighbours(lidar, i):
+                    other = self._transformed(*key)
+                    if other is not None:
+                        oxyz, okeep = other[0], other[1]
+                        sel = okeep & (np.linalg.norm(oxyz - origin, axis=1) < d.max_range + 1.0)
+                        refs.append(oxyz[sel])
+                if refs:
+                    idx = np.flatnonzero(near)
+                    keep[idx[transient_mask(xyz_odom[idx], np.concatenate(refs), d.temporal_radius)]] = False
+            near &= keep
+            idx = np.flatnonzero(near)
+            keep[idx[~outlier_mask(xyz_odom[idx], d)]] = False
+        counts = {**counts, "dust": int(keep.sum())}
         idx = np.flatnonzero(keep)
         self.keep_flags[(lidar, i)] = (pre_dust, keep)
+        stamp = int(self.scans[lidar].stamp_ns[i])
         self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": True, **counts})
+        sc = self.scans[lidar]
         return ProcessedScan(xyz_odom[idx].astype(np.float32), (sc.offsets[i] + idx).astype(np.int32), counts, keep)
-
-    def _skip(self, lidar: str, i: int, counts: dict) -> None:
-        self.skipped_no_pose.append((lidar, i))
-        self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": int(self.scans[lidar].stamp_ns[i]),
-                           "pose_ok": False, **counts, "dust": 0})
-        return None
 
 
 @dataclass

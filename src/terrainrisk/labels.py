@@ -165,9 +165,8 @@ def label_frame(
     uv[in_front] = camera.project(flat[in_front])
     in_view = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
     if cloud_odom is not None and len(cloud_odom):
-        T_cam_odom = T_cam_base @ invert(T_odom_base_t)
-        cloud_cam = cloud_odom.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
-        cloud_cam = cloud_cam[cloud_cam[:, 2] > 0.05]
+        T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)
+        cloud_cam = np.asarray(cloud_odom, np.float32) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
         occ, ev = occluded_points(cloud_cam, flat, rho, gate_deg, method, cell_deg)
     else:
         occ = np.zeros(len(flat), bool)

@@ -48,29 +48,47 @@ def min_range_kdtree(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: flo
 
 
 def min_range_image(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float, cell_deg: float = 0.25) -> np.ndarray:
-    """The same as ``min_range_kdtree`` through a spherical min-range image around the queries."""
+    """The same as ``min_range_kdtree`` through a spherical min-range image around the queries.
+
+    Only queries and cloud points in front of the camera (z > 0) take part.
+    """
     out = np.full(len(query_cam), np.inf)
-    if len(cloud_cam) == 0 or len(query_cam) == 0:
+    ahead = query_cam[:, 2] > 1e-6
+    cloud_cam = cloud_cam[cloud_cam[:, 2] > 1e-6]
+    if len(cloud_cam) == 0 or not ahead.any():
+        return out
+    q = query_cam[ahead]
+    # cheap pre-selection in projective coordinates (x/z, y/z) before any trigonometry: only the
+    # cloud points within the queries' box, widened by the gate, can matter
+    tq = q[:, :2] / q[:, 2:3]
+    tc = cloud_cam[:, :2] / cloud_cam[:, 2:3]
+    reach_rad = np.radians(gate_deg + 2 * cell_deg)
+    slope = 1 + (np.abs(tq).max(0) + np.tan(reach_rad)) ** 2  # d tan / d angle at the box's edge
+    lo = tq.min(0) - np.tan(reach_rad) * slope
+    hi = tq.max(0) + np.tan(reach_rad) * slope
+    sel = (tc[:, 0] >= lo[0]) & (tc[:, 0] <= hi[0]) & (tc[:, 1] >= lo[1]) & (tc[:, 1] <= hi[1])
+    cloud_cam = cloud_cam[sel]
+    if len(cloud_cam) == 0:
         return out
     cell = np.radians(cell_deg)
     reach = int(np.ceil(gate_deg / cell_deg))
-    _, qa, qe = spherical(query_cam)
+    _, qa, qe = spherical(q)
     rc, ca, ce = spherical(cloud_cam)
-    # grid only over the queries' angular box (plus the gate): cheap whatever the cloud's extent
     a0, e0 = qa.min() - (reach + 1) * cell, qe.min() - (reach + 1) * cell
     na = int((qa.max() - a0) / cell) + reach + 2
     ne = int((qe.max() - e0) / cell) + reach + 2
     ia = np.floor((ca - a0) / cell).astype(np.int64)
     ie = np.floor((ce - e0) / cell).astype(np.int64)
     inside = (ia >= 0) & (ia < na) & (ie >= 0) & (ie < ne)
-    grid = np.full(na * ne, np.inf)
+    grid = np.full(na * ne, np.inf, dtype=rc.dtype)  # same dtype: ufunc.at is slow when casting
     np.minimum.at(grid, ie[inside] * na + ia[inside], rc[inside])
     yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     disk = xx**2 + yy**2 <= (reach + 0.5) ** 2  # the gate is a cone: a disk of cells
     grid = ndimage.minimum_filter(grid.reshape(ne, na), footprint=disk, mode="constant", cval=np.inf)
     qi = np.floor((qa - a0) / cell).astype(np.int64)
     qj = np.floor((qe - e0) / cell).astype(np.int64)
-    return grid[qj, qi]
+    out[ahead] = grid[qj, qi]
+    return out
 
 
 def occluded_points(
