@@ -134,6 +134,8 @@ stages:
             cache: false
 
   train:
+    # models/<site>/checkpoints/ (resume after an interruption) is deliberately not an output:
+    # DVC would delete it before a re-run; the train stage discards checkpoints of other params.
     foreach: ${dataset.train_sites}
     do:
       cmd: python -m stages.train --site ${key} --labels data/labels/${key} --out models/${key}
@@ -152,9 +154,6 @@ stages:
         - models/${key}/model.pt
         - models/${key}/model.ts
         - models/${key}/model.onnx
-        - models/${key}/checkpoints:
-            persist: true
-            cache: false
       metrics:
         - models/${key}/metrics.json:
             cache: false

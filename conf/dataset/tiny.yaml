@@ -1,5 +1,5 @@
 # A one-site dataset for the end-to-end test (tests/test_e2e_repro.py): the arroyo training drive
-# and test set only. Used with `~site@sites.mojave simulate=tiny train=tiny`.
+# and test set only; the test makes it the default of its copy (with simulate=tiny, train=tiny).
 bags:
   arroyo_train:
     path: data/raw/arroyo_train.bag
