@@ -34,22 +34,37 @@ def scene(n=200_000, seed=0):
 def main() -> None:
     print(describe())
     cloud = scene()
-    veh = VehicleGeometry(2.67, 1.52, 0.25, [-0.6, -0.85, 0], [3.3, 0.85, 2.1], ["front_left", "front_right"])
+    veh = VehicleGeometry(
+        2.67, 1.52, 0.25, [-0.6, -0.85, 0], [3.3, 0.85, 2.1], ["front_left", "front_right"]
+    )
     contacts = veh.contact_points()
     T_base_cam = body_to_optical(from_xyz_rpy([1.2, 0, 1.75], [0, 0.2, 0]))
     t = np.arange(41) * 0.1
-    fut = np.stack([from_xyz_rpy([8.3 * ti, 2.0 * np.sin(ti / 2), 0.3 * np.sin(8.3 * ti / 8)], [0, 0, 0.1 * ti]) for ti in t])
+    fut = np.stack(
+        [
+            from_xyz_rpy(
+                [8.3 * ti, 2.0 * np.sin(ti / 2), 0.3 * np.sin(8.3 * ti / 8)], [0, 0, 0.1 * ti]
+            )
+            for ti in t
+        ]
+    )
     for w, h in ((480, 297), (960, 594)):
         cam = CameraModel.from_hfov(w, h, 80.0)
         for method in ("range_image", "kdtree"):
-            label_frame(cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method)
+            label_frame(
+                cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method
+            )
             n, t0 = 0, time.perf_counter()
             while time.perf_counter() - t0 < 3.0:
-                label_frame(cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method)
+                label_frame(
+                    cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method
+                )
                 n += 1
             dt = (time.perf_counter() - t0) / n
-            print(f"labels core {w}x{h} {method:11s}: {1 / dt:7.1f} frames/s ({dt * 1e3:.2f} ms/frame, "
-                  f"{len(cloud)} cloud points, {contacts.shape[0]} wheels x {len(fut)} lines)")
+            print(
+                f"labels core {w}x{h} {method:11s}: {1 / dt:7.1f} frames/s ({dt * 1e3:.2f} ms/frame, "
+                f"{len(cloud)} cloud points, {contacts.shape[0]} wheels x {len(fut)} lines)"
+            )
 
 
 if __name__ == "__main__":

@@ -13,8 +13,12 @@ from terrainrisk.errors import TerrainRiskError
 def parser(description: str) -> argparse.ArgumentParser:
     """An argument parser with the flags every stage takes."""
     p = argparse.ArgumentParser(description=description)
-    p.add_argument("--params", default="params.yaml", help="composed params file (default: params.yaml)")
-    p.add_argument("overrides", nargs="*", help="optional key=value overrides of params, e.g. labels.rho=0.3")
+    p.add_argument(
+        "--params", default="params.yaml", help="composed params file (default: params.yaml)"
+    )
+    p.add_argument(
+        "overrides", nargs="*", help="optional key=value overrides of params, e.g. labels.rho=0.3"
+    )
     return p
 
 

@@ -126,8 +126,12 @@ def run(cfg: CloudsConfig, extracted: Path, poses_dir: Path, out: Path) -> dict:
                 if l2 == lid:
                     pre_dust[sc.offsets[i] : sc.offsets[i + 1]] = pre
                     keep[sc.offsets[i] : sc.offsets[i + 1]] = kept
-            np.savez(tmp / "kept" / f"{lid}.npz", pre_dust=np.packbits(pre_dust), kept=np.packbits(keep),
-                     n=len(keep))
+            np.savez(
+                tmp / "kept" / f"{lid}.npz",
+                pre_dust=np.packbits(pre_dust),
+                kept=np.packbits(keep),
+                n=len(keep),
+            )
         total_scans = sum(len(s) for s in scans.values())
         meta = {
             "lidars": lidar_ids,

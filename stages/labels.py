@@ -8,7 +8,8 @@ Outputs (``--out``), a training set for the site's model:
     ``frames.parquet`` (one row per frame: ``stamp_ns, image_file, mask_file, overlay_file,
     mask_share, usable, flags, horizon_s, points_projected, points_in_view, points_occluded,
     cloud_points``), ``contacts.parquet`` (one row per contact point: ``stamp_ns, k, wheel, side,
-    u, v, z_cam, in_view, occluded, evidence``) and ``meta.json``.
+    u, v, z_cam, in_view, occluded, evidence``; side 0 = the tyre's inner edge, 1 = outer) and
+    ``meta.json``.
 Flags: ``no_pose`` (the frame's time is not covered: skipped), ``horizon_short`` (the poses end
 before t + horizon: what is covered is used), ``no_cloud`` (no frame cloud), ``empty_mask``.
 """
@@ -80,15 +81,23 @@ class LabelsConfig:
 
     def validate(self) -> None:
         if self.step_s <= 0 or self.horizon_s < self.step_s:
-            raise ConfigError(f"params 'labels.horizon_s/step_s' must satisfy 0 < step <= horizon, got {self.horizon_s}, {self.step_s}")
+            raise ConfigError(
+                f"params 'labels.horizon_s/step_s' must satisfy 0 < step <= horizon, got {self.horizon_s}, {self.step_s}"
+            )
         if not 0 < self.rho < 1:
             raise ConfigError(f"params 'labels.rho' must lie in (0, 1), got {self.rho}")
         if self.method not in METHODS:
-            raise ConfigError(f"params 'labels.method' is '{self.method}'; expected one of {', '.join(METHODS)}")
+            raise ConfigError(
+                f"params 'labels.method' is '{self.method}'; expected one of {', '.join(METHODS)}"
+            )
         if self.occluders not in ("all", "obstacles"):
-            raise ConfigError(f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles")
+            raise ConfigError(
+                f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles"
+            )
         if self.without_cloud not in ("skip", "project"):
-            raise ConfigError(f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project")
+            raise ConfigError(
+                f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project"
+            )
 
 
 @dataclass
@@ -117,21 +126,36 @@ class VehicleConfig:
     """wheels whose contact lines are projected"""
 
     def geometry(self) -> VehicleGeometry:
-        g = VehicleGeometry(self.wheelbase, self.track, self.tyre_width, list(self.body_box.min),
-                            list(self.body_box.max), list(self.projected_wheels))
+        g = VehicleGeometry(
+            self.wheelbase,
+            self.track,
+            self.tyre_width,
+            list(self.body_box.min),
+            list(self.body_box.max),
+            list(self.projected_wheels),
+        )
         g.validate()
         return g
 
 
-def run(cfg: LabelsConfig, vehicle: VehicleGeometry, hood_polygon, extracted: Path, poses_dir: Path,
-        clouds_dir: Path, out: Path) -> dict:
+def run(
+    cfg: LabelsConfig,
+    vehicle: VehicleGeometry,
+    hood_polygon,
+    extracted: Path,
+    poses_dir: Path,
+    clouds_dir: Path,
+    out: Path,
+) -> dict:
     frames_path = extracted / "frames.parquet"
     if not frames_path.is_file():
         raise InputError(f"{frames_path} not found; run the extract stage first")
     frames = pd.read_parquet(frames_path).sort_values("stamp_ns")
     camera = CameraModel.load(extracted / "camera.yaml")
     T_cam_base = invert(load_transforms(extracted / "transforms.yaml")["camera"]["T_base_frame"])
-    poses = PoseInterpolator.from_parquet(poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9))
+    poses = PoseInterpolator.from_parquet(
+        poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
+    )
     contacts = vehicle.contact_points()
     hood = polygon_mask(hood_polygon, camera.width, camera.height)
     offsets = horizon_offsets_ns(cfg.horizon_s, cfg.step_s)
@@ -141,11 +165,24 @@ def run(cfg: LabelsConfig, vehicle: VehicleGeometry, hood_polygon, extracted: Pa
     with atomic_dir(out) as tmp:
         for sub in ("images", "masks", "overlays"):
             (tmp / sub).mkdir()
-        for fr in tqdm(frames.itertuples(index=False), total=len(frames), desc="labels", unit="frame"):
+        for fr in tqdm(
+            frames.itertuples(index=False), total=len(frames), desc="labels", unit="frame"
+        ):
             stamp = int(fr.stamp_ns)
-            row = {"stamp_ns": stamp, "image_file": "", "mask_file": "", "overlay_file": "",
-                   "mask_share": 0.0, "usable": False, "flags": "", "horizon_s": 0.0,
-                   "points_projected": 0, "points_in_view": 0, "points_occluded": 0, "cloud_points": 0}
+            row = {
+                "stamp_ns": stamp,
+                "image_file": "",
+                "mask_file": "",
+                "overlay_file": "",
+                "mask_share": 0.0,
+                "usable": False,
+                "flags": "",
+                "horizon_s": 0.0,
+                "points_projected": 0,
+                "points_in_view": 0,
+                "points_occluded": 0,
+                "cloud_points": 0,
+            }
             flags = []
             T_fut = future_poses(poses, stamp, offsets)
             covered = len(T_fut)
@@ -165,8 +202,20 @@ def run(cfg: LabelsConfig, vehicle: VehicleGeometry, hood_polygon, extracted: Pa
                 if cfg.without_cloud == "skip":
                     rows.append({**row, "flags": ",".join(flags)})
                     continue
-            lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, cloud, hood,
-                              cfg.rho, cfg.gate_deg, cfg.method, cfg.cell_deg, cfg.near_plane)
+            lab = label_frame(
+                camera,
+                T_cam_base,
+                T_fut[0],
+                T_fut,
+                contacts,
+                cloud,
+                hood,
+                cfg.rho,
+                cfg.gate_deg,
+                cfg.method,
+                cfg.cell_deg,
+                cfg.near_plane,
+            )
             share = float((lab.mask > 0).mean())
             horizon = (covered - 1) * cfg.step_s
             if share < cfg.min_mask_share:
@@ -184,31 +233,75 @@ def run(cfg: LabelsConfig, vehicle: VehicleGeometry, hood_polygon, extracted: Pa
                 ov = overlay(bgr[:, :, ::-1].copy(), lab)
                 overlay_file = f"overlays/{stamp}.jpg"
                 cv2.imwrite(str(tmp / overlay_file), ov[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
-            rows.append({
-                **row, "image_file": image_file, "mask_file": mask_file, "overlay_file": overlay_file,
-                "mask_share": share, "horizon_s": horizon,
-                # frames without a cloud only get here when configured to project without one
-                "usable": "empty_mask" not in flags and horizon >= cfg.min_horizon_s,
-                "flags": ",".join(flags),
-                "points_projected": int(lab.in_view.size), "points_in_view": int(lab.in_view.sum()),
-                "points_occluded": int((lab.occluded & lab.in_view).sum()),
-            })
-            k, w, s = np.meshgrid(np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij")
-            contact_rows.append(pd.DataFrame({
-                "stamp_ns": np.full(k.size, stamp, np.int64), "k": k.ravel().astype(np.int16),
-                "wheel": wheel_names[w.ravel()], "side": s.ravel().astype(np.int8),
-                "u": lab.uv[..., 0].ravel(), "v": lab.uv[..., 1].ravel(), "z_cam": lab.p_cam[..., 2].ravel(),
-                "in_view": lab.in_view.ravel(), "occluded": lab.occluded.ravel(), "evidence": lab.evidence.ravel(),
-            }))
+            rows.append(
+                {
+                    **row,
+                    "image_file": image_file,
+                    "mask_file": mask_file,
+                    "overlay_file": overlay_file,
+                    "mask_share": share,
+                    "horizon_s": horizon,
+                    # frames without a cloud only get here when configured to project without one
+                    "usable": "empty_mask" not in flags and horizon >= cfg.min_horizon_s,
+                    "flags": ",".join(flags),
+                    "points_projected": int(lab.in_view.size),
+                    "points_in_view": int(lab.in_view.sum()),
+                    "points_occluded": int((lab.occluded & lab.in_view).sum()),
+                }
+            )
+            k, w, s = np.meshgrid(
+                np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij"
+            )
+            contact_rows.append(
+                pd.DataFrame(
+                    {
+                        "stamp_ns": np.full(k.size, stamp, np.int64),
+                        "k": k.ravel().astype(np.int16),
+                        "wheel": wheel_names[w.ravel()],
+                        "side": s.ravel().astype(np.int8),
+                        "u": lab.uv[..., 0].ravel(),
+                        "v": lab.uv[..., 1].ravel(),
+                        "z_cam": lab.p_cam[..., 2].ravel(),
+                        "in_view": lab.in_view.ravel(),
+                        "occluded": lab.occluded.ravel(),
+                        "evidence": lab.evidence.ravel(),
+                    }
+                )
+            )
         table = pd.DataFrame(rows)
         table.to_parquet(tmp / "frames.parquet", index=False)
-        cols = ["stamp_ns", "k", "wheel", "side", "u", "v", "z_cam", "in_view", "occluded", "evidence"]
-        contacts_df = pd.concat(contact_rows, ignore_index=True) if contact_rows else pd.DataFrame(columns=cols)
+        cols = [
+            "stamp_ns",
+            "k",
+            "wheel",
+            "side",
+            "u",
+            "v",
+            "z_cam",
+            "in_view",
+            "occluded",
+            "evidence",
+        ]
+        contacts_df = (
+            pd.concat(contact_rows, ignore_index=True)
+            if contact_rows
+            else pd.DataFrame(columns=cols)
+        )
         contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
-        counts = {f: int(table["flags"].str.contains(f).sum()) for f in ("no_pose", "horizon_short", "no_cloud", "empty_mask")}
-        meta = {"frames": len(table), "usable": int(table["usable"].sum()), "flags": counts,
-                "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean()) if table["usable"].any() else 0.0,
-                "params": asdict(cfg), "wheels": list(wheel_names)}
+        counts = {
+            f: int(table["flags"].str.contains(f).sum())
+            for f in ("no_pose", "horizon_short", "no_cloud", "empty_mask")
+        }
+        meta = {
+            "frames": len(table),
+            "usable": int(table["usable"].sum()),
+            "flags": counts,
+            "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean())
+            if table["usable"].any()
+            else 0.0,
+            "params": asdict(cfg),
+            "wheels": list(wheel_names),
+        }
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     log.info("wrote %d masks (%d usable) to %s; flags %s", len(table), meta["usable"], out, counts)
     return meta
@@ -224,7 +317,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     params = apply_overrides(read_params(args.params), args.overrides)
     if args.bag_id not in select(params, "dataset.bags"):
-        raise ConfigError(f"bag id '{args.bag_id}' is not configured; known: {', '.join(select(params, 'dataset.bags'))}")
+        raise ConfigError(
+            f"bag id '{args.bag_id}' is not configured; known: {', '.join(select(params, 'dataset.bags'))}"
+        )
     cfg = load_section(LabelsConfig, "labels", params)
     vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
     hood = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))

@@ -69,7 +69,9 @@ class ScoreConfig:
 
     def validate(self) -> None:
         if self.true_pose_every < 1 or self.registration_frames < 0:
-            raise ConfigError("params 'score.true_pose_every' must be >= 1 and 'score.registration_frames' >= 0")
+            raise ConfigError(
+                "params 'score.true_pose_every' must be >= 1 and 'score.registration_frames' >= 0"
+            )
 
 
 def _read_mask(path: Path) -> np.ndarray:
@@ -95,8 +97,19 @@ def registration_error(xyz: np.ndarray, cls: np.ndarray, lidar: np.ndarray) -> f
     return float(np.median(np.concatenate(dists))) if dists else None
 
 
-def run(cfg: ScoreConfig, clouds_cfg: CloudsConfig, labels_cfg: LabelsConfig, vehicle: VehicleGeometry, hood_polygon,
-        truth: Path, extracted: Path, poses_dir: Path, clouds_dir: Path, labels_dir: Path, out: Path) -> dict:
+def run(
+    cfg: ScoreConfig,
+    clouds_cfg: CloudsConfig,
+    labels_cfg: LabelsConfig,
+    vehicle: VehicleGeometry,
+    hood_polygon,
+    truth: Path,
+    extracted: Path,
+    poses_dir: Path,
+    clouds_dir: Path,
+    labels_dir: Path,
+    out: Path,
+) -> dict:
     for path in (truth, extracted, poses_dir, clouds_dir, labels_dir):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
@@ -125,7 +138,9 @@ def run(cfg: ScoreConfig, clouds_cfg: CloudsConfig, labels_cfg: LabelsConfig, ve
         for i in scan_stats.loc[(scan_stats["lidar"] == lid) & scan_stats["pose_ok"], "scan"]:
             processed[sc.offsets[i] : sc.offsets[i + 1]] = True
         dust_parts.append((tr["dust"].astype(bool), pre, kept, processed))
-    metrics["clouds"].update(dust_scores(*(np.concatenate([p[i] for p in dust_parts]) for i in range(4))))
+    metrics["clouds"].update(
+        dust_scores(*(np.concatenate([p[i] for p in dust_parts]) for i in range(4)))
+    )
     summary = pd.read_parquet(clouds_dir / "summary.parquet")
     pred, tcls = [], []
     for f in summary["file"]:
@@ -140,16 +155,27 @@ def run(cfg: ScoreConfig, clouds_cfg: CloudsConfig, labels_cfg: LabelsConfig, ve
     tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
     lframes = pd.read_parquet(labels_dir / "frames.parquet")
     lframes = lframes[lframes["usable"] & lframes["stamp_ns"].isin(tframes.index)]
-    counts = [mask_scores(_read_mask(labels_dir / r.mask_file), _read_mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]))
-              for r in lframes.itertuples()]
+    counts = [
+        mask_scores(
+            _read_mask(labels_dir / r.mask_file),
+            _read_mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]),
+        )
+        for r in lframes.itertuples()
+    ]
     tcontacts = pd.read_parquet(truth / "contacts.parquet")
-    metrics["labels"] = {**summarise_masks(counts),
-                         **occlusion_scores(pd.read_parquet(labels_dir / "contacts.parquet"), tcontacts)}
+    metrics["labels"] = {
+        **summarise_masks(counts),
+        **occlusion_scores(pd.read_parquet(labels_dir / "contacts.parquet"), tcontacts),
+    }
 
     # --- the same with true poses --------------------------------------------------------
     gt = pd.read_parquet(truth / "poses_gt.parquet")
-    gt_poses = PoseInterpolator(gt["stamp_ns"].to_numpy(np.int64), gt[["px", "py", "pz"]].to_numpy(),
-                                gt[["qx", "qy", "qz", "qw"]].to_numpy(), max_gap_ns=int(clouds_cfg.max_pose_gap_s * 1e9))
+    gt_poses = PoseInterpolator(
+        gt["stamp_ns"].to_numpy(np.int64),
+        gt[["px", "py", "pz"]].to_numpy(),
+        gt[["qx", "qy", "qz", "qw"]].to_numpy(),
+        max_gap_ns=int(clouds_cfg.max_pose_gap_s * 1e9),
+    )
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     cache = ScanCache(scans, T_base_lidar, gt_poses, clouds_cfg)
     offsets = horizon_offsets_ns(labels_cfg.horizon_s, labels_cfg.step_s)
@@ -158,28 +184,67 @@ def run(cfg: ScoreConfig, clouds_cfg: CloudsConfig, labels_cfg: LabelsConfig, ve
     T_cam_base = invert(T_base_cam)
     counts, contact_rows, reg_true = [], [], []
     stamps = lframes["stamp_ns"].to_numpy(np.int64)[:: cfg.true_pose_every]
-    reg_every = max(1, len(stamps) // max(1, cfg.registration_frames)) if cfg.registration_frames else 0
+    reg_every = (
+        max(1, len(stamps) // max(1, cfg.registration_frames)) if cfg.registration_frames else 0
+    )
     for j, stamp in enumerate(tqdm(stamps, desc="score (true poses)", unit="frame")):
         T_fut = future_poses(gt_poses, int(stamp), offsets)
         if len(T_fut) == 0:
             continue
         cache.evict_before(int(stamp) - int(clouds_cfg.window_before_s * 1e9))
         T_odom_cam = T_fut[0] @ T_base_cam
-        fc = build_frame_cloud(cache, int(stamp), lidar_ids,
-                               camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.segment_margin_deg),
-                               camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg))
+        fc = build_frame_cloud(
+            cache,
+            int(stamp),
+            lidar_ids,
+            camera_view_crop(
+                T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.segment_margin_deg
+            ),
+            camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg),
+        )
         if reg_every and j % reg_every == 0:
             reg_true.append(registration_error(fc.xyz, fc.cls, fc.lidar))
         occ_cloud = fc.xyz if labels_cfg.occluders == "all" else fc.xyz[fc.cls == OBSTACLE]
-        lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, occ_cloud, hood, labels_cfg.rho,
-                          labels_cfg.gate_deg, labels_cfg.method, labels_cfg.cell_deg, labels_cfg.near_plane)
-        counts.append(mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"])))
-        k, w, s = np.meshgrid(np.arange(len(T_fut)), np.arange(len(vehicle.projected_wheels)), np.arange(2), indexing="ij")
-        contact_rows.append(pd.DataFrame({"stamp_ns": stamp, "k": k.ravel(), "wheel": np.array(vehicle.projected_wheels)[w.ravel()],
-                                          "side": s.ravel(), "in_view": lab.in_view.ravel(), "occluded": lab.occluded.ravel()}))
+        lab = label_frame(
+            camera,
+            T_cam_base,
+            T_fut[0],
+            T_fut,
+            contacts,
+            occ_cloud,
+            hood,
+            labels_cfg.rho,
+            labels_cfg.gate_deg,
+            labels_cfg.method,
+            labels_cfg.cell_deg,
+            labels_cfg.near_plane,
+        )
+        counts.append(
+            mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))
+        )
+        k, w, s = np.meshgrid(
+            np.arange(len(T_fut)),
+            np.arange(len(vehicle.projected_wheels)),
+            np.arange(2),
+            indexing="ij",
+        )
+        contact_rows.append(
+            pd.DataFrame(
+                {
+                    "stamp_ns": stamp,
+                    "k": k.ravel(),
+                    "wheel": np.array(vehicle.projected_wheels)[w.ravel()],
+                    "side": s.ravel(),
+                    "in_view": lab.in_view.ravel(),
+                    "occluded": lab.occluded.ravel(),
+                }
+            )
+        )
     if contact_rows:
-        metrics["labels_true_poses"] = {**summarise_masks(counts),
-                                        **occlusion_scores(pd.concat(contact_rows, ignore_index=True), tcontacts)}
+        metrics["labels_true_poses"] = {
+            **summarise_masks(counts),
+            **occlusion_scores(pd.concat(contact_rows, ignore_index=True), tcontacts),
+        }
     # registration with the pipeline's own clouds (LIO-SAM poses) on the same frames
     reg_pipe = []
     if reg_every:
@@ -188,7 +253,9 @@ def run(cfg: ScoreConfig, clouds_cfg: CloudsConfig, labels_cfg: LabelsConfig, ve
             if f.is_file():
                 c = load_frame_cloud(f)
                 reg_pipe.append(registration_error(c["xyz"], c["cls"], c["lidar"]))
-    clean = lambda v: float(np.median([x for x in v if x is not None])) if any(x is not None for x in v) else None  # noqa: E731
+    clean = lambda v: (
+        float(np.median([x for x in v if x is not None])) if any(x is not None for x in v) else None
+    )  # noqa: E731
     metrics["clouds"]["registration_median_m_true_poses"] = clean(reg_true)
     metrics["clouds"]["registration_median_m_pipeline_poses"] = clean(reg_pipe)
     metrics["params"] = asdict(cfg)
@@ -207,7 +274,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     params = apply_overrides(read_params(args.params), args.overrides)
     if args.bag_id not in select(params, "dataset.bags"):
-        raise ConfigError(f"bag id '{args.bag_id}' is not configured; known: {', '.join(select(params, 'dataset.bags'))}")
+        raise ConfigError(
+            f"bag id '{args.bag_id}' is not configured; known: {', '.join(select(params, 'dataset.bags'))}"
+        )
     cfg = load_section(ScoreConfig, "score", params)
     clouds_cfg = load_section(CloudsConfig, "clouds", params)
     box = load_section(BodyBox, "vehicle.body_box", params)
@@ -215,7 +284,19 @@ def main(argv: list[str] | None = None) -> None:
     labels_cfg = load_section(LabelsConfig, "labels", params)
     vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
     hood = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
-    run(cfg, clouds_cfg, labels_cfg, vehicle, hood, args.truth, args.extracted, args.poses, args.clouds, args.labels, args.out)
+    run(
+        cfg,
+        clouds_cfg,
+        labels_cfg,
+        vehicle,
+        hood,
+        args.truth,
+        args.extracted,
+        args.poses,
+        args.clouds,
+        args.labels,
+        args.out,
+    )
 
 
 if __name__ == "__main__":

@@ -26,7 +26,12 @@ def _poses(t_end_s=3.0, speed=5.0, yaw_rate=0.1):
     """A vehicle driving an arc: base_link poses at 100 Hz."""
     t = np.arange(0, t_end_s + 1e-9, 0.01)
     yaw = yaw_rate * t
-    T = np.stack([from_xyz_rpy([speed * ti, 0.3 * ti, 0.05 * ti], [0, 0.02, y]) for ti, y in zip(t, yaw, strict=True)])
+    T = np.stack(
+        [
+            from_xyz_rpy([speed * ti, 0.3 * ti, 0.05 * ti], [0, 0.02, y])
+            for ti, y in zip(t, yaw, strict=True)
+        ]
+    )
     pos, quat = to_pos_quat(T)
     return (t * S).astype(np.int64), pos, quat, T
 
@@ -43,8 +48,12 @@ def _scans_of_point(p_odom, T_base_lidar, stamps_ns, interp, lidar_id):
         xs.append(local[:, 0]), ys.append(local[:, 1]), zs.append(local[:, 2])
         offs.append(offs[-1] + len(local))
     cat = lambda a: np.concatenate(a).astype(np.float32)  # noqa: E731
-    return LidarScans(lidar_id, np.asarray(stamps_ns, np.int64), np.asarray(offs, np.int64),
-                      {"x": cat(xs), "y": cat(ys), "z": cat(zs)})
+    return LidarScans(
+        lidar_id,
+        np.asarray(stamps_ns, np.int64),
+        np.asarray(offs, np.int64),
+        {"x": cat(xs), "y": cat(ys), "z": cat(zs)},
+    )
 
 
 def test_known_point_seen_by_two_lidars_lands_at_one_place():
@@ -57,7 +66,13 @@ def test_known_point_seen_by_two_lidars_lands_at_one_place():
         "a": _scans_of_point(p, T_a, np.arange(1, 20) * S // 10, interp, "a"),
         "b": _scans_of_point(p, T_b, np.arange(1, 20) * S // 10 + S // 20, interp, "b"),
     }
-    params = CloudParams(deskew=False, remove_body=False, dust=DustFilter(enabled=False), min_range=0.0, max_range=1e3)
+    params = CloudParams(
+        deskew=False,
+        remove_body=False,
+        dust=DustFilter(enabled=False),
+        min_range=0.0,
+        max_range=1e3,
+    )
     cache = ScanCache(scans, {"a": T_a, "b": T_b}, interp, params)
     for lid in ("a", "b"):
         for i in range(len(scans[lid])):
@@ -68,10 +83,12 @@ def test_known_point_seen_by_two_lidars_lands_at_one_place():
 def test_dust_filter_removes_planted_outliers_and_keeps_surface():
     rng = np.random.default_rng(3)
     # a dense ground patch (like a LiDAR's near rings) and isolated dust specks in the air
-    g = np.stack([rng.uniform(-10, 10, 20000), rng.uniform(-10, 10, 20000), rng.normal(0, 0.02, 20000)], 1)
+    g = np.stack(
+        [rng.uniform(-10, 10, 20000), rng.uniform(-10, 10, 20000), rng.normal(0, 0.02, 20000)], 1
+    )
     dust = np.stack([rng.uniform(-6, 6, 40), rng.uniform(-6, 6, 40), rng.uniform(0.5, 2.5, 40)], 1)
     keep = outlier_mask(np.vstack([g, dust]), DustFilter(radius=0.5, radius_nb_points=4))
-    assert keep[len(g):].mean() < 0.05  # >= 95 % of the dust removed
+    assert keep[len(g) :].mean() < 0.05  # >= 95 % of the dust removed
     assert keep[: len(g)].mean() > 0.98  # <= 2 % of the surface lost
 
 
@@ -83,16 +100,26 @@ def test_temporal_dust_filter_on_planted_dust():
 
     def ground(n):  # ground 2 m below the sensor, within 8 m
         r, a = np.sqrt(rng.uniform(1.5**2, 8**2, n)), rng.uniform(-np.pi, np.pi, n)
-        return np.stack([r * np.cos(a), r * np.sin(a), np.full(n, -2.0) + rng.normal(0, 0.02, n)], 1)
+        return np.stack(
+            [r * np.cos(a), r * np.sin(a), np.full(n, -2.0) + rng.normal(0, 0.02, n)], 1
+        )
 
-    clumps = [c + rng.normal(0, 0.15, (12, 3)) for c in rng.uniform([-5, -5, -1.5], [5, 5, 0.5], (6, 3))]
+    clumps = [
+        c + rng.normal(0, 0.15, (12, 3)) for c in rng.uniform([-5, -5, -1.5], [5, 5, 0.5], (6, 3))
+    ]
     dust = np.vstack(clumps)
     scan0 = np.vstack([ground(15000), dust])
     scan1 = ground(15000)
     pts = np.vstack([scan0, scan1]).astype(np.float32)
-    sc = LidarScans("a", np.array([S // 10, 2 * S // 10]), np.array([0, len(scan0), len(pts)]),
-                    {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
-    params = CloudParams(deskew=False, remove_body=False, min_range=0.5, dust=DustFilter(temporal_radius=0.3))
+    sc = LidarScans(
+        "a",
+        np.array([S // 10, 2 * S // 10]),
+        np.array([0, len(scan0), len(pts)]),
+        {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]},
+    )
+    params = CloudParams(
+        deskew=False, remove_body=False, min_range=0.5, dust=DustFilter(temporal_radius=0.3)
+    )
     cache = ScanCache({"a": sc}, {"a": np.eye(4)}, interp, params)
     keep = cache.get("a", 0).keep
     is_dust = np.r_[np.zeros(len(scan0) - len(dust), bool), np.ones(len(dust), bool)]
@@ -122,8 +149,12 @@ def test_each_scan_processed_once_across_overlapping_windows():
     t, pos, quat, _ = _poses()
     interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
     T_a = from_xyz_rpy([1.0, 0.0, 2.0], [0, 0, 0])
-    scans = {"a": _scans_of_point(np.array([[5.0, 0, 0]]), T_a, np.arange(1, 25) * S // 10, interp, "a")}
-    params = CloudParams(window_before_s=0.3, window_after_s=1.0, dust=DustFilter(enabled=False), voxel=0.0)
+    scans = {
+        "a": _scans_of_point(np.array([[5.0, 0, 0]]), T_a, np.arange(1, 25) * S // 10, interp, "a")
+    }
+    params = CloudParams(
+        window_before_s=0.3, window_after_s=1.0, dust=DustFilter(enabled=False), voxel=0.0
+    )
     cache = ScanCache(scans, {"a": T_a}, interp, params)
     stamps = scans["a"].stamp_ns
     touched = set()
@@ -159,10 +190,22 @@ def test_voxel_keeps_first_point_per_voxel():
 def test_nan_points_dropped_and_counted():
     t, pos, quat, _ = _poses(t_end_s=1.0)
     interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
-    sc = LidarScans("a", np.array([S // 2]), np.array([0, 3]),
-                    {"x": np.array([5, np.nan, 6], np.float32), "y": np.zeros(3, np.float32),
-                     "z": np.array([0, 0, np.inf], np.float32)})
-    cache = ScanCache({"a": sc}, {"a": np.eye(4)}, interp, CloudParams(dust=DustFilter(enabled=False), remove_body=False))
+    sc = LidarScans(
+        "a",
+        np.array([S // 2]),
+        np.array([0, 3]),
+        {
+            "x": np.array([5, np.nan, 6], np.float32),
+            "y": np.zeros(3, np.float32),
+            "z": np.array([0, 0, np.inf], np.float32),
+        },
+    )
+    cache = ScanCache(
+        {"a": sc},
+        {"a": np.eye(4)},
+        interp,
+        CloudParams(dust=DustFilter(enabled=False), remove_body=False),
+    )
     ps = cache.get("a", 0)
     assert ps.counts["raw"] == 3 and ps.counts["finite"] == 1 and len(ps.xyz) == 1
 
@@ -171,7 +214,13 @@ def test_nan_points_dropped_and_counted():
 def test_scan_file_errors(tmp_path, missing):
     from terrainrisk.errors import InputError
 
-    arrays = {"stamp_ns": np.zeros(1, np.int64), "offsets": np.array([0, 0]), "x": np.zeros(0), "y": np.zeros(0), "z": np.zeros(0)}
+    arrays = {
+        "stamp_ns": np.zeros(1, np.int64),
+        "offsets": np.array([0, 0]),
+        "x": np.zeros(0),
+        "y": np.zeros(0),
+        "z": np.zeros(0),
+    }
     del arrays[missing]
     np.savez(tmp_path / "a.npz", **arrays)
     with pytest.raises(InputError, match=missing):

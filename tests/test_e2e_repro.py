@@ -18,10 +18,28 @@ import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 # the tiny configuration is made the default of the copy (so `dvc exp run -S ...` composes it too)
-TINY_DEFAULTS = {"- dataset: synthetic": "- dataset: tiny", "- simulate: default": "- simulate: tiny",
-                 "- train: default": "- train: tiny"}
-SKIP = {".git", ".venv", "data", "models", "eval", "reports", "metrics", "dvclive", ".dvc/cache", ".dvc/tmp",
-        ".pytest_cache", ".ruff_cache", "__pycache__", "dvc_plots", "dvc.lock"}
+TINY_DEFAULTS = {
+    "- dataset: synthetic": "- dataset: tiny",
+    "- simulate: default": "- simulate: tiny",
+    "- train: default": "- train: tiny",
+}
+SKIP = {
+    ".git",
+    ".venv",
+    "data",
+    "models",
+    "eval",
+    "reports",
+    "metrics",
+    "dvclive",
+    ".dvc/cache",
+    ".dvc/tmp",
+    ".pytest_cache",
+    ".ruff_cache",
+    "__pycache__",
+    "dvc_plots",
+    "dvc.lock",
+}
 GIT = ["git", "-c", "user.email=test@terrainrisk", "-c", "user.name=test"]
 
 pytestmark = pytest.mark.slow
@@ -43,9 +61,13 @@ def _env(extra: dict | None = None) -> dict:
 
 
 def run(cmd: list[str], cwd: Path, timeout: int = 900, check: bool = True, env: dict | None = None):
-    res = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=_env(env))
+    res = subprocess.run(
+        cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=_env(env)
+    )
     if check:
-        assert res.returncode == 0, f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}"
+        assert res.returncode == 0, (
+            f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}"
+        )
     return res
 
 
@@ -99,7 +121,9 @@ def _outputs(repo: Path) -> list[Path]:
 
 def _digest(path: Path) -> dict[str, str]:
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    return {str(p.relative_to(path.parent)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+    return {
+        str(p.relative_to(path.parent)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files
+    }
 
 
 def _commit_run(repo: Path, message: str) -> None:
@@ -107,7 +131,9 @@ def _commit_run(repo: Path, message: str) -> None:
     run([*GIT, "commit", "-qm", message], repo, check=False)
 
 
-def _push_pull_roundtrip(repo: Path, tmp: Path, remote_url: str, modify: list[list[str]], env: dict | None = None):
+def _push_pull_roundtrip(
+    repo: Path, tmp: Path, remote_url: str, modify: list[list[str]], env: dict | None = None
+):
     run([*DVC, "remote", "add", "-f", "-d", "store", remote_url], repo)
     for m in modify:
         run([*DVC, "remote", "modify", "store", *m], repo)
@@ -142,13 +168,24 @@ def test_s3_remote_roundtrip_and_failed_push(tiny_repo, tmp_path):
     port = _free_port()
     server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     server.start()
-    creds = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
+    creds = {
+        "AWS_ACCESS_KEY_ID": "testing",
+        "AWS_SECRET_ACCESS_KEY": "testing",
+        "AWS_DEFAULT_REGION": "us-east-1",
+    }
     endpoint = f"http://127.0.0.1:{port}"
     try:
-        s3 = boto3.client("s3", endpoint_url=endpoint, region_name="us-east-1", aws_access_key_id="testing",
-                          aws_secret_access_key="testing")
+        s3 = boto3.client(
+            "s3",
+            endpoint_url=endpoint,
+            region_name="us-east-1",
+            aws_access_key_id="testing",
+            aws_secret_access_key="testing",
+        )
         s3.create_bucket(Bucket="terrainrisk")
-        _push_pull_roundtrip(tiny_repo, tmp_path, "s3://terrainrisk/store", [["endpointurl", endpoint]], creds)
+        _push_pull_roundtrip(
+            tiny_repo, tmp_path, "s3://terrainrisk/store", [["endpointurl", endpoint]], creds
+        )
         listed = s3.list_objects_v2(Bucket="terrainrisk").get("KeyCount", 0)
         assert listed > 0
     finally:
@@ -158,15 +195,25 @@ def test_s3_remote_roundtrip_and_failed_push(tiny_repo, tmp_path):
     before = _digest(cache)
     (tiny_repo / "data" / "extra.txt").write_text("new data\n")
     run([*DVC, "add", "data/extra.txt"], tiny_repo)
-    res = run([*DVC, "push", "-r", "store"], tiny_repo, check=False, env={**creds, "AWS_MAX_ATTEMPTS": "1"}, timeout=300)
+    res = run(
+        [*DVC, "push", "-r", "store"],
+        tiny_repo,
+        check=False,
+        env={**creds, "AWS_MAX_ATTEMPTS": "1"},
+        timeout=300,
+    )
     assert res.returncode != 0
     after = _digest(cache)
-    assert all(after.get(k) == v for k, v in before.items()), "a failed push changed the local cache"
+    assert all(after.get(k) == v for k, v in before.items()), (
+        "a failed push changed the local cache"
+    )
 
 
 def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
     res = run([*DVC, "exp", "run", "-S", "model.bottleneck=32"], tiny_repo, timeout=900)
-    ran = {line.split("'")[1] for line in res.stdout.splitlines() if line.startswith("Running stage")}
+    ran = {
+        line.split("'")[1] for line in res.stdout.splitlines() if line.startswith("Running stage")
+    }
     assert ran, res.stdout
     assert all(name.split("@")[0] in {"train", "evaluate", "report"} for name in ran), ran
     assert any(name.startswith("train") for name in ran)

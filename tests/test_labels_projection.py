@@ -13,8 +13,14 @@ from terrainrisk.labels import VehicleGeometry, clip_polygon_near, fill_polygons
 
 
 def _vehicle(**kw):
-    args = dict(wheelbase=2.67, track=1.52, tyre_width=0.25, body_box_min=[-0.6, -0.85, 0.0],
-                body_box_max=[3.3, 0.85, 2.1], projected_wheels=["front_left", "front_right"])
+    args = dict(
+        wheelbase=2.67,
+        track=1.52,
+        tyre_width=0.25,
+        body_box_min=[-0.6, -0.85, 0.0],
+        body_box_max=[3.3, 0.85, 2.1],
+        projected_wheels=["front_left", "front_right"],
+    )
     args.update(kw)
     v = VehicleGeometry(**args)
     v.validate()
@@ -32,7 +38,9 @@ def test_straight_drive_projects_to_expected_pixels():
     T_base_cam = body_to_optical(from_xyz_rpy([1.2, 0, 1.75], [0, 0, 0]))  # level camera
     veh = _vehicle()
     fut = _straight_drive()
-    lab = label_frame(cam, invert(T_base_cam), fut[0], fut, veh.contact_points(), None, None, 0.35, 0.5)
+    lab = label_frame(
+        cam, invert(T_base_cam), fut[0], fut, veh.contact_points(), None, None, 0.35, 0.5
+    )
     # contact point of the left tyre's outer side at time k: base (2.67 + 0.8 k, 0.885, 0)
     # in the level camera: X = -0.885, Y = 1.75, Z = 2.67 + 0.8 k - 1.2
     k = np.arange(41)

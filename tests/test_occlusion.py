@@ -13,7 +13,9 @@ def _scene(rng):
     # ground plane y = +1.75 (below the camera), x in [-8, 8], z in [1, 40]
     g = np.stack([rng.uniform(-8, 8, 60000), np.full(60000, 1.75), rng.uniform(1, 40, 60000)], 1)
     # box front face at z = 10, x in [-0.5, 0.5], from the ground up 1.5 m (y from 1.75 to 0.25)
-    b = np.stack([rng.uniform(-0.5, 0.5, 4000), rng.uniform(0.25, 1.75, 4000), np.full(4000, 10.0)], 1)
+    b = np.stack(
+        [rng.uniform(-0.5, 0.5, 4000), rng.uniform(0.25, 1.75, 4000), np.full(4000, 10.0)], 1
+    )
     return np.concatenate([g, b])
 
 

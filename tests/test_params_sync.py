@@ -13,10 +13,14 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_params_yaml_matches_conf():
     res = subprocess.run(
-        [sys.executable, "tools/compose_params.py", "--check"], cwd=ROOT, capture_output=True, text=True
+        [sys.executable, "tools/compose_params.py", "--check"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
     )
     assert res.returncode == 0, (
-        "params.yaml is out of date with conf/: run `make params` and commit params.yaml\n" + res.stderr
+        "params.yaml is out of date with conf/: run `make params` and commit params.yaml\n"
+        + res.stderr
     )
 
 
@@ -30,7 +34,10 @@ def test_compose_detects_an_edit(tmp_path):
     vehicle = tmp_path / "conf" / "vehicle" / "rzr.yaml"
     vehicle.write_text(vehicle.read_text().replace("tyre_width: 0.25", "tyre_width: 0.30"))
     res = subprocess.run(
-        [sys.executable, "tools/compose_params.py", "--check"], cwd=tmp_path, capture_output=True, text=True
+        [sys.executable, "tools/compose_params.py", "--check"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
     )
     assert res.returncode == 1
     assert "make params" in res.stderr
@@ -43,6 +50,20 @@ def test_no_hydra_interpolations_in_conf():
 
 def test_every_stage_section_present():
     cfg = read_params(ROOT / "params.yaml")
-    for key in ("dataset", "sites", "sensors", "vehicle", "model", "train", "simulate", "extract",
-                "poses", "clouds", "labels", "score", "evaluate", "report"):
+    for key in (
+        "dataset",
+        "sites",
+        "sensors",
+        "vehicle",
+        "model",
+        "train",
+        "simulate",
+        "extract",
+        "poses",
+        "clouds",
+        "labels",
+        "score",
+        "evaluate",
+        "report",
+    ):
         assert key in cfg, f"params.yaml lacks section {key}"

@@ -16,12 +16,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def compose(output: Path, overrides: list[str]) -> None:
-    compose_and_dump(output, str(ROOT / "conf"), None, "config", str(ROOT / ".dvc" / "hydra_plugins"), overrides)
+    compose_and_dump(
+        output, str(ROOT / "conf"), None, "config", str(ROOT / ".dvc" / "hydra_plugins"), overrides
+    )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--check", action="store_true", help="only check that params.yaml is up to date")
+    ap.add_argument(
+        "--check", action="store_true", help="only check that params.yaml is up to date"
+    )
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
     target = ROOT / "params.yaml"
@@ -33,7 +37,9 @@ def main() -> int:
         fresh = Path(tmp) / "params.yaml"
         compose(fresh, args.overrides)
         if not target.is_file() or fresh.read_text() != target.read_text():
-            print("params.yaml differs from conf/; regenerate it with `make params`", file=sys.stderr)
+            print(
+                "params.yaml differs from conf/; regenerate it with `make params`", file=sys.stderr
+            )
             return 1
     print("params.yaml is up to date with conf/")
     return 0

@@ -1,2 +1,3 @@
 """terrainrisk: self-supervised traversability risk from recorded drives."""
+
 __version__ = "0.1.0"

@@ -41,7 +41,9 @@ class CameraModel:
             raise InputError(f"camera size {self.width}x{self.height} must be positive")
 
     @classmethod
-    def from_hfov(cls, width: int, height: int, hfov_deg: float, D=(0, 0, 0, 0, 0), frame_id: str = "") -> CameraModel:
+    def from_hfov(
+        cls, width: int, height: int, hfov_deg: float, D=(0, 0, 0, 0, 0), frame_id: str = ""
+    ) -> CameraModel:
         """A camera with square pixels and principal point at the centre, from its horizontal FOV."""
         f = 0.5 * width / np.tan(np.radians(hfov_deg) / 2)
         K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
@@ -92,7 +94,9 @@ class CameraModel:
     def from_dict(cls, d: dict, source: str = "camera calibration") -> CameraModel:
         missing = [k for k in ("width", "height", "K") if k not in d]
         if missing:
-            raise InputError(f"{source} lacks {', '.join(missing)}; expected width, height, K, D, distortion_model")
+            raise InputError(
+                f"{source} lacks {', '.join(missing)}; expected width, height, K, D, distortion_model"
+            )
         return cls(
             int(d["width"]),
             int(d["height"]),
@@ -121,8 +125,14 @@ class CameraModel:
         D = getattr(msg, "d", None)
         if D is None:
             D = msg.D
-        return cls(int(msg.width), int(msg.height), np.asarray(K, float), np.asarray(D, float),
-                   msg.distortion_model or "plumb_bob", msg.header.frame_id)
+        return cls(
+            int(msg.width),
+            int(msg.height),
+            np.asarray(K, float),
+            np.asarray(D, float),
+            msg.distortion_model or "plumb_bob",
+            msg.header.frame_id,
+        )
 
 
 def polygon_mask(polygon_norm, width: int, height: int) -> np.ndarray:

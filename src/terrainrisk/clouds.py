@@ -55,8 +55,12 @@ class LidarScans:
             if key not in data:
                 raise InputError(f"{path}: scans file lacks array '{key}'")
         meta = {"stamp_ns", "offsets", "dropped"}
-        return cls(lidar_id, data["stamp_ns"].astype(np.int64), data["offsets"].astype(np.int64),
-                   {k: v for k, v in data.items() if k not in meta})
+        return cls(
+            lidar_id,
+            data["stamp_ns"].astype(np.int64),
+            data["offsets"].astype(np.int64),
+            {k: v for k, v in data.items() if k not in meta},
+        )
 
     def __len__(self) -> int:
         return len(self.stamp_ns)
@@ -70,7 +74,9 @@ class LidarScans:
         if "time" not in self.fields:
             return None
         a, b = self.offsets[i], self.offsets[i + 1]
-        return self.stamp_ns[i] + np.round(self.fields["time"][a:b].astype(np.float64) * 1e9).astype(np.int64)
+        return self.stamp_ns[i] + np.round(
+            self.fields["time"][a:b].astype(np.float64) * 1e9
+        ).astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -93,7 +99,11 @@ def finite_mask(xyz: np.ndarray) -> np.ndarray:
 def outlier_mask(xyz: np.ndarray, cfg: DustFilter) -> np.ndarray:
     """open3d statistical and/or radius outlier removal; True = keep."""
     keep = np.ones(len(xyz), bool)
-    if len(xyz) == 0 or not cfg.enabled or (cfg.radius_nb_points <= 0 and cfg.statistical_nb_neighbors <= 0):
+    if (
+        len(xyz) == 0
+        or not cfg.enabled
+        or (cfg.radius_nb_points <= 0 and cfg.statistical_nb_neighbors <= 0)
+    ):
         return keep
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
     idx = np.arange(len(xyz))
@@ -101,7 +111,9 @@ def outlier_mask(xyz: np.ndarray, cfg: DustFilter) -> np.ndarray:
         pcd, kept = pcd.remove_radius_outlier(nb_points=cfg.radius_nb_points, radius=cfg.radius)
         idx = idx[np.asarray(kept, int)]
     if cfg.statistical_nb_neighbors > 0 and len(idx) > cfg.statistical_nb_neighbors:
-        pcd, kept = pcd.remove_statistical_outlier(nb_neighbors=cfg.statistical_nb_neighbors, std_ratio=cfg.std_ratio)
+        pcd, kept = pcd.remove_statistical_outlier(
+            nb_neighbors=cfg.statistical_nb_neighbors, std_ratio=cfg.std_ratio
+        )
         idx = idx[np.asarray(kept, int)]
     keep[:] = False
     keep[idx] = True
@@ -130,7 +142,9 @@ def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
     return np.sort(first)
 
 
-def segment_ground(xyz: np.ndarray, cell: float, window: float, height_threshold: float) -> np.ndarray:
+def segment_ground(
+    xyz: np.ndarray, cell: float, window: float, height_threshold: float
+) -> np.ndarray:
     """Ground (0) / obstacle (1) by height above a morphological ground estimate on a grid.
 
     The lowest point per ``cell`` is opened (grey erosion then dilation) with a ``window``-wide
@@ -157,8 +171,14 @@ def segment_ground(xyz: np.ndarray, cell: float, window: float, height_threshold
     # odd reflection continues slopes linearly past the border, so the opening does not cut
     # the uphill edge of the region (an even reflection would turn a ramp into a ridge there)
     pad = size // 2
-    padded = np.pad(zmin, pad, mode="reflect", reflect_type="odd") if min(zmin.shape) > 1 else np.pad(zmin, pad, mode="edge")
-    ground = ndimage.grey_opening(padded, size=(size, size), mode="nearest")[pad:-pad or None, pad:-pad or None]
+    padded = (
+        np.pad(zmin, pad, mode="reflect", reflect_type="odd")
+        if min(zmin.shape) > 1
+        else np.pad(zmin, pad, mode="edge")
+    )
+    ground = ndimage.grey_opening(padded, size=(size, size), mode="nearest")[
+        pad : -pad or None, pad : -pad or None
+    ]
     height = xyz[:, 2] - ground.ravel()[flat]
     cls[height > height_threshold] = OBSTACLE
     return cls
@@ -235,7 +255,13 @@ class ScanCache:
     (dust removal, which compares a scan with its neighbours' transformed points).
     """
 
-    def __init__(self, scans: dict[str, LidarScans], T_base_lidar: dict[str, np.ndarray], poses, params: CloudParams):
+    def __init__(
+        self,
+        scans: dict[str, LidarScans],
+        T_base_lidar: dict[str, np.ndarray],
+        poses,
+        params: CloudParams,
+    ):
         self.scans = scans
         self.T_base_lidar = T_base_lidar
         self.poses = poses
@@ -289,13 +315,28 @@ class ScanCache:
             which = np.zeros(len(xyz), int)
         else:
             t0, t1 = int(times.min()), int(times.max())
-            slices = np.linspace(t0, t1, max(2, self.p.deskew_slices)) if t1 > t0 else np.array([t0])
+            slices = (
+                np.linspace(t0, t1, max(2, self.p.deskew_slices)) if t1 > t0 else np.array([t0])
+            )
             T, ok = self.poses.interpolate(slices.astype(np.int64), return_valid=True)
-            which = np.clip(np.round((times - t0) / max(1, t1 - t0) * (len(slices) - 1)).astype(int), 0, len(slices) - 1)
+            which = np.clip(
+                np.round((times - t0) / max(1, t1 - t0) * (len(slices) - 1)).astype(int),
+                0,
+                len(slices) - 1,
+            )
         if not ok.all():
             self._pre[key] = None
             self.skipped_no_pose.append(key)
-            self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": False, **counts, "dust": 0})
+            self.stats.append(
+                {
+                    "lidar": lidar,
+                    "scan": i,
+                    "stamp_ns": stamp,
+                    "pose_ok": False,
+                    **counts,
+                    "dust": 0,
+                }
+            )
             return None
         xyz_odom = np.einsum("nij,nj->ni", T[which, :3, :3], xyz_base) + T[which, :3, 3]
         origin = (T[0] @ T_bl)[:3, 3]
@@ -334,7 +375,9 @@ class ScanCache:
                         refs.append(oxyz[sel])
                 if refs:
                     idx = np.flatnonzero(near)
-                    keep[idx[transient_mask(xyz_odom[idx], np.concatenate(refs), d.temporal_radius)]] = False
+                    keep[
+                        idx[transient_mask(xyz_odom[idx], np.concatenate(refs), d.temporal_radius)]
+                    ] = False
             near &= keep
             idx = np.flatnonzero(near)
             keep[idx[~outlier_mask(xyz_odom[idx], d)]] = False
@@ -344,7 +387,9 @@ class ScanCache:
         stamp = int(self.scans[lidar].stamp_ns[i])
         self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": True, **counts})
         sc = self.scans[lidar]
-        return ProcessedScan(xyz_odom[idx].astype(np.float32), (sc.offsets[i] + idx).astype(np.int32), counts, keep)
+        return ProcessedScan(
+            xyz_odom[idx].astype(np.float32), (sc.offsets[i] + idx).astype(np.int32), counts, keep
+        )
 
 
 @dataclass
@@ -356,8 +401,9 @@ class FrameCloud:
     summary: dict
 
 
-def build_frame_cloud(cache: ScanCache, stamp_ns: int, lidar_ids: list[str],
-                      pre_crop=None, crop=None) -> FrameCloud:
+def build_frame_cloud(
+    cache: ScanCache, stamp_ns: int, lidar_ids: list[str], pre_crop=None, crop=None
+) -> FrameCloud:
     """Merge the processed scans of every LiDAR in the window around ``stamp_ns``.
 
     Args:
@@ -386,7 +432,12 @@ def build_frame_cloud(cache: ScanCache, stamp_ns: int, lidar_ids: list[str],
         src = np.concatenate([c for _, _, c in parts])
     else:
         xyz, lid, src = np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), np.zeros(0, np.int32)
-    summary = {"stamp_ns": int(stamp_ns), "scans": n_scans, "scans_without_pose": n_skipped, "merged": len(xyz)}
+    summary = {
+        "stamp_ns": int(stamp_ns),
+        "scans": n_scans,
+        "scans_without_pose": n_skipped,
+        "merged": len(xyz),
+    }
     if pre_crop is not None and len(xyz):
         m = pre_crop(xyz)
         xyz, lid, src = xyz[m], lid[m], src[m]

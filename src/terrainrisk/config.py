@@ -23,7 +23,9 @@ def read_params(path: str | Path = "params.yaml") -> DictConfig:
     """Read the composed params file (never composes ``conf/``: that is ``make params``)."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"params file {path} not found; expected the composed params.yaml (run `make params`)")
+        raise ConfigError(
+            f"params file {path} not found; expected the composed params.yaml (run `make params`)"
+        )
     try:
         cfg = OmegaConf.load(path)
     except Exception as exc:  # yaml errors carry the line
@@ -40,7 +42,9 @@ def select(cfg: DictConfig, key: str) -> Any:
         parent, _, _ = key.rpartition(".")
         known = OmegaConf.select(cfg, parent) if parent else cfg
         options = sorted(known.keys()) if isinstance(known, DictConfig) else []
-        raise ConfigError(f"params key '{key}' not found; known keys here: {', '.join(map(str, options)) or '(none)'}")
+        raise ConfigError(
+            f"params key '{key}' not found; known keys here: {', '.join(map(str, options)) or '(none)'}"
+        )
     return value
 
 

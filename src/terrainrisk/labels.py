@@ -36,7 +36,9 @@ class VehicleGeometry:
     def validate(self) -> None:
         for key in ("wheelbase", "track", "tyre_width"):
             if getattr(self, key) <= 0:
-                raise ConfigError(f"params 'vehicle.{key}' must be positive, got {getattr(self, key)}")
+                raise ConfigError(
+                    f"params 'vehicle.{key}' must be positive, got {getattr(self, key)}"
+                )
         unknown = [w for w in self.projected_wheels if w not in WHEELS]
         if unknown or not self.projected_wheels:
             raise ConfigError(
@@ -50,12 +52,14 @@ class VehicleGeometry:
             )
 
     def contact_points(self) -> np.ndarray:
-        """(W, 2, 3) contact points in base_link: per projected wheel, the two sides of the tyre."""
+        """(W, 2, 3) contact points in base_link: per projected wheel, the two sides of the tyre,
+        side 0 inner (toward the centre line), side 1 outer (the simulator's truth convention)."""
         out = []
         for w in self.projected_wheels:
             x = self.wheelbase if w.startswith("front") else 0.0
             y = self.track / 2 if w.endswith("left") else -self.track / 2
-            out.append([[x, y + self.tyre_width / 2, 0.0], [x, y - self.tyre_width / 2, 0.0]])
+            half = np.sign(y) * self.tyre_width / 2
+            out.append([[x, y - half, 0.0], [x, y + half, 0.0]])
         return np.asarray(out, float)
 
 
@@ -75,11 +79,18 @@ def future_poses(poses, stamp_ns: int, offsets_ns: np.ndarray) -> np.ndarray:
     return T[:covered]
 
 
-def contacts_in_camera(T_cam_base: np.ndarray, T_odom_base_t: np.ndarray, T_odom_base_future: np.ndarray,
-                       contacts_base: np.ndarray) -> np.ndarray:
+def contacts_in_camera(
+    T_cam_base: np.ndarray,
+    T_odom_base_t: np.ndarray,
+    T_odom_base_future: np.ndarray,
+    contacts_base: np.ndarray,
+) -> np.ndarray:
     """Contact points (K, W, 2, 3) of the future poses in the camera frame of time t."""
     T_cam_future = T_cam_base @ invert(T_odom_base_t) @ T_odom_base_future  # (K, 4, 4)
-    return np.einsum("kij,wsj->kwsi", T_cam_future[:, :3, :3], contacts_base) + T_cam_future[:, None, None, :3, 3]
+    return (
+        np.einsum("kij,wsj->kwsi", T_cam_future[:, :3, :3], contacts_base)
+        + T_cam_future[:, None, None, :3, 3]
+    )
 
 
 def clip_polygon_near(poly: np.ndarray, near: float) -> np.ndarray:
@@ -163,7 +174,13 @@ def label_frame(
     in_front = flat[:, 2] >= near
     uv = np.full((len(flat), 2), np.nan)
     uv[in_front] = camera.project(flat[in_front])
-    in_view = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    in_view = (
+        in_front
+        & (uv[:, 0] >= 0)
+        & (uv[:, 0] < camera.width)
+        & (uv[:, 1] >= 0)
+        & (uv[:, 1] < camera.height)
+    )
     if cloud_odom is not None and len(cloud_odom):
         T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)
         cloud_cam = np.asarray(cloud_odom, np.float32) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
@@ -176,7 +193,14 @@ def label_frame(
     mask = fill_polygons(camera, quad_polygons(p_cam, visible.reshape(shape)), near)
     if hood_mask is not None:
         mask[hood_mask > 0] = 0
-    return FrameLabel(mask, uv.reshape(*shape, 2), in_view.reshape(shape), occ.reshape(shape), ev.reshape(shape), p_cam)
+    return FrameLabel(
+        mask,
+        uv.reshape(*shape, 2),
+        in_view.reshape(shape),
+        occ.reshape(shape),
+        ev.reshape(shape),
+        p_cam,
+    )
 
 
 def overlay(image_rgb: np.ndarray, label: FrameLabel, alpha: float = 0.45) -> np.ndarray:

@@ -47,7 +47,9 @@ def min_range_kdtree(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: flo
     return out
 
 
-def min_range_image(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float, cell_deg: float = 0.25) -> np.ndarray:
+def min_range_image(
+    cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float, cell_deg: float = 0.25
+) -> np.ndarray:
     """The same as ``min_range_kdtree`` through a spherical min-range image around the queries.
 
     Only queries and cloud points in front of the camera (z > 0) take part.
@@ -84,7 +86,9 @@ def min_range_image(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: floa
     np.minimum.at(grid, ie[inside] * na + ia[inside], rc[inside])
     yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     disk = xx**2 + yy**2 <= (reach + 0.5) ** 2  # the gate is a cone: a disk of cells
-    grid = ndimage.minimum_filter(grid.reshape(ne, na), footprint=disk, mode="constant", cval=np.inf)
+    grid = ndimage.minimum_filter(
+        grid.reshape(ne, na), footprint=disk, mode="constant", cval=np.inf
+    )
     qi = np.floor((qa - a0) / cell).astype(np.int64)
     qj = np.floor((qe - e0) / cell).astype(np.int64)
     out[ahead] = grid[qj, qi]
@@ -109,7 +113,9 @@ def occluded_points(
     elif method == "range_image":
         o_r = min_range_image(cloud_cam, query_cam, gate_deg, cell_deg)
     else:
-        raise ValueError(f"occlusion method '{method}' unknown; expected one of {', '.join(METHODS)}")
+        raise ValueError(
+            f"occlusion method '{method}' unknown; expected one of {', '.join(METHODS)}"
+        )
     p_r = np.linalg.norm(query_cam, axis=1)
     evidence = np.isfinite(o_r)
     with np.errstate(invalid="ignore"):

@@ -64,4 +64,8 @@ def palette() -> list[int]:
 
 def to_classes_yaml() -> dict:
     """The class mapping as written into a test set's ``classes.yaml``."""
-    return {"classes": [{"id": c.id, "name": c.name, "color": list(c.color), "group": c.group} for c in CLASSES]}
+    return {
+        "classes": [
+            {"id": c.id, "name": c.name, "color": list(c.color), "group": c.group} for c in CLASSES
+        ]
+    }

@@ -49,14 +49,18 @@ def read_pcd(path: str | Path) -> dict[str, np.ndarray]:
     if any(c != 1 for c in counts):
         raise InputError(f"{path}: PCD fields with COUNT > 1 are not supported")
     try:
-        dtype = np.dtype([(n, "<" + _TYPES[(t, s)]) for n, t, s in zip(names, types, sizes, strict=True)])
+        dtype = np.dtype(
+            [(n, "<" + _TYPES[(t, s)]) for n, t, s in zip(names, types, sizes, strict=True)]
+        )
     except KeyError as exc:
         raise InputError(f"{path}: unsupported PCD field type/size {exc}") from exc
     kind = header["DATA"][0].lower()
     if kind == "binary":
         need = npts * dtype.itemsize
         if len(raw) - pos < need:
-            raise InputError(f"{path}: PCD is truncated: {len(raw) - pos} data bytes, expected {need} for {npts} points")
+            raise InputError(
+                f"{path}: PCD is truncated: {len(raw) - pos} data bytes, expected {need} for {npts} points"
+            )
         rec = np.frombuffer(raw, dtype, count=npts, offset=pos)
     elif kind == "ascii":
         try:

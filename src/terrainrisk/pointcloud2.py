@@ -24,13 +24,17 @@ def cloud_dtype(fields, point_step: int, bigendian: bool) -> np.dtype:
     names, formats, offsets = [], [], []
     for f in fields:
         if f.datatype not in DATATYPES:
-            raise InputError(f"PointCloud2 field '{f.name}' has unknown datatype {f.datatype}; expected 1..8")
+            raise InputError(
+                f"PointCloud2 field '{f.name}' has unknown datatype {f.datatype}; expected 1..8"
+            )
         base = DATATYPES[f.datatype].newbyteorder(">" if bigendian else "<")
         count = int(f.count) if int(f.count) > 0 else 1
         names.append(f.name)
         formats.append(base if count == 1 else (base, (count,)))
         offsets.append(int(f.offset))
-    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(point_step)})
+    return np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": int(point_step)}
+    )
 
 
 def decode(msg, source: str = "PointCloud2") -> tuple[dict[str, np.ndarray], int]:
@@ -43,25 +47,35 @@ def decode(msg, source: str = "PointCloud2") -> tuple[dict[str, np.ndarray], int
     names = [f.name for f in msg.fields]
     missing = [c for c in ("x", "y", "z") if c not in names]
     if missing:
-        raise InputError(f"{source}: PointCloud2 lacks field(s) {', '.join(missing)}; it has {', '.join(names) or 'none'}")
+        raise InputError(
+            f"{source}: PointCloud2 lacks field(s) {', '.join(missing)}; it has {', '.join(names) or 'none'}"
+        )
     dtype = cloud_dtype(msg.fields, msg.point_step, bool(msg.is_bigendian))
     data = np.frombuffer(memoryview(msg.data), np.uint8)
     height, width = int(msg.height), int(msg.width)
     row_bytes = width * int(msg.point_step)
-    if int(msg.row_step) < row_bytes or len(data) < height * int(msg.row_step) - (int(msg.row_step) - row_bytes):
+    if int(msg.row_step) < row_bytes or len(data) < height * int(msg.row_step) - (
+        int(msg.row_step) - row_bytes
+    ):
         raise InputError(
             f"{source}: PointCloud2 data has {len(data)} bytes, expected {height} rows of {msg.row_step} bytes"
         )
     if height > 1 and int(msg.row_step) != row_bytes:
-        rows = [data[r * int(msg.row_step) : r * int(msg.row_step) + row_bytes] for r in range(height)]
+        rows = [
+            data[r * int(msg.row_step) : r * int(msg.row_step) + row_bytes] for r in range(height)
+        ]
         data = np.concatenate(rows)  # a loop over rows (not points) to strip row padding
-    points = np.frombuffer(data[: height * row_bytes].tobytes(), dtype=dtype, count=height * width)
-    out = {n: points[n].astype(points[n].dtype.newbyteorder("="), copy=True) for n in names}
-    xyz = np.stack([out["x"], out["y"], out["z"]], 1).astype(np.float64)
-    valid = np.isfinite(xyz).all(1) & (np.abs(xyz).sum(1) > 0)
-    out = {n: a[valid] for n, a in out.items()}
+    points = np.frombuffer(data[: height * row_bytes], dtype=dtype, count=height * width)
+    # validity on the float fields themselves (no float64 copy of xyz): finite and not (0, 0, 0)
+    x, y, z = points["x"], points["y"], points["z"]
+    valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
+    out = {}
+    for n in names:
+        a = points[n][valid]  # boolean indexing copies out of the message buffer
+        out[n] = a if a.dtype.isnative else a.astype(a.dtype.newbyteorder("="))
     for c in ("x", "y", "z"):
-        out[c] = out[c].astype(np.float32)
+        if out[c].dtype != np.float32:
+            out[c] = out[c].astype(np.float32)
     return out, int((~valid).sum())
 
 
@@ -75,7 +89,9 @@ def encode(fields: dict[str, np.ndarray]) -> tuple[list[tuple[str, int, int, int
     arrays = {k: np.asarray(v) for k, v in fields.items()}
     n = {len(a) for a in arrays.values()}
     if len(n) != 1:
-        raise ValueError(f"fields have different lengths: { {k: len(a) for k, a in arrays.items()} }")
+        raise ValueError(
+            f"fields have different lengths: { {k: len(a) for k, a in arrays.items()} }"
+        )
     dtype = np.dtype([(k, a.dtype.newbyteorder("<")) for k, a in arrays.items()])
     rec = np.empty(n.pop(), dtype)
     for k, a in arrays.items():
@@ -100,7 +116,9 @@ def make_message(typestore, header, fields: dict[str, np.ndarray]):
         header=header,
         height=1,
         width=n,
-        fields=[PointField(name=nm, offset=off, datatype=dt, count=c) for nm, off, dt, c in pfields],
+        fields=[
+            PointField(name=nm, offset=off, datatype=dt, count=c) for nm, off, dt, c in pfields
+        ],
         is_bigendian=False,
         point_step=step,
         row_step=step * n,

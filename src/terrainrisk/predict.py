@@ -34,9 +34,13 @@ def _read_header(path: Path) -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise InputError(f"model file {path} is not a model written by the train stage ({type(exc).__name__})") from exc
+        raise InputError(
+            f"model file {path} is not a model written by the train stage ({type(exc).__name__})"
+        ) from exc
     if not isinstance(obj, dict) or obj.get("format") != "terrainrisk.vae":
-        raise InputError(f"model file {path} is not a terrainrisk model (expected format 'terrainrisk.vae')")
+        raise InputError(
+            f"model file {path} is not a terrainrisk model (expected format 'terrainrisk.vae')"
+        )
     for key in ("arch", "calibration"):
         if key not in obj:
             raise InputError(f"model file {path} lacks '{key}'; it is from an incompatible version")
@@ -46,8 +50,15 @@ def _read_header(path: Path) -> dict:
 class RiskPredictor:
     """Risk maps in [0, 1] from RGB images, on CPU or CUDA, one image or a batch."""
 
-    def __init__(self, run_error, input_size: tuple[int, int], calibration: dict, backend: str,
-                 train_image_size: tuple[int, int] | None = None, strict_size: bool = False) -> None:
+    def __init__(
+        self,
+        run_error,
+        input_size: tuple[int, int],
+        calibration: dict,
+        backend: str,
+        train_image_size: tuple[int, int] | None = None,
+        strict_size: bool = False,
+    ) -> None:
         self._run_error = run_error  # float32 (N, 3, H, W) in [0, 1] -> raw error (N, H, W)
         self.input_size = input_size
         self.calibration = calibration
@@ -62,8 +73,13 @@ class RiskPredictor:
         return float(self.calibration.get("threshold", 0.5))
 
     @classmethod
-    def from_file(cls, path: str | Path, backend: str = "eager", device: str = "cpu",
-                  strict_size: bool = False) -> RiskPredictor:
+    def from_file(
+        cls,
+        path: str | Path,
+        backend: str = "eager",
+        device: str = "cpu",
+        strict_size: bool = False,
+    ) -> RiskPredictor:
         """Load ``model.pt`` (and, for exported backends, ``model.ts`` / ``model.onnx`` beside it)."""
         path = Path(path)
         if backend not in BACKENDS:
@@ -103,7 +119,11 @@ class RiskPredictor:
                 raise InputError(f"ONNX model {onnx_path} not found beside {path}")
             import onnxruntime as ort
 
-            providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if device.startswith("cuda") else ["CPUExecutionProvider"]
+            providers = (
+                ["CUDAExecutionProvider", "CPUExecutionProvider"]
+                if device.startswith("cuda")
+                else ["CPUExecutionProvider"]
+            )
             sess = ort.InferenceSession(str(onnx_path), providers=providers)
             name = sess.get_inputs()[0].name
             out_names = [o.name for o in sess.get_outputs()]
@@ -117,8 +137,10 @@ class RiskPredictor:
     def _prepare(self, images: np.ndarray) -> np.ndarray:
         h, w = self.input_size
         if self.train_image_size and images.shape[1:3] != self.train_image_size:
-            msg = (f"image size {images.shape[2]}x{images.shape[1]} differs from the training images' "
-                   f"{self.train_image_size[1]}x{self.train_image_size[0]}")
+            msg = (
+                f"image size {images.shape[2]}x{images.shape[1]} differs from the training images' "
+                f"{self.train_image_size[1]}x{self.train_image_size[0]}"
+            )
             if self.strict_size:
                 raise InputError(msg + " (strict size checking is on)")
             if not self._size_noted:
@@ -134,7 +156,9 @@ class RiskPredictor:
         if single:
             images = images[None]
         if images.ndim != 4 or images.shape[-1] != 3:
-            raise InputError(f"expected RGB image(s) (H, W, 3) or (N, H, W, 3), got shape {images.shape}")
+            raise InputError(
+                f"expected RGB image(s) (H, W, 3) or (N, H, W, 3), got shape {images.shape}"
+            )
         err = self._run_error(self._prepare(images))
         return err[0] if single else err
 

@@ -31,15 +31,20 @@ def load_lidar_truth(truth_dir: Path, lidar_id: str) -> dict[str, np.ndarray]:
 
 def check_aligned(truth: dict, stamps_ns: np.ndarray, offsets: np.ndarray, lidar_id: str) -> None:
     """The truth's per-point arrays must line up with extract's scans (same scans, same points)."""
-    if len(truth["stamp_ns"]) != len(stamps_ns) or not np.array_equal(truth["stamp_ns"], stamps_ns) \
-            or not np.array_equal(truth["offsets"], offsets):
+    if (
+        len(truth["stamp_ns"]) != len(stamps_ns)
+        or not np.array_equal(truth["stamp_ns"], stamps_ns)
+        or not np.array_equal(truth["offsets"], offsets)
+    ):
         raise InputError(
             f"LiDAR '{lidar_id}': truth has {len(truth['stamp_ns'])} scans / {truth['offsets'][-1]} points, "
             f"extract has {len(stamps_ns)} / {offsets[-1]}: they must describe the same scans"
         )
 
 
-def dust_scores(truth_dust: np.ndarray, pre_dust: np.ndarray, kept: np.ndarray, processed: np.ndarray) -> dict:
+def dust_scores(
+    truth_dust: np.ndarray, pre_dust: np.ndarray, kept: np.ndarray, processed: np.ndarray
+) -> dict:
     """Share of spurious returns removed, and of true points the dust filter lost.
 
     Args:
@@ -72,15 +77,23 @@ def obstacle_scores(pred_obstacle: np.ndarray, truth_cls: np.ndarray) -> dict:
 
 def mask_scores(pred: np.ndarray, truth: np.ndarray) -> dict:
     """Pixel counts for IoU and precision of a predicted mask against the true one (bool arrays)."""
-    return {"tp": int((pred & truth).sum()), "fp": int((pred & ~truth).sum()), "fn": int((~pred & truth).sum())}
+    return {
+        "tp": int((pred & truth).sum()),
+        "fp": int((pred & ~truth).sum()),
+        "fn": int((~pred & truth).sum()),
+    }
 
 
 def summarise_masks(counts: list[dict]) -> dict:
     tp = sum(c["tp"] for c in counts)
     fp = sum(c["fp"] for c in counts)
     fn = sum(c["fn"] for c in counts)
-    return {"frames": len(counts), "mask_iou": _ratio(tp, tp + fp + fn), "mask_precision": _ratio(tp, tp + fp),
-            "mask_recall": _ratio(tp, tp + fn)}
+    return {
+        "frames": len(counts),
+        "mask_iou": _ratio(tp, tp + fp + fn),
+        "mask_precision": _ratio(tp, tp + fp),
+        "mask_recall": _ratio(tp, tp + fn),
+    }
 
 
 def occlusion_scores(pred: pd.DataFrame, truth: pd.DataFrame) -> dict:

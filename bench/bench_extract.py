@@ -1,0 +1,108 @@
+"""Throughput of the `extract` stage against a bare rosbags read + deserialise loop, same bag.
+
+    .venv/bin/python bench/bench_extract.py [--seconds 10] [--sizes 480x297,960x594] [--bag X.bag]
+
+Without ``--bag`` it writes a simulator-style ROS1 bag per image size (textured JPEG camera at
+10 Hz, CameraInfo, /tf_static, three VLP-32C-sized PointCloud2 topics at 10 Hz, odometry) into a
+temporary folder. The bare loop reads and deserialises exactly the messages the stage reads
+(camera, camera info, LiDARs, /tf_static); both are timed in the same run. Prints MB/s (bag
+payload bytes of those messages per second) and camera frames/s for both, and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]  # stages/ and the tiny-bag writer of the tests
+
+from omegaconf import OmegaConf  # noqa: E402
+from tinybags import DriveSpec, params_for, write_drive  # noqa: E402
+
+from stages import extract  # noqa: E402
+from terrainrisk.bags import bag_config, open_bag  # noqa: E402
+from terrainrisk.config import read_params, select, to_schema  # noqa: E402
+
+
+def bare_read(bag_path, sensors) -> tuple[float, int, int]:
+    """Seconds, payload bytes and camera frames of a bare read + deserialise loop."""
+    topics = {sensors.camera.image_topic, sensors.camera.info_topic, sensors.tf_static_topic}
+    topics |= {ls.topic for ls in sensors.lidars.values()}
+    t0 = time.perf_counter()
+    nbytes = frames = 0
+    with open_bag(bag_path) as bag:
+        conns = [c for c in bag.reader.connections if c.topic in topics]
+        for conn, _, raw in bag.reader.messages(connections=conns):
+            bag.reader.deserialize(raw, conn.msgtype)
+            nbytes += len(raw)
+            frames += conn.topic == sensors.camera.image_topic
+    return time.perf_counter() - t0, nbytes, frames
+
+
+def bench_one(bag_path: Path, work: Path, repeats: int) -> None:
+    params = read_params(params_for(str(bag_path), work))
+    entry, sensors, _ = bag_config(params, "tiny")
+    cfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
+    size = bag_path.stat().st_size / 1e6
+    best_bare, best_stage = float("inf"), float("inf")
+    for r in range(repeats):
+        sec, nbytes, frames = bare_read(bag_path, sensors)
+        best_bare = min(best_bare, sec)
+        t0 = time.perf_counter()
+        m = extract.run(cfg, entry, sensors, work / f"out{r}", "tiny")
+        best_stage = min(best_stage, time.perf_counter() - t0)
+        shutil.rmtree(work / f"out{r}")
+    mb = nbytes / 1e6
+    print(f"  bag {bag_path.name}: {size:.1f} MB on disk, {mb:.1f} MB payload read, {frames} camera frames, "
+          f"{m['frames']['selected']} selected ({OmegaConf.to_yaml(OmegaConf.create(m['frames']['selection'])).split()[1]})")  # fmt: skip
+    print(
+        f"  bare rosbags read+deserialise: {best_bare:6.2f} s  {mb / best_bare:7.1f} MB/s  {frames / best_bare:7.1f} frames/s"
+    )
+    print(
+        f"  extract stage               : {best_stage:6.2f} s  {mb / best_stage:7.1f} MB/s  {frames / best_stage:7.1f} frames/s"
+    )
+    print(f"  stage / bare rate           : {best_bare / best_stage:.2f} (goal >= 0.5)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="length of the generated drive")
+    ap.add_argument("--sizes", default="480x297,960x594", help="image sizes of the generated bags")
+    ap.add_argument(
+        "--points", type=int, default=14400, help="points per LiDAR scan (VLP-32C: 32 x 450)"
+    )
+    ap.add_argument("--bag", type=Path, help="benchmark this ROS1 bag instead (simulator layout)")
+    ap.add_argument("--repeats", type=int, default=2, help="best of n runs")
+    args = ap.parse_args()
+    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if args.bag:
+            bench_one(args.bag.resolve(), tmp, args.repeats)
+            return
+        for size in args.sizes.split(","):
+            w, h = (int(v) for v in size.split("x"))
+            bag = tmp / f"drive_{w}x{h}.bag"
+            t0 = time.perf_counter()
+            write_drive(
+                bag,
+                DriveSpec(
+                    duration_s=args.seconds, width=w, height=h, points=args.points, noise=True
+                ),
+            )
+            print(
+                f"image {w}x{h}, {args.seconds:.0f} s drive (bag written in {time.perf_counter() - t0:.1f} s):"
+            )
+            bench_one(bag, tmp, args.repeats)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+# The paper's setting (Schmid et al. 2022, Sec. IV): Adam, lr 1e-4, batch 4, 224x224, 100 epochs, best
+# model by validation loss. Meant for a GPU (`-S train=paper`); on a 2-core CPU it takes many hours.
+# Same keys as conf/train/default.yaml.
+seed: 0                   # split, initial weights, shuffling, latent noise
+input_size: [224, 224]    # [H, W] as in the paper
+epochs: 100
+batch_size: 4             # global batch (split over DDP processes)
+lr: 1.0e-4                # Adam
+weight_decay: 0.0
+beta: 0.01                # KL weight (KL summed over latent dims / (w*h))
+loss_norm: pixels         # pixels: 1/(w h) sum m*e (the paper) | mask: mean error inside the mask
+val_fraction: 0.2
+split: random             # random (the paper) | time_blocks (contiguous blocks, no near-duplicate leakage)
+split_blocks: 10
+min_mask_share: 0.01      # frames with less driven area are left out (and counted in metrics.json)
+select: best              # best (lowest validation loss) | last
+shuffle: true
+device: auto              # auto | cpu | cuda
+amp: true                 # float16 autocast + GradScaler on CUDA only
+num_workers: 4            # DataLoader workers
+pin_memory: true
+threads: 0                # torch CPU threads (0 = default)
+cache_frames: true        # keep decoded, resized frames in memory
+resume: true              # continue from models/<site>/checkpoints when params and data match
+keep_checkpoints: 2
+grid_images: 4            # validation frames in the per-epoch input | reconstruction | error grid (dvclive)
+calibration_percentiles: [50.0, 90.0, 95.0, 99.0, 99.9]
+risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this percentile of driven val errors
+risk_threshold_percentile: 95.0  # label-free threshold = risk of this percentile
+export_onnx: true
+onnx_opset: 17
+export_tolerance: 1.0e-4  # largest |exported - eager| accepted

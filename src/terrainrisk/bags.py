@@ -1,0 +1,601 @@
+"""Reading recorded bags (ROS1 ``.bag``, split ROS1 files, ROS2 sqlite3/mcap) through rosbags.
+
+``open_bag`` opens any recording with rosbags' ``AnyReader`` and turns every reader failure into
+an ``InputError`` naming the file. ``require_topic`` checks that a configured topic exists with an
+expected type (the error lists the topics the bag has, with their types). ``iter_messages`` yields
+deserialised messages with their header stamps. The LiDAR scans the ``extract`` stage writes
+(``scans/<lidar>.npz``) are read back with ``load_scans``.
+
+Message types are named as rosbags normalises them for both ROS versions, e.g.
+``sensor_msgs/msg/CompressedImage``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from terrainrisk.errors import ConfigError, InputError
+
+log = logging.getLogger(__name__)
+
+# exceptions rosbags raises for unreadable files (reader errors, AnyReaderError, serde errors)
+_READ_ERRORS: tuple[type[BaseException], ...]
+try:  # rosbags keeps these in a few places; import what exists
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Reader1Error
+    from rosbags.rosbag2 import ReaderError as Reader2Error
+    from rosbags.serde import SerdeError
+
+    _READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError)
+except ImportError:  # pragma: no cover - older rosbags
+    from rosbags.highlevel import AnyReaderError
+
+    _READ_ERRORS = (AnyReaderError,)
+
+# what a decode of a truncated or corrupt record raises besides rosbags' own errors
+_CORRUPT_ERRORS = (
+    *_READ_ERRORS,
+    EOFError,
+    ValueError,
+    IndexError,
+    KeyError,
+    OSError,
+    AssertionError,
+)
+
+
+def bag_paths(path: str | Path | Sequence[str | Path], source: str = "bag") -> list[Path]:
+    """Normalise a configured bag path (one file/folder, or a list of split ROS1 files).
+
+    Raises:
+        InputError: a path does not exist, is an empty file, or a list mixes ROS1 and ROS2.
+    """
+    items = [path] if isinstance(path, (str, Path)) else list(path)
+    if not items:
+        raise ConfigError(
+            f"{source}: bag path list is empty; expected a .bag file, a ROS2 bag folder or a list of .bag files"
+        )
+    paths = [Path(str(p)) for p in items]
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        raise InputError(f"{source}: bag path(s) not found: {', '.join(missing)}")
+    if len(paths) > 1 and any(p.suffix != ".bag" for p in paths):
+        raise InputError(
+            f"{source}: a list of paths must be split ROS1 .bag files; got {', '.join(map(str, paths))}"
+        )
+    for p in paths:
+        if p.is_file() and p.stat().st_size == 0:
+            raise InputError(
+                f"{source}: bag file {p} is empty (0 bytes); expected a ROS1 or ROS2 bag"
+            )
+    return paths
+
+
+def get_default_typestore(name: str):
+    """The rosbags typestore ``name`` (e.g. ``ros2_humble``, ``ros1_noetic``)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        return get_typestore(Stores(name))
+    except ValueError as exc:
+        names = ", ".join(s.value for s in Stores)
+        raise ConfigError(
+            f"default_typestore '{name}' is not a rosbags typestore; expected one of {names}"
+        ) from exc
+
+
+class Bag:
+    """An open recording: the rosbags reader plus what the project needs to describe it."""
+
+    def __init__(self, reader, paths: list[Path], default_typestore: str | None) -> None:
+        self.reader = reader
+        self.paths = paths
+        self.name = (
+            str(paths[0]) if len(paths) == 1 else f"{paths[0]} (+{len(paths) - 1} split files)"
+        )
+        self.default_typestore = default_typestore
+
+    @property
+    def is_ros2(self) -> bool:
+        return bool(self.reader.is2)
+
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """``{topic: (message type, message count)}`` over all connections (split files summed)."""
+        out: dict[str, tuple[str, int]] = {}
+        for c in self.reader.connections:
+            typ, n = out.get(c.topic, (c.msgtype, 0))
+            out[c.topic] = (typ, n + int(c.msgcount))
+        return out
+
+    def describe_topics(self) -> str:
+        topics = self.topics()
+        if not topics:
+            return "(none: the bag holds no topics)"
+        return ", ".join(f"{t} [{typ}, {n}]" for t, (typ, n) in sorted(topics.items()))
+
+    def storage(self) -> str:
+        """``ros1``, ``sqlite3`` or ``mcap``."""
+        if not self.is_ros2:
+            return "ros1"
+        p = self.paths[0]
+        files = [p] if p.is_file() else sorted(p.iterdir())
+        return "mcap" if any(f.suffix == ".mcap" for f in files) else "sqlite3"
+
+    def typestore_used(self) -> str:
+        """Whether message definitions came from the bag or from the default typestore."""
+        with_defs = [c for c in self.reader.connections if c.msgdef.data]
+        if with_defs or not self.reader.connections:
+            return "embedded"
+        return f"default:{self.default_typestore}"
+
+    def identity(self) -> dict[str, Any]:
+        """Paths, sizes, storage, ROS version, typestore, counts and time range."""
+        files = []
+        for p in self.paths:
+            for f in [p] if p.is_file() else sorted(x for x in p.iterdir() if x.is_file()):
+                files.append({"path": str(f), "bytes": f.stat().st_size})
+        n = int(self.reader.message_count)
+        return {
+            "paths": [str(p) for p in self.paths],
+            "files": files,
+            "bytes": int(sum(f["bytes"] for f in files)),
+            "storage": self.storage(),
+            "ros_version": 2 if self.is_ros2 else 1,
+            "typestore": self.typestore_used(),
+            "message_count": n,
+            "start_ns": int(self.reader.start_time) if n else None,
+            "end_ns": int(self.reader.end_time) if n else None,
+        }
+
+    def require_topic(self, topic: str, types: Iterable[str], what: str = "topic"):
+        """Connections of ``topic``, checked to carry one of ``types``.
+
+        Raises:
+            InputError: the topic is absent (lists the bag's topics and types) or of another type.
+        """
+        types = tuple(types)
+        conns = [c for c in self.reader.connections if c.topic == topic]
+        if not conns:
+            raise InputError(
+                f"bag {self.name}: {what} '{topic}' not found; the bag has {self.describe_topics()}"
+            )
+        bad = sorted({c.msgtype for c in conns if c.msgtype not in types})
+        if bad:
+            raise InputError(
+                f"bag {self.name}: {what} '{topic}' has type {', '.join(bad)}; expected {' or '.join(types)}"
+            )
+        return conns
+
+    def has_topic(self, topic: str | None) -> bool:
+        return bool(topic) and any(c.topic == topic for c in self.reader.connections)
+
+    def messages(self, connections) -> Iterator[tuple[Any, int, Any]]:
+        """Yield ``(connection, bag time ns, message)`` in bag-time order, deserialised.
+
+        Raises:
+            InputError: the bag is truncated or a record cannot be decoded.
+        """
+        for conn, t, raw in self.raw_messages(connections):
+            try:
+                msg = self.reader.deserialize(raw, conn.msgtype)
+            except _CORRUPT_ERRORS as exc:
+                raise InputError(
+                    f"bag {self.name}: cannot decode a {conn.msgtype} message on '{conn.topic}' at "
+                    f"t={t} ns ({exc}); the bag may be truncated or corrupt"
+                ) from exc
+            yield conn, int(t), msg
+
+    def raw_messages(self, connections) -> Iterator[tuple[Any, int, bytes]]:
+        """Yield ``(connection, bag time ns, raw bytes)``; read errors become InputError."""
+        it = self.reader.messages(connections=list(connections))
+        while True:
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except _CORRUPT_ERRORS as exc:
+                raise InputError(
+                    f"bag {self.name}: reading messages failed ({type(exc).__name__}: {exc}); "
+                    "the bag may be truncated or corrupt"
+                ) from exc
+            yield item
+
+
+@contextlib.contextmanager
+def open_bag(
+    path: str | Path | Sequence[str | Path],
+    default_typestore: str | None = "ros2_humble",
+    source: str = "bag",
+) -> Iterator[Bag]:
+    """Open a recording with rosbags' AnyReader.
+
+    Args:
+        path: a ROS1 ``.bag`` file, a list of split ROS1 files, a ROS2 bag folder or ``.mcap``/``.db3``.
+        default_typestore: rosbags typestore used when a ROS2 bag carries no message definitions.
+        source: names the configuration entry in error messages.
+
+    Raises:
+        InputError: the path is missing or is not a readable bag.
+    """
+    from rosbags.highlevel import AnyReader
+
+    paths = bag_paths(path, source)
+    # only ROS2 bags may lack definitions; building a typestore costs a fraction of a second
+    is_ros2 = any(p.suffix != ".bag" for p in paths)
+    store = get_default_typestore(default_typestore) if default_typestore and is_ros2 else None
+    try:
+        reader = AnyReader(paths, default_typestore=store)
+        reader.open()
+    except _CORRUPT_ERRORS as exc:
+        names = ", ".join(map(str, paths))
+        if "no type definitions" in str(exc):
+            raise InputError(
+                f"{source}: ROS2 bag {names} carries no message definitions; set default_typestore "
+                "(a rosbags typestore such as ros2_humble) in the stage's params"
+            ) from exc
+        raise InputError(
+            f"{source}: {names} cannot be read as a ROS bag ({exc}); it may be truncated, corrupt or not a bag"
+        ) from exc
+    try:
+        yield Bag(reader, paths, default_typestore)
+    finally:
+        with contextlib.suppress(Exception):
+            reader.close()
+
+
+def header_stamp_ns(msg) -> int:
+    """A message header's stamp as int64 ns (ROS1 and ROS2 time fields alike)."""
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def odometry_positions(bag: Bag, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """Header stamps (N,) and positions (N, 3) of a nav_msgs/Odometry topic (for distance selection)."""
+    conns = bag.require_topic(topic, ["nav_msgs/msg/Odometry"], "odometry topic")
+    stamps, pos = [], []
+    for _, _, msg in bag.messages(conns):
+        p = msg.pose.pose.position
+        stamps.append(header_stamp_ns(msg))
+        pos.append((p.x, p.y, p.z))
+    order = np.argsort(np.asarray(stamps, np.int64), kind="stable")
+    return np.asarray(stamps, np.int64)[order], np.asarray(pos, float).reshape(-1, 3)[order]
+
+
+# --- LiDAR scans as written by `extract` ------------------------------------------------------
+
+_RESERVED = ("stamp_ns", "offsets", "dropped")
+
+
+@dataclass
+class ScanSet:
+    """Scans of one LiDAR: concatenated per-point fields with per-scan offsets.
+
+    Attributes:
+        stamp_ns: (S,) int64 header stamps, sorted.
+        offsets: (S + 1,) int64; scan i holds points ``offsets[i]:offsets[i + 1]``.
+        fields: ``{name: (P,) array}`` for every PointCloud2 field kept (x, y, z float32, ...).
+        dropped: (S,) NaN/zero points dropped per scan.
+    """
+
+    stamp_ns: np.ndarray
+    offsets: np.ndarray
+    fields: dict[str, np.ndarray]
+    dropped: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.stamp_ns)
+
+    @property
+    def field_names(self) -> list[str]:
+        return list(self.fields)
+
+    def scan(self, i: int) -> dict[str, np.ndarray]:
+        """Fields of scan ``i`` as views into the concatenated arrays (no copy)."""
+        a, b = int(self.offsets[i]), int(self.offsets[i + 1])
+        return {k: v[a:b] for k, v in self.fields.items()}
+
+    def xyz(self, i: int) -> np.ndarray:
+        """Points of scan ``i`` as an (n, 3) float32 array."""
+        s = self.scan(i)
+        return np.stack([s["x"], s["y"], s["z"]], 1)
+
+    def nearest(self, t_ns: int) -> int:
+        """Index of the scan whose stamp is nearest to ``t_ns``."""
+        j = int(np.searchsorted(self.stamp_ns, t_ns))
+        cands = [k for k in (j - 1, j) if 0 <= k < len(self)]
+        return min(cands, key=lambda k: abs(int(self.stamp_ns[k]) - int(t_ns)))
+
+
+def build_scanset(
+    stamps: Sequence[int],
+    scans: Sequence[dict[str, np.ndarray]],
+    dropped: Sequence[int],
+    source: str,
+) -> ScanSet:
+    """Concatenate decoded scans (sorted by stamp; the point order within a scan is kept)."""
+    stamps_a = np.asarray(stamps, np.int64)
+    order = np.argsort(stamps_a, kind="stable")
+    names = list(scans[0]) if scans else ["x", "y", "z"]
+    for i, s in enumerate(scans):
+        if list(s) != names:
+            raise InputError(f"{source}: scan {i} has fields {list(s)}, earlier scans have {names}")
+    clash = [n for n in names if n in _RESERVED]
+    if clash:
+        raise InputError(
+            f"{source}: PointCloud2 field name(s) {clash} clash with the scan file's own arrays"
+        )
+    counts = np.array([len(scans[i]["x"]) for i in order], np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    if scans:
+        fields = {n: np.concatenate([scans[i][n] for i in order]) for n in names}
+    else:
+        fields = {n: np.zeros(0, np.float32) for n in names}
+    return ScanSet(stamps_a[order], offsets, fields, np.asarray(dropped, np.int64)[order])
+
+
+def save_scans(path: str | Path, scans: ScanSet) -> None:
+    """Write a ScanSet as ``.npz`` (uncompressed: the float fields barely compress)."""
+    with open(path, "wb") as fh:
+        np.savez(
+            fh,
+            stamp_ns=scans.stamp_ns,
+            offsets=scans.offsets,
+            dropped=scans.dropped,
+            **scans.fields,
+        )
+
+
+class ScanWriter:
+    """Stream decoded scans of one LiDAR to ``<lidar>.npz`` with bounded memory.
+
+    Each field is appended to a part file beside the target as scans arrive; ``close`` assembles
+    the ``.npz`` (the layout ``save_scans`` writes: ``stamp_ns``, ``offsets``, ``dropped`` and one
+    array per field), reordering scans by stamp when they arrived out of order.
+    """
+
+    def __init__(self, path: str | Path, source: str) -> None:
+        self.path = Path(path)
+        self.source = source
+        self.parts = self.path.with_name(f".{self.path.stem}.parts")
+        self.parts.mkdir(parents=True, exist_ok=True)
+        self.names: list[str] | None = None
+        self.dtypes: dict[str, np.dtype] = {}
+        self.files: dict[str, Any] = {}
+        self.stamps: list[int] = []
+        self.counts: list[int] = []
+        self.dropped: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def add(self, stamp_ns: int, fields: dict[str, np.ndarray], dropped: int) -> None:
+        if self.names is None:
+            self.names = list(fields)
+            clash = [n for n in self.names if n in _RESERVED]
+            if clash:
+                raise InputError(
+                    f"{self.source}: PointCloud2 field name(s) {clash} clash with the scan file's own arrays"
+                )
+            for n in self.names:
+                self.dtypes[n] = fields[n].dtype
+                self.files[n] = open(self.parts / f"{len(self.files)}.bin", "wb")  # noqa: SIM115
+        elif list(fields) != self.names or any(
+            fields[n].dtype != self.dtypes[n] for n in self.names
+        ):
+            got = {k: str(v.dtype) for k, v in fields.items()}
+            want = {k: str(v) for k, v in self.dtypes.items()}
+            raise InputError(
+                f"{self.source}: scan {len(self.stamps)} has fields {got}, earlier scans have {want}"
+            )
+        for n in self.names:
+            self.files[n].write(np.ascontiguousarray(fields[n]).data)
+        self.stamps.append(int(stamp_ns))
+        self.counts.append(len(fields["x"]))
+        self.dropped.append(int(dropped))
+
+    def close(self) -> dict[str, Any]:
+        """Write the ``.npz``, remove the part files; returns a summary (scans, points, fields)."""
+        import shutil
+        import zipfile
+
+        for f in self.files.values():
+            f.close()
+        names = self.names or ["x", "y", "z"]
+        dtypes = self.dtypes or {n: np.dtype(np.float32) for n in names}
+        stamps = np.asarray(self.stamps, np.int64)
+        counts = np.asarray(self.counts, np.int64)
+        order = np.argsort(stamps, kind="stable")
+        ordered = bool((order == np.arange(len(order))).all())
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        offsets = np.concatenate([[0], np.cumsum(counts[order])]).astype(np.int64)
+        total = int(offsets[-1])
+        small = {
+            "stamp_ns": stamps[order],
+            "offsets": offsets,
+            "dropped": np.asarray(self.dropped, np.int64)[order],
+        }
+        try:
+            with zipfile.ZipFile(self.path, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+                for k, a in small.items():
+                    with zf.open(f"{k}.npy", "w", force_zip64=True) as fh:
+                        np.lib.format.write_array(fh, a)
+                for i, n in enumerate(names):
+                    header = {
+                        "descr": np.lib.format.dtype_to_descr(dtypes[n]),
+                        "fortran_order": False,
+                        "shape": (total,),
+                    }
+                    part = self.parts / f"{i}.bin"
+                    with zf.open(f"{n}.npy", "w", force_zip64=True) as fh:
+                        np.lib.format.write_array_header_1_0(fh, header)
+                        if not part.exists() or total == 0:
+                            continue
+                        if ordered:
+                            with open(part, "rb") as src:
+                                shutil.copyfileobj(src, fh, 16 << 20)
+                        else:  # scans arrived out of stamp order: copy them scan by scan, sorted
+                            mm = np.memmap(part, dtypes[n], "r", shape=(total,))
+                            for j in order:
+                                fh.write(np.ascontiguousarray(mm[starts[j] : starts[j + 1]]).data)
+                            del mm
+        finally:
+            shutil.rmtree(self.parts, ignore_errors=True)
+        return {
+            "scans": len(stamps),
+            "points": total,
+            "dropped": int(small["dropped"].sum()),
+            "fields": {n: str(dtypes[n]) for n in names},
+        }
+
+
+def load_scans(path: str | Path) -> ScanSet:
+    """Read ``scans/<lidar>.npz`` written by ``extract``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"scan file {path} not found")
+    with np.load(path) as z:
+        missing = [k for k in (*_RESERVED, "x", "y", "z") if k not in z.files]
+        if missing:
+            raise InputError(
+                f"scan file {path} lacks array(s) {', '.join(missing)}; it has {', '.join(z.files)}"
+            )
+        data = {k: z[k] for k in z.files}
+    stamps, offsets, dropped = (data.pop(k) for k in _RESERVED)
+    if len(offsets) != len(stamps) + 1 or int(offsets[-1]) != len(data["x"]):
+        raise InputError(
+            f"scan file {path}: offsets ({len(offsets)}) do not match {len(stamps)} scans / {len(data['x'])} points"
+        )
+    return ScanSet(stamps, offsets, data, dropped)
+
+
+def ros1_typestore():
+    """rosbags' ROS1 Noetic typestore plus ``tf2_msgs/TFMessage`` (absent from rosbags' Noetic store).
+
+    For writing ROS1 bags (the simulator, tests) with the message types a recorder writes.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    if "tf2_msgs/msg/TFMessage" not in store.types:
+        store.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
+    return store
+
+
+# --- configuration shared by the stages that open a bag (extract, poses) -------------------------
+
+
+@dataclass
+class CameraSensor:
+    image_topic: str = "/camera/image_raw/compressed"
+    """sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image topic."""
+    info_topic: Any = None
+    """sensor_msgs/CameraInfo topic; null when ``calibration`` is given instead."""
+    frame: str = "camera_optical"
+    """Camera optical frame in the TF tree (z forward, x right, y down)."""
+    calibration: Any = None
+    """Optional calibration instead of CameraInfo: a camera.yaml path or an inline mapping
+    (width, height, K, D, distortion_model)."""
+    mount: Any = None
+    """Mount rendered by the simulator (not read by extract: the bag's /tf_static is)."""
+    model: Any = None
+    """Camera model rendered by the simulator (not read by extract: CameraInfo is)."""
+    hood_polygon: Any = None
+    """Vehicle pixels excluded from masks (read by labels)."""
+
+
+@dataclass
+class LidarSensor:
+    topic: str = "/velodyne_points"
+    """sensor_msgs/PointCloud2 topic."""
+    frame: str = "velodyne"
+    """LiDAR frame in the TF tree."""
+    mount: Any = None
+    """Mount rendered by the simulator (not read by extract)."""
+
+
+@dataclass
+class OdometrySensor:
+    topic: Any = "/lio_sam/mapping/odometry"
+    """nav_msgs/Odometry topic of the odometry (LIO-SAM's mapping odometry)."""
+    frame_id: Any = "odom"
+    """Header frame of the odometry messages (as written by the simulator)."""
+    child_frame_id: Any = None
+    """Child frame id of the messages (as written; LIO-SAM uses odom_mapping)."""
+    pose_frame: Any = None
+    """The frame whose pose the odometry gives (LIO-SAM: its LiDAR frame); null = base_frame."""
+
+
+@dataclass
+class SensorsConfig:
+    base_frame: str = "base_link"
+    """Vehicle body frame (REP-105)."""
+    odom_frame: str = "odom"
+    """Odometry frame (REP-105)."""
+    tf_static_topic: Any = "/tf_static"
+    """Static transforms topic (tf2_msgs/TFMessage)."""
+    tf_topic: Any = "/tf"
+    """Dynamic transforms topic (read for TF-chain poses, or for mounts with extract.tf_dynamic)."""
+    camera: CameraSensor = field(default_factory=CameraSensor)
+    """The camera whose images are extracted."""
+    lidars: dict[str, LidarSensor] = field(default_factory=dict)
+    """LiDARs by id."""
+    lidar_model: Any = None
+    """LiDAR model rendered by the simulator (not read by extract)."""
+    odometry: OdometrySensor = field(default_factory=OdometrySensor)
+    """The odometry topic and the frame it gives the pose of."""
+
+
+@dataclass
+class BagEntry:
+    path: Any = None
+    """A ROS1 .bag, a ROS2 bag folder (or .mcap/.db3), or a list of split ROS1 .bag files."""
+    site: str = ""
+    """Training site the drive belongs to."""
+    overrides: Any = None
+    """Overrides of the `sensors` section for this bag."""
+    poses: Any = None
+    """Overrides of the `poses` section for this bag."""
+
+    def validate(self) -> None:
+        ok = isinstance(self.path, str) or (
+            isinstance(self.path, list) and self.path and all(isinstance(p, str) for p in self.path)
+        )
+        if not ok:
+            raise ConfigError(
+                f"bag 'path' must be a string or a list of strings; got {self.path!r}"
+            )
+
+
+def bag_config(params, bag_id: str) -> tuple[BagEntry, SensorsConfig, Any]:
+    """The bag entry ``dataset.bags.<id>``, its sensors (overrides merged) and the raw params.
+
+    Raises:
+        ConfigError: the id is not configured (lists the configured ids) or a section is malformed.
+    """
+    from omegaconf import DictConfig, OmegaConf
+
+    from terrainrisk.config import select, to_schema
+
+    bags = OmegaConf.select(params, "dataset.bags")
+    if not isinstance(bags, DictConfig):
+        raise ConfigError("params key 'dataset.bags' not found or not a mapping of bag ids")
+    if bag_id not in bags:
+        raise ConfigError(
+            f"bag id '{bag_id}' is not configured; dataset.bags has: {', '.join(map(str, bags)) or '(none)'}"
+        )
+    entry = to_schema(bags[bag_id], BagEntry, f"dataset.bags.{bag_id}")
+    sensors = select(params, "sensors")
+    if entry.overrides:
+        sensors = OmegaConf.merge(sensors, entry.overrides)
+    return entry, to_schema(sensors, SensorsConfig, "sensors"), params

@@ -1,0 +1,310 @@
+"""The masked variational autoencoder: a torchvision ResNet encoder, a Gaussian bottleneck and an
+upsampling decoder back to the input resolution (Schmid et al., IROS 2022, Sec. III-C).
+
+The model takes RGB images in [0, 1] (N, 3, H, W), normalises them internally with the stored
+mean/std for the encoder, and returns a reconstruction in [0, 1] (sigmoid output), the latent mean
+and the latent log-variance. In training mode the latent is a reparameterised sample; in eval mode
+it is the mean, so inference is deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torchvision
+from torch import nn
+
+from terrainrisk.errors import ConfigError, InputError
+
+BACKBONES = {"resnet18": 512, "resnet50": 2048}
+UPSAMPLE_MODES = ("nearest", "bilinear", "transposed")
+NORMS = ("batch", "group")
+# ImageNet statistics: the usual input normalisation of a ResNet, also without pretrained weights.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass
+class ModelConfig:
+    """The ``model`` params section (conf/model/<backbone>.yaml)."""
+
+    backbone: str = "resnet18"
+    """Encoder: torchvision ``resnet18`` or ``resnet50``."""
+    bottleneck: int = 256
+    """Latent size n (256 or 512 in the paper)."""
+    decoder_channels: list[int] = field(default_factory=lambda: [256, 128, 64, 32, 16])
+    """Channels of the decoder's stages; each stage doubles the resolution, so the input height and
+    width must be divisible by 2**len(decoder_channels)."""
+    decoder_upsample: str = "nearest"
+    """Decoder upsampling: ``nearest`` or ``bilinear`` (+ 3x3 conv), or ``transposed`` convolution."""
+    norm: str = "batch"
+    """Normalisation layers of encoder and decoder: ``batch`` (BatchNorm, the ResNet default) or
+    ``group`` (GroupNorm: independent of the batch, so DDP equals one process exactly)."""
+    weights: str = ""
+    """Optional local file with backbone weights (a torchvision ResNet state_dict); '' = random init.
+    Nothing is downloaded."""
+
+    def validate(self) -> None:
+        """Raise ConfigError for impossible values."""
+        if self.backbone not in BACKBONES:
+            raise ConfigError(
+                f"params 'model.backbone': expected one of {sorted(BACKBONES)}, found '{self.backbone}'"
+            )
+        if self.bottleneck < 1:
+            raise ConfigError(f"params 'model.bottleneck': expected >= 1, found {self.bottleneck}")
+        if not self.decoder_channels or any(c < 1 for c in self.decoder_channels):
+            raise ConfigError(
+                "params 'model.decoder_channels': expected a non-empty list of positive ints, "
+                f"found {self.decoder_channels}"
+            )
+        if self.decoder_upsample not in UPSAMPLE_MODES:
+            raise ConfigError(
+                f"params 'model.decoder_upsample': expected one of {list(UPSAMPLE_MODES)}, "
+                f"found '{self.decoder_upsample}'"
+            )
+        if self.norm not in NORMS:
+            raise ConfigError(
+                f"params 'model.norm': expected one of {list(NORMS)}, found '{self.norm}'"
+            )
+
+
+def check_input_size(cfg: ModelConfig, input_size: tuple[int, int] | list[int]) -> tuple[int, int]:
+    """Check that the decoder can produce ``input_size`` (H, W); return it as a tuple.
+
+    Raises:
+        ConfigError: naming the size and the factor it must be divisible by.
+    """
+    if len(input_size) != 2:
+        raise ConfigError(f"params 'train.input_size': expected [H, W], found {list(input_size)}")
+    h, w = int(input_size[0]), int(input_size[1])
+    factor = 2 ** len(cfg.decoder_channels)
+    if h < factor or w < factor or h % factor or w % factor:
+        raise ConfigError(
+            f"params 'train.input_size': the decoder ({len(cfg.decoder_channels)} upsampling stages "
+            f"of model.decoder_channels) produces sizes that are multiples of {factor}; "
+            f"found {h}x{w} (use e.g. {max(factor, h // factor * factor)}x"
+            f"{max(factor, w // factor * factor)})"
+        )
+    return h, w
+
+
+def _norm_layer(kind: str):
+    if kind == "batch":
+        return nn.BatchNorm2d
+    # GroupNorm with up to 32 groups that divide the channel count.
+    return lambda c: nn.GroupNorm(next(g for g in (32, 16, 8, 4, 2, 1) if c % g == 0), c)
+
+
+class Decoder(nn.Module):
+    """Latent vector -> image: a linear map to a coarse grid, then 2x upsampling stages."""
+
+    def __init__(
+        self,
+        latent: int,
+        input_size: tuple[int, int],
+        channels: list[int],
+        upsample: str,
+        norm: str,
+    ) -> None:
+        super().__init__()
+        factor = 2 ** len(channels)
+        self.grid = (input_size[0] // factor, input_size[1] // factor)
+        self.c0 = channels[0]
+        self.fc = nn.Linear(latent, self.c0 * self.grid[0] * self.grid[1])
+        make_norm = _norm_layer(norm)
+        stages: list[nn.Module] = []
+        c_in = self.c0
+        for i in range(len(channels)):
+            c_out = channels[i + 1] if i + 1 < len(channels) else channels[-1]
+            if upsample == "transposed":
+                up: list[nn.Module] = [
+                    nn.ConvTranspose2d(c_in, c_out, 4, stride=2, padding=1, bias=False)
+                ]
+            else:
+                up = [
+                    nn.Upsample(scale_factor=2, mode=upsample),
+                    nn.Conv2d(c_in, c_out, 3, padding=1, bias=False),
+                ]
+            stages.append(nn.Sequential(*up, make_norm(c_out), nn.ReLU(inplace=True)))
+            c_in = c_out
+        self.stages = nn.Sequential(*stages)
+        self.head = nn.Conv2d(c_in, 3, 3, padding=1)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = torch.relu(self.fc(z)).view(z.shape[0], self.c0, self.grid[0], self.grid[1])
+        return torch.sigmoid(self.head(self.stages(x)))
+
+
+class TerrainVAE(nn.Module):
+    """ResNet encoder, mu/logvar bottleneck, upsampling decoder.
+
+    ``forward(x)`` takes RGB in [0, 1] (N, 3, H, W) and returns ``(recon, mu, logvar)``. The latent
+    noise can be passed as ``eps`` (N, n) so that it does not depend on how a batch is composed
+    (this keeps DDP and resumed runs identical to one uninterrupted process).
+    """
+
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        input_size: tuple[int, int],
+        mean: tuple[float, float, float] = IMAGENET_MEAN,
+        std: tuple[float, float, float] = IMAGENET_STD,
+    ) -> None:
+        super().__init__()
+        cfg.validate()
+        self.input_size = check_input_size(cfg, input_size)
+        self.latent = cfg.bottleneck
+        make = getattr(torchvision.models, cfg.backbone)
+        encoder = make(weights=None, norm_layer=_norm_layer(cfg.norm))
+        if cfg.weights:
+            load_backbone_weights(encoder, cfg.weights, cfg.backbone)
+        encoder.fc = nn.Identity()
+        self.encoder = encoder
+        feat = BACKBONES[cfg.backbone]
+        self.mu = nn.Linear(feat, cfg.bottleneck)
+        self.logvar = nn.Linear(feat, cfg.bottleneck)
+        self.decoder = Decoder(
+            cfg.bottleneck, self.input_size, cfg.decoder_channels, cfg.decoder_upsample, cfg.norm
+        )
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent mean and log-variance of images in [0, 1]."""
+        h = self.encoder((x - self.mean) / self.std)
+        # Clamp keeps exp(logvar) finite early in training; the KL term still sees the clamp.
+        return self.mu(h), self.logvar(h).clamp(-30.0, 20.0)
+
+    def forward(
+        self, x: torch.Tensor, eps: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        mu, logvar = self.encode(x)
+        if self.training:
+            if eps is None:
+                eps = torch.randn_like(mu)
+            z = mu + eps.to(mu.dtype) * torch.exp(0.5 * logvar)
+        else:
+            z = mu
+        return self.decoder(z), mu, logvar
+
+
+def load_backbone_weights(encoder: nn.Module, path: str | Path, backbone: str) -> None:
+    """Load a local torchvision ResNet state_dict into ``encoder`` (the ``fc`` head is ignored).
+
+    Raises:
+        InputError: the file is missing, unreadable, or does not match ``backbone``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"model.weights: file {path} not found (expected a {backbone} state_dict)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise InputError(f"model.weights: {path} is not a torch state_dict file: {exc}") from exc
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise InputError(
+            f"model.weights: {path} holds a {type(state).__name__}, expected a state_dict"
+        )
+    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    own = {k: v for k, v in encoder.state_dict().items() if not k.startswith("fc.")}
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        detail = (
+            f"{len(missing)} missing (e.g. {missing[:2]}), {len(unexpected)} unexpected "
+            f"(e.g. {unexpected[:2]}), {len(shapes)} of other shape (e.g. {shapes[:2]})"
+        )
+        raise InputError(
+            f"model.weights: {path} does not match backbone '{backbone}' "
+            f"(with model.norm's layers): {detail}"
+        )
+    encoder.load_state_dict(state, strict=False)
+
+
+def per_pixel_error(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Squared error averaged over the colour channels: (N, 3, H, W) -> (N, H, W)."""
+    return ((recon - target) ** 2).mean(dim=1)
+
+
+def masked_vae_loss(
+    recon: torch.Tensor,
+    target: torch.Tensor,
+    mask: torch.Tensor,
+    mu: torch.Tensor,
+    logvar: torch.Tensor,
+    beta: float,
+    normalize: str = "pixels",
+) -> dict[str, torch.Tensor]:
+    """The paper's masked reconstruction loss plus beta * KL, averaged over the batch.
+
+    Per image, ``recon = 1/(w h) * sum_ij m_ij e_ij`` where ``e_ij`` is the squared error averaged
+    over channels (``normalize="pixels"``, the paper), or ``sum m e / max(sum m, 1)``
+    (``normalize="mask"``: the mean error inside the mask). ``kl`` is the KL divergence of
+    N(mu, exp(logvar)) from N(0, I), summed over latent dimensions and divided by w*h, so that beta
+    weighs it per pixel like the reconstruction term. Pixels with mask 0 do not contribute at all.
+
+    Args:
+        recon, target: (N, 3, H, W) in [0, 1].
+        mask: (N, 1, H, W) or (N, H, W), 1 inside the driven region, 0 elsewhere.
+        mu, logvar: (N, n).
+        beta: KL weight.
+        normalize: ``pixels`` or ``mask``.
+
+    Returns:
+        dict with scalar tensors ``loss``, ``recon``, ``kl``.
+    """
+    if mask.dim() == 4:
+        mask = mask[:, 0]
+    err = per_pixel_error(recon.float(), target.float())
+    # where() rather than a product so that NaN/inf outside the mask cannot leak into the loss.
+    masked = torch.where(mask > 0, err, torch.zeros_like(err)).flatten(1).sum(1)
+    h, w = err.shape[-2:]
+    if normalize == "pixels":
+        rec = masked / float(h * w)
+    elif normalize == "mask":
+        rec = masked / (mask > 0).flatten(1).sum(1).clamp(min=1).float()
+    else:
+        raise ConfigError(
+            f"params 'train.loss_norm': expected 'pixels' or 'mask', found '{normalize}'"
+        )
+    mu, logvar = mu.float(), logvar.float()
+    kl = -0.5 * (1.0 + logvar - mu.pow(2) - logvar.exp()).sum(1) / float(h * w)
+    rec, kl = rec.mean(), kl.mean()
+    return {"loss": rec + beta * kl, "recon": rec, "kl": kl}
+
+
+def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
+    """Everything needed to rebuild the model (stored in model.pt as ``arch``)."""
+    return {
+        "backbone": cfg.backbone,
+        "bottleneck": int(cfg.bottleneck),
+        "input_size": [int(input_size[0]), int(input_size[1])],
+        "decoder_channels": [int(c) for c in cfg.decoder_channels],
+        "decoder_upsample": cfg.decoder_upsample,
+        "norm": cfg.norm,
+        "output": "sigmoid RGB in [0, 1]",
+    }
+
+
+def build_from_arch(arch: dict[str, Any], normalization: dict[str, list[float]]) -> TerrainVAE:
+    """Rebuild an (untrained) model from a stored ``arch`` dict and normalisation."""
+    cfg = ModelConfig(
+        backbone=arch["backbone"],
+        bottleneck=int(arch["bottleneck"]),
+        decoder_channels=list(arch["decoder_channels"]),
+        decoder_upsample=arch["decoder_upsample"],
+        norm=arch.get("norm", "batch"),
+        weights="",
+    )
+    return TerrainVAE(
+        cfg,
+        tuple(arch["input_size"]),
+        mean=tuple(normalization["mean"]),
+        std=tuple(normalization["std"]),
+    )

@@ -1,0 +1,351 @@
+"""The paper's Table I from a folder of evaluations, plus label-free and shadow columns and ROCs.
+
+Input: ``<eval>/<model>__<testset>/metrics.json`` (and ``roc.csv``) written by the evaluate stage.
+One row per model (backbone, bottleneck, train set), per test set three columns: Ground %,
+Vegetation % (at theta*) and AUROC, as in the paper. Two further tables give what a vehicle can
+use without labels (Ground % / Vegetation % at the model's label-free threshold, TPR at 5 % FPR)
+and the shadow failure (shadowed ground pixels flagged high-risk at theta*, beside Ground %).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from terrainrisk.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: The paper's Table I (Schmid et al. 2022): (model, n, train) -> {testset: (G %, V %, AUROC)}.
+PAPER_TABLE_I = {
+    ("ResNet18", 256, "Arroyo"): {"Arroyo": (78.6, 74.7, 0.825), "Mojave": (58.2, 48.7, 0.541)},
+    ("ResNet18", 512, "Arroyo"): {"Arroyo": (78.7, 75.4, 0.826), "Mojave": (59.9, 56.6, 0.596)},
+    ("ResNet50", 256, "Arroyo"): {"Arroyo": (78.7, 74.6, 0.821), "Mojave": (58.2, 48.4, 0.541)},
+    ("ResNet50", 512, "Arroyo"): {"Arroyo": (76.6, 74.8, 0.816), "Mojave": (57.6, 49.4, 0.541)},
+    ("ResNet18", 256, "Mojave"): {"Arroyo": (82.6, 79.9, 0.860), "Mojave": (67.8, 74.6, 0.730)},
+    ("ResNet18", 512, "Mojave"): {"Arroyo": (85.1, 81.1, 0.888), "Mojave": (67.1, 77.1, 0.737)},
+    ("ResNet50", 256, "Mojave"): {"Arroyo": (78.2, 79.9, 0.730), "Mojave": (67.2, 76.4, 0.760)},
+    ("ResNet50", 512, "Mojave"): {"Arroyo": (84.5, 79.2, 0.840), "Mojave": (63.1, 76.0, 0.712)},
+}
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One model x test set evaluation, as read from its folder."""
+
+    folder: Path
+    backbone: str
+    bottleneck: int | None
+    train_set: str
+    testset: str
+    metrics: dict[str, Any]
+
+    @property
+    def model_key(self) -> tuple[str, int | None, str]:
+        return (self.backbone, self.bottleneck, self.train_set)
+
+    def roc(self) -> pd.DataFrame | None:
+        path = self.folder / "roc.csv"
+        if not path.is_file():
+            return None
+        df = pd.read_csv(path)
+        return df if {"fpr", "tpr"} <= set(df.columns) and len(df) else None
+
+
+def load_evaluations(eval_dir: str | Path) -> list[Evaluation]:
+    """Read every ``<eval_dir>/*/metrics.json``."""
+    eval_dir = Path(eval_dir)
+    if not eval_dir.is_dir():
+        raise InputError(f"evaluation folder {eval_dir} not found (run the evaluate stage first)")
+    out, seen = [], {}
+    for path in sorted(eval_dir.glob("*/metrics.json")):
+        try:
+            m = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: not a readable JSON metrics file: {exc}") from exc
+        model, ts = m.get("model"), m.get("testset")
+        if not isinstance(model, dict) or not isinstance(ts, dict) or "auroc" not in m:
+            raise InputError(
+                f"{path}: expected the evaluate stage's metrics (keys model, testset, auroc)"
+            )
+        folder_model, _, folder_ts = path.parent.name.partition("__")
+        ev = Evaluation(
+            folder=path.parent,
+            backbone=str(model.get("backbone") or "?"),
+            bottleneck=model.get("bottleneck"),
+            train_set=str(model.get("site") or folder_model or "?"),
+            testset=str(ts.get("id") or folder_ts or path.parent.name),
+            metrics=m,
+        )
+        key = (ev.model_key, ev.testset)
+        if key in seen:
+            raise InputError(
+                f"{path} and {seen[key]} both evaluate {ev.model_key} on '{ev.testset}'"
+            )
+        seen[key] = path
+        out.append(ev)
+    if not out:
+        raise InputError(
+            f"no evaluations in {eval_dir}; expected {eval_dir}/<model>__<testset>/metrics.json"
+        )
+    log.info("read %d evaluations from %s", len(out), eval_dir)
+    return out
+
+
+def _get(m: dict, *keys: str) -> float | None:
+    for k in keys:
+        m = m.get(k) if isinstance(m, dict) else None
+    return (
+        m if isinstance(m, (int, float)) and not isinstance(m, bool) and math.isfinite(m) else None
+    )
+
+
+def _tpr_key(m: dict) -> str | None:
+    return next((k for k in m if k.startswith("tpr_at_") and k.endswith("pct_fpr")), None)
+
+
+#: CSV columns per test set: (suffix, getter path).
+COLUMNS = (
+    ("ground_pct", ("ground_pct",)),
+    ("vegetation_pct", ("vegetation_pct",)),
+    ("auroc", ("auroc",)),
+    ("theta_star", ("theta_star",)),
+    ("lf_ground_pct", ("label_free", "ground_pct")),
+    ("lf_vegetation_pct", ("label_free", "vegetation_pct")),
+    ("lf_threshold", ("label_free", "threshold")),
+    ("tpr_at_fpr_pct", None),
+    ("shadow_ground_high_pct", ("shadow", "shadow_ground_high_risk_pct")),
+    ("lf_shadow_ground_high_pct", ("label_free", "shadow_ground_high_risk_pct")),
+)
+
+
+def table(
+    evals: list[Evaluation], testsets: list[str] | None = None
+) -> tuple[pd.DataFrame, list[str]]:
+    """Wide table: one row per model, ``<testset>_<figure>`` columns; and the test set order."""
+    order = list(testsets or [])
+    order += sorted({e.testset for e in evals} - set(order))
+    rows: dict[tuple, dict[str, Any]] = {}
+    for e in evals:
+        row = rows.setdefault(
+            e.model_key, {"model": e.backbone, "bottleneck": e.bottleneck, "train_set": e.train_set}
+        )
+        for suffix, keys in COLUMNS:
+            if keys is None:
+                k = _tpr_key(e.metrics)
+                row[f"{e.testset}_{suffix}"] = _get(e.metrics, k) if k else None
+            else:
+                row[f"{e.testset}_{suffix}"] = _get(e.metrics, *keys)
+        row[f"{e.testset}_auroc_undefined_reason"] = e.metrics.get("auroc_undefined_reason")
+    cols = ["model", "bottleneck", "train_set"] + [
+        f"{t}_{s}" for t in order for s in [c for c, _ in COLUMNS] + ["auroc_undefined_reason"]
+    ]
+    df = pd.DataFrame(list(rows.values())).reindex(columns=cols)
+    df = df.sort_values(
+        ["train_set", "model", "bottleneck"], key=lambda s: s.astype(str)
+    ).reset_index(drop=True)
+    return df, order
+
+
+def _fmt(x: Any, nd: int) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    return f"{x:.{nd}f}"
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool = True) -> str:
+    """Table I as Markdown, then the label-free and the shadow tables, then notes."""
+
+    def base(r: pd.Series) -> list[str]:
+        bn = r["bottleneck"]
+        return [str(r["model"]), "?" if pd.isna(bn) else str(int(bn)), str(r["train_set"])]
+
+    head = ["Model", "Bottleneck", "Train set"]
+    t1 = _md_table(
+        head + [f"{t} {c}" for t in order for c in ("Ground %", "Vegetation %", "AUROC")],
+        [
+            base(r)
+            + [
+                v
+                for t in order
+                for v in (
+                    _fmt(r[f"{t}_ground_pct"], decimals),
+                    _fmt(r[f"{t}_vegetation_pct"], decimals),
+                    _fmt(r[f"{t}_auroc"], 3),
+                )
+            ]
+            for _, r in df.iterrows()
+        ],
+    )
+    t2 = _md_table(
+        head
+        + [
+            f"{t} {c}"
+            for t in order
+            for c in ("Ground % (label-free)", "Vegetation % (label-free)", "TPR @ 5 % FPR")
+        ],
+        [
+            base(r)
+            + [
+                _fmt(r[f"{t}_{c}"], decimals)
+                for t in order
+                for c in ("lf_ground_pct", "lf_vegetation_pct", "tpr_at_fpr_pct")
+            ]
+            for _, r in df.iterrows()
+        ],
+    )
+    t3 = _md_table(
+        head + [f"{t} {c}" for t in order for c in ("Ground %", "shadowed ground high-risk %")],
+        [
+            base(r)
+            + [
+                _fmt(r[f"{t}_{c}"], decimals)
+                for t in order
+                for c in ("ground_pct", "shadow_ground_high_pct")
+            ]
+            for _, r in df.iterrows()
+        ],
+    )
+    t4 = _goals_table(df, order, decimals, base)
+    notes = []
+    for _, r in df.iterrows():
+        for t in order:
+            reason = r.get(f"{t}_auroc_undefined_reason")
+            if isinstance(reason, str) and reason:
+                notes.append(f"- {' '.join(base(r))} on {t}: AUROC undefined ({reason}).")
+    parts = [
+        "# Table I: traversability risk against semantic labels",
+        "",
+        "Ground % = ground pixels below theta* (low risk), Vegetation % = vegetation pixels at or "
+        "above theta* (high risk), theta* = argmin sqrt((1 - TPR)^2 + FPR^2) on the test set's "
+        "min-max normalised risk (vegetation positive, ground negative).",
+        "",
+        t1,
+        "",
+        "## Without labels: the model's own calibration",
+        "",
+        "Ground % / Vegetation % at the label-free threshold stored in the model (a vehicle has it; "
+        "theta* needs the test labels), and the TPR at 5 % FPR.",
+        "",
+        t2,
+        "",
+        "## Shadows",
+        "",
+        "Share of shadowed ground pixels flagged high-risk at theta* (the paper reports about 60 %), "
+        "beside the overall Ground %; n/a where the test set has no shadow masks.",
+        "",
+        t3,
+    ]
+    if t4:
+        parts += [
+            "",
+            "## Quality goals (issue 8)",
+            "",
+            "In-site = the test set of the site the model was trained on. Goals: AUROC >= 0.90 "
+            "in-site and >= 0.80 across sites; Ground % and Vegetation % >= 85 in-site.",
+            "",
+            t4,
+        ]
+    if notes:
+        parts += ["", "Notes:", "", *notes]
+    if paper:
+        parts += [
+            "",
+            "## The paper's Table I (Schmid et al., IROS 2022), for reference",
+            "",
+            _paper_table(),
+        ]
+    return "\n".join(parts) + "\n"
+
+
+GOALS = {"in_auroc": 0.90, "cross_auroc": 0.80, "in_pct": 85.0}
+
+
+def _goals_table(df: pd.DataFrame, order: list[str], decimals: int, base) -> str:
+    """One line per model and test set: the figure against its goal, met or not."""
+    rows = []
+    for _, r in df.iterrows():
+        for t in order:
+            au = r[f"{t}_auroc"]
+            if pd.isna(au):
+                continue
+            in_site = t == r["train_set"]
+            g, v = r[f"{t}_ground_pct"], r[f"{t}_vegetation_pct"]
+            ok = au >= (GOALS["in_auroc"] if in_site else GOALS["cross_auroc"])
+            if in_site:
+                ok = ok and g >= GOALS["in_pct"] and v >= GOALS["in_pct"]
+            rows.append(
+                base(r)
+                + [t, "in-site" if in_site else "cross-site", _fmt(au, 3), _fmt(g, decimals),
+                   _fmt(v, decimals), "met" if ok else "not met"]
+            )  # fmt: skip
+    head = ["Model", "Bottleneck", "Train set", "Test set", "Kind", "AUROC", "Ground %",
+            "Vegetation %", "Goal"]  # fmt: skip
+    return _md_table(head, rows) if rows else ""
+
+
+def _paper_table() -> str:
+    sites = ("Arroyo", "Mojave")
+    rows = [
+        [m, str(n), tr]
+        + [f"{v:.3f}" if i == 2 else f"{v:.1f}" for s in sites for i, v in enumerate(d[s])]
+        for (m, n, tr), d in PAPER_TABLE_I.items()
+    ]
+    head = ["Model", "Bottleneck", "Train set"] + [
+        f"{s} {c}" for s in sites for c in ("Ground %", "Vegetation %", "AUROC")
+    ]
+    return _md_table(head, rows)
+
+
+def roc_figures(evals: list[Evaluation], out_dir: Path, dpi: int = 120) -> list[Path]:
+    """One ROC figure per train set (``roc_<trainset>.png``), a curve per model and test set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for train_set in sorted({e.train_set for e in evals}):
+        fig, ax = plt.subplots(figsize=(5, 5), dpi=dpi)
+        ax.plot([0, 1], [0, 1], ls=":", color="grey", lw=1)
+        for e in sorted(
+            (e for e in evals if e.train_set == train_set),
+            key=lambda e: (e.testset, e.model_key[:2]),
+        ):
+            roc = e.roc()
+            name = f"{e.backbone}/{e.bottleneck} on {e.testset}"
+            if roc is None:
+                ax.plot([], [], label=f"{name}: AUROC n/a")
+                continue
+            ls = "-" if e.testset == train_set else "--"
+            au = e.metrics.get("auroc")
+            ax.plot(
+                roc["fpr"],
+                roc["tpr"],
+                ls=ls,
+                label=f"{name}: AUROC {au:.3f}" if au is not None else name,
+            )
+        ax.set_xlabel("FPR (ground flagged high-risk)")
+        ax.set_ylabel("TPR (vegetation flagged high-risk)")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_title(f"trained on {train_set}")
+        ax.legend(loc="lower right", fontsize=7)
+        fig.tight_layout()
+        path = out_dir / f"roc_{train_set}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        written.append(path)
+    return written

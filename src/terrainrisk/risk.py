@@ -1,0 +1,200 @@
+"""Loading a trained model file and turning images into error and risk maps.
+
+``models/<site>/model.pt`` is a ``torch.save`` of a plain dict (loadable with
+``weights_only=True``)::
+
+    format: "terrainrisk.vae"        format_version: 1
+    arch: {backbone, bottleneck, input_size [H, W], decoder_channels, decoder_upsample, norm, output}
+    state_dict: the TerrainVAE weights
+    normalization: {mean: [3], std: [3]}   applied inside the model to RGB in [0, 1]
+    calibration: {percentiles: {"p50": e, ...}, driven_pixels, frames, scale, scale_percentile,
+                  threshold, threshold_percentile, mapping, threshold_rule}
+    site, provenance {git_commit, params, frames_sha256, split}, train_summary {...}
+
+Risk mapping (``calibration["mapping"] == "1-exp(-raw/scale)"``): ``risk = 1 - exp(-raw / scale)``
+with ``scale`` the ``scale_percentile`` (default 99th) percentile of the per-pixel error over the
+validation frames' driven pixels. It is strictly increasing (no clipping, so no ties: a ROC of the
+risk equals a ROC of the raw error), 0 for a perfect reconstruction and about 0.63 at ``scale``.
+The label-free ``threshold`` is the risk of the ``threshold_percentile`` (default 95th) percentile of
+those errors: a pixel is called high-risk when it is reconstructed worse than 95 % of the driven
+terrain the model was validated on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from terrainrisk.dataset import resize_rgb
+from terrainrisk.errors import InputError
+from terrainrisk.model import TerrainVAE, build_from_arch
+
+MODEL_FORMAT = "terrainrisk.vae"
+MODEL_FORMAT_VERSION = 1
+RISK_MAPPING = "1-exp(-raw/scale)"
+
+
+@dataclass
+class LoadedModel:
+    """A model file, loaded.
+
+    Attributes:
+        model: the TerrainVAE in eval mode on ``device``.
+        arch: the stored architecture dict.
+        input_size: (H, W) the model works at.
+        normalization: {mean, std}.
+        calibration: see module docstring.
+        meta: the remaining entries (site, provenance, train_summary, format...).
+    """
+
+    model: TerrainVAE
+    arch: dict[str, Any]
+    input_size: tuple[int, int]
+    normalization: dict[str, list[float]]
+    calibration: dict[str, Any]
+    meta: dict[str, Any]
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedModel:
+    """Load ``model.pt`` written by the train stage.
+
+    Raises:
+        InputError: missing file, not a terrainrisk model, or another format_version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"model file {path} not found (expected models/<site>/model.pt)")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise InputError(
+            f"model file {path} is not a torch file written by the train stage: "
+            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from exc
+    if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
+        what = (
+            f"a dict with format={obj.get('format')!r}"
+            if isinstance(obj, dict)
+            else f"a {type(obj).__name__}"
+        )
+        raise InputError(f"model file {path} holds {what}; expected format '{MODEL_FORMAT}'")
+    if obj.get("format_version") != MODEL_FORMAT_VERSION:
+        raise InputError(
+            f"model file {path} has format_version {obj.get('format_version')!r}; this code reads "
+            f"version {MODEL_FORMAT_VERSION} (re-run the train stage)"
+        )
+    for key in ("arch", "state_dict", "normalization", "calibration"):
+        if key not in obj:
+            raise InputError(f"model file {path} lacks the entry '{key}'")
+    model = build_from_arch(obj["arch"], obj["normalization"])
+    try:
+        model.load_state_dict(obj["state_dict"])
+    except RuntimeError as exc:
+        raise InputError(f"model file {path}: weights do not match its arch: {exc}") from exc
+    model = model.to(device).eval()
+    meta = {
+        k: v
+        for k, v in obj.items()
+        if k not in ("arch", "state_dict", "normalization", "calibration")
+    }
+    return LoadedModel(
+        model=model,
+        arch=obj["arch"],
+        input_size=(int(obj["arch"]["input_size"][0]), int(obj["arch"]["input_size"][1])),
+        normalization=obj["normalization"],
+        calibration=obj["calibration"],
+        meta=meta,
+    )
+
+
+def preprocess(images: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
+    """uint8 RGB (N, h, w, 3) or (h, w, 3) -> float32 (N, H, W, 3) in [0, 1] at ``input_size``."""
+    arr = np.asarray(images)
+    if arr.ndim == 3:
+        arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise InputError(
+            f"images: expected uint8 RGB (N, h, w, 3) or (h, w, 3), found shape {arr.shape}"
+        )
+    if arr.dtype != np.uint8:
+        raise InputError(f"images: expected dtype uint8, found {arr.dtype}")
+    resized = np.stack([resize_rgb(a, input_size) for a in arr])  # per image, not per pixel
+    return resized.astype(np.float32) / 255.0
+
+
+def _batches(loaded: LoadedModel, images: np.ndarray, batch_size: int):
+    x_all = preprocess(images, loaded.input_size)
+    for i in range(0, len(x_all), max(1, batch_size)):
+        x = torch.from_numpy(x_all[i : i + batch_size]).permute(0, 3, 1, 2).contiguous()
+        x = x.to(loaded.device)
+        with torch.no_grad():
+            recon, _, _ = loaded.model(x)
+        yield x, recon.float()
+
+
+def reconstruct(loaded: LoadedModel, images: np.ndarray, batch_size: int = 8) -> np.ndarray:
+    """Reconstructions float32 (N, H, W, 3) in [0, 1] at the model's input size."""
+    out = [r.permute(0, 2, 3, 1).cpu().numpy() for _, r in _batches(loaded, images, batch_size)]
+    return np.concatenate(out).astype(np.float32)
+
+
+def error_maps(loaded: LoadedModel, images: np.ndarray, batch_size: int = 8) -> np.ndarray:
+    """Per-pixel squared error between the (resized, [0, 1]) input and its reconstruction,
+    averaged over the colour channels: float32 (N, H, W) at the model's input size."""
+    out = [((r - x) ** 2).mean(1).cpu().numpy() for x, r in _batches(loaded, images, batch_size)]
+    return np.concatenate(out).astype(np.float32)
+
+
+def calibrated_risk(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
+    """Map raw errors to risk in [0, 1]: ``1 - exp(-raw / scale)`` (see module docstring)."""
+    mapping = calibration.get("mapping", RISK_MAPPING)
+    if mapping != RISK_MAPPING:
+        raise InputError(f"calibration mapping '{mapping}' unknown; expected '{RISK_MAPPING}'")
+    scale = float(calibration["scale"])
+    raw = np.asarray(raw, dtype=np.float64)
+    return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
+
+
+def calibrate(
+    driven_errors: np.ndarray,
+    percentiles: list[float],
+    scale_percentile: float = 99.0,
+    threshold_percentile: float = 95.0,
+    frames: int | None = None,
+) -> dict[str, Any]:
+    """Label-free calibration from the errors of validation pixels inside the driven masks.
+
+    Raises:
+        InputError: no driven pixels.
+    """
+    e = np.asarray(driven_errors, dtype=np.float64).ravel()
+    if e.size == 0:
+        raise InputError("calibration: the validation frames have no driven pixels")
+    pct = {f"p{p:g}": float(np.percentile(e, p)) for p in percentiles}
+    scale = max(float(np.percentile(e, scale_percentile)), 1e-12)
+    thr_raw = float(np.percentile(e, threshold_percentile))
+    cal: dict[str, Any] = {
+        "percentiles": pct,
+        "mean": float(e.mean()),
+        "driven_pixels": int(e.size),
+        "frames": int(frames) if frames is not None else None,
+        "mapping": RISK_MAPPING,
+        "scale": scale,
+        "scale_percentile": float(scale_percentile),
+        "threshold_raw": thr_raw,
+        "threshold_percentile": float(threshold_percentile),
+        "threshold_rule": (
+            f"risk of the p{threshold_percentile:g} error of validation driven pixels: higher risk "
+            f"= reconstructed worse than {threshold_percentile:g}% of driven terrain"
+        ),
+    }
+    cal["threshold"] = float(calibrated_risk(np.array([thr_raw]), cal)[0])
+    return cal

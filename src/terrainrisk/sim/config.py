@@ -1,0 +1,483 @@
+"""Typed params sections read by the simulator: ``sites.<site>``, ``simulate``, ``sensors``, ``vehicle``.
+
+Each dataclass documents its keys; ``validate`` rejects impossible values with a ConfigError that
+names the key. ``sensors`` and ``vehicle`` mirror ``conf/sensors/rzr.yaml`` and ``conf/vehicle/rzr.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from terrainrisk.errors import ConfigError
+from terrainrisk.ontology import BY_NAME
+
+TERRAIN_CLASSES = ("trail", "gravel", "sand", "hardpack")
+OBJECT_CLASSES = ("bush", "tree", "grass", "rock", "log")
+BAG_FORMATS = ("rosbag1", "sqlite3", "mcap")
+WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
+
+
+def _need(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"params '{key}': {msg}")
+
+
+# --------------------------------------------------------------------------------------------
+# sensors / vehicle (shared sections; the simulator renders what they describe)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Mount:
+    xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """translation (m) of the sensor frame in base_link"""
+    rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """roll, pitch, yaw (rad), R = Rz(yaw) Ry(pitch) Rx(roll)"""
+
+
+@dataclass
+class CameraModelConfig:
+    width: int = 480
+    """image width (px)"""
+    height: int = 297
+    """image height (px)"""
+    hfov_deg: float = 80.0
+    """horizontal field of view (deg) of the undistorted pinhole"""
+    D: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
+    """plumb_bob distortion k1 k2 p1 p2 k3"""
+
+
+@dataclass
+class CameraConfig:
+    image_topic: str = "/camera/front/image_raw/compressed"
+    """topic of the images (CompressedImage, or Image when simulate.image_format is raw)"""
+    info_topic: str = "/camera/front/camera_info"
+    """topic of the CameraInfo"""
+    frame: str = "camera_front_optical"
+    """frame_id of the camera's optical frame"""
+    mount: Mount = field(default_factory=Mount)
+    """camera *body* frame (x fwd, z up) in base_link; the optical frame is derived"""
+    model: CameraModelConfig = field(default_factory=CameraModelConfig)
+    """pinhole + radial-tangential model"""
+    hood_polygon: list[Any] = field(default_factory=list)
+    """the hood's pixels: polygon in normalised image coordinates (x right, y down)"""
+
+
+@dataclass
+class LidarConfig:
+    topic: str = ""
+    """PointCloud2 topic"""
+    frame: str = ""
+    """frame_id of the clouds"""
+    mount: Mount = field(default_factory=Mount)
+    """LiDAR frame in base_link"""
+
+
+@dataclass
+class LidarModelConfig:
+    rate_hz: float = 10.0
+    """spin rate (scans per second)"""
+    azimuth_resolution_deg: float = 0.8
+    """azimuth step between firings (deg)"""
+    max_range: float = 100.0
+    """farthest return (m)"""
+    min_range: float = 0.5
+    """nearest return (m)"""
+
+
+@dataclass
+class OdometryTopicConfig:
+    topic: str = "/lio_sam/mapping/odometry"
+    """nav_msgs/Odometry topic"""
+    frame_id: str = "odom"
+    """header frame_id"""
+    child_frame_id: str = "odom_mapping"
+    """child_frame_id as LIO-SAM writes it"""
+    pose_frame: str = "velodyne_front"
+    """the LiDAR frame whose pose the odometry gives"""
+
+
+@dataclass
+class SensorsConfig:
+    base_frame: str = "base_link"
+    """vehicle frame"""
+    odom_frame: str = "odom"
+    """odometry frame"""
+    tf_static_topic: str = "/tf_static"
+    """static transforms topic"""
+    tf_topic: str = "/tf"
+    """dynamic transforms topic (not written by the simulator)"""
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    """the front camera"""
+    lidars: dict[str, LidarConfig] = field(default_factory=dict)
+    """id -> LiDAR"""
+    lidar_model: LidarModelConfig = field(default_factory=LidarModelConfig)
+    """VLP-32C model shared by all LiDARs"""
+    odometry: OdometryTopicConfig = field(default_factory=OdometryTopicConfig)
+    """LIO-SAM odometry topic"""
+
+    def validate(self) -> None:
+        m = self.camera.model
+        _need(
+            m.width > 0 and m.height > 0,
+            "sensors.camera.model",
+            f"size {m.width}x{m.height} must be positive",
+        )
+        _need(
+            0 < m.hfov_deg < 170,
+            "sensors.camera.model.hfov_deg",
+            f"{m.hfov_deg} must be in (0, 170)",
+        )
+        _need(len(self.lidars) > 0, "sensors.lidars", "at least one LiDAR is needed")
+        frames = [li.frame for li in self.lidars.values()]
+        _need(
+            self.odometry.pose_frame in frames,
+            "sensors.odometry.pose_frame",
+            f"'{self.odometry.pose_frame}' is not a LiDAR frame; known: {', '.join(frames)}",
+        )
+        lm = self.lidar_model
+        _need(lm.rate_hz > 0, "sensors.lidar_model.rate_hz", "must be > 0")
+        _need(
+            0 < lm.azimuth_resolution_deg <= 10,
+            "sensors.lidar_model.azimuth_resolution_deg",
+            "must be in (0, 10]",
+        )
+        _need(
+            0 <= lm.min_range < lm.max_range,
+            "sensors.lidar_model.min_range",
+            "must be >= 0 and < max_range",
+        )
+
+
+@dataclass
+class BodyBox:
+    min: list[float] = field(default_factory=lambda: [-0.6, -0.85, 0.0])
+    """box corner (m, base_link)"""
+    max: list[float] = field(default_factory=lambda: [3.3, 0.85, 2.1])
+    """opposite corner (m, base_link)"""
+
+
+@dataclass
+class VehicleConfig:
+    name: str = "polaris_rzr_s4_1000"
+    """vehicle model"""
+    wheelbase: float = 2.67
+    """rear to front axle (m)"""
+    track: float = 1.52
+    """between the tyres' centre lines (m)"""
+    tyre_width: float = 0.25
+    """m"""
+    tyre_radius: float = 0.34
+    """m"""
+    body_box: BodyBox = field(default_factory=BodyBox)
+    """the body as a box in base_link (casts the vehicle's shadow)"""
+    projected_wheels: list[str] = field(default_factory=lambda: ["front_left", "front_right"])
+    """wheels whose contact lines are projected"""
+
+    def validate(self) -> None:
+        _need(self.wheelbase > 0, "vehicle.wheelbase", "must be > 0")
+        _need(self.track > self.tyre_width > 0, "vehicle.track", "must exceed tyre_width > 0")
+        bad = [w for w in self.projected_wheels if w not in WHEELS]
+        _need(not bad, "vehicle.projected_wheels", f"unknown {bad}; known: {', '.join(WHEELS)}")
+
+
+# --------------------------------------------------------------------------------------------
+# sites.<site>
+# --------------------------------------------------------------------------------------------
+@dataclass
+class WorldConfig:
+    length_m: float = 0.0
+    """world extent along the trail (m); 0 = just long enough for drive, horizon and test region"""
+    width_m: float = 160.0
+    """world extent across the trail (m)"""
+    resolution_m: float = 0.5
+    """heightfield grid spacing (m)"""
+    start_margin_m: float = 40.0
+    """world behind the start of the drive (m)"""
+    texture_resolution_m: float = 0.1
+    """cell size (m) of the world-coordinate surface class / albedo rasters"""
+
+
+@dataclass
+class TerrainConfig:
+    wavelengths_m: list[float] = field(default_factory=lambda: [150.0, 50.0, 15.0, 4.0, 1.5])
+    """noise octaves: wavelength (m) of each"""
+    amplitudes_m: list[float] = field(default_factory=lambda: [6.0, 2.0, 0.4, 0.08, 0.02])
+    """noise octaves: height amplitude (m) of each"""
+    washes: int = 3
+    """number of dry washes / ditches crossing the world"""
+    wash_depth_m: float = 1.0
+    """depth of the washes (m)"""
+    trail_flatten_m: float = 5.0
+    """half-width (m) of the smoothed band along the trail"""
+    trail_depth_m: float = 0.12
+    """the trail lies this much below its surroundings (m)"""
+    rim_height_m: float = 12.0
+    """hills raised along the world's side edges (hide the world's end)"""
+    materials: dict[str, float] = field(default_factory=lambda: {"gravel": 1.0})
+    """off-trail surface class -> weight (trail, gravel, sand, hardpack)"""
+    material_scale_m: float = 20.0
+    """size of off-trail material patches (m)"""
+
+
+@dataclass
+class TrailConfig:
+    material: str = "trail"
+    """surface class of the trail"""
+    width_m: float = 3.4
+    """trail width (m)"""
+    curve_amplitude_m: float = 14.0
+    """lateral meander amplitude (m)"""
+    curve_wavelength_m: float = 110.0
+    """typical meander wavelength (m)"""
+    edge_noise_m: float = 0.35
+    """raggedness of the trail's edge (m)"""
+    track_darkening: float = 0.15
+    """relative darkening of the tyre tracks"""
+
+
+@dataclass
+class ObjectConfig:
+    density: float = 0.0
+    """instances per 100 m2 where the density map is 1 (off the trail)"""
+    trail_density: float = 0.0
+    """instances per 100 m2 on and beside the trail (within 1 m of its edge)"""
+    size_m: list[float] = field(default_factory=lambda: [0.5, 1.5])
+    """min, max size (m): bush/rock diameter, tree/grass height, log length"""
+    clearance_m: float = 3.0
+    """smallest distance (m) of off-trail instances from the trail centre line"""
+    patchiness: float = 0.5
+    """0 = uniform, 1 = strongly clustered density map"""
+
+
+@dataclass
+class MaterialConfig:
+    color: list[float] = field(default_factory=lambda: [128.0, 128.0, 128.0])
+    """base albedo RGB (0..255)"""
+    variation: float = 0.15
+    """relative brightness variation of the texture / between instances"""
+    grain_m: float = 0.5
+    """size of the texture's finest detail (m)"""
+    reflectivity: float = 0.3
+    """LiDAR intensity factor (0..1)"""
+
+
+@dataclass
+class SunConfig:
+    azimuth_deg: float = 200.0
+    """direction of the sun in the world frame, counter-clockwise from +x (deg)"""
+    elevation_deg: float = 40.0
+    """sun elevation (deg)"""
+    intensity: float = 1.0
+    """direct light"""
+    ambient: float = 0.35
+    """sky ambient light"""
+    sky_zenith: list[float] = field(default_factory=lambda: [70.0, 120.0, 200.0])
+    """sky colour overhead (RGB)"""
+    sky_horizon: list[float] = field(default_factory=lambda: [190.0, 210.0, 230.0])
+    """sky colour at the horizon (RGB)"""
+
+
+@dataclass
+class LookConfig:
+    noise_sigma: float = 2.5
+    """sensor noise (grey levels, std)"""
+    exposure_variation: float = 0.08
+    """slow relative exposure variation"""
+    gain: float = 1.0
+    """overall exposure"""
+
+
+@dataclass
+class SiteConfig:
+    seed: int = 0
+    """seed of the world, the drive and the sensors"""
+    world: WorldConfig = field(default_factory=WorldConfig)
+    """extent and resolution"""
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    """heightfield and off-trail surfaces"""
+    trail: TrailConfig = field(default_factory=TrailConfig)
+    """the trail the vehicle drives"""
+    objects: dict[str, ObjectConfig] = field(default_factory=dict)
+    """class (bush, tree, grass, rock, log) -> placement"""
+    palette: dict[str, MaterialConfig] = field(default_factory=dict)
+    """class -> appearance (every surface and object class used)"""
+    sun: SunConfig = field(default_factory=SunConfig)
+    """lighting"""
+    look: LookConfig = field(default_factory=LookConfig)
+    """camera response"""
+    test_region_m: float = 120.0
+    """length of trail beyond the drive (and its horizon) kept for the test set (m)"""
+
+    def validate(self, name: str | None = None) -> None:
+        """Check values; ``name`` is the section's key (sites.<site>). Without it (as
+        ``to_schema`` calls it) nothing is checked: the stage calls it with its name."""
+        if name is None:
+            return
+        w, t, tr = self.world, self.terrain, self.trail
+        _need(w.width_m >= 20, f"{name}.world.width_m", f"{w.width_m} must be >= 20")
+        _need(
+            0.1 <= w.resolution_m <= 2.0,
+            f"{name}.world.resolution_m",
+            f"{w.resolution_m} must be in [0.1, 2]",
+        )
+        _need(
+            0.02 <= w.texture_resolution_m <= 1.0,
+            f"{name}.world.texture_resolution_m",
+            "must be in [0.02, 1]",
+        )
+        _need(w.length_m >= 0, f"{name}.world.length_m", "must be >= 0 (0 = automatic)")
+        _need(len(t.wavelengths_m) == len(t.amplitudes_m), f"{name}.terrain.amplitudes_m",
+              "needs one amplitude per wavelength")  # fmt: skip
+        _need(all(x > 0 for x in t.wavelengths_m), f"{name}.terrain.wavelengths_m", "must be > 0")
+        _need(tr.material in TERRAIN_CLASSES, f"{name}.trail.material",
+              f"'{tr.material}' is not a surface class; known: {', '.join(TERRAIN_CLASSES)}")  # fmt: skip
+        _need(tr.width_m > 0, f"{name}.trail.width_m", "must be > 0")
+        _need(len(t.materials) > 0, f"{name}.terrain.materials", "needs at least one surface class")
+        for k, v in t.materials.items():
+            _need(k in TERRAIN_CLASSES, f"{name}.terrain.materials.{k}",
+                  f"not a surface class; known: {', '.join(TERRAIN_CLASSES)}")  # fmt: skip
+            _need(v >= 0, f"{name}.terrain.materials.{k}", f"weight {v} must be >= 0")
+        _need(sum(t.materials.values()) > 0, f"{name}.terrain.materials", "weights sum to 0")
+        for k, o in self.objects.items():
+            _need(
+                k in OBJECT_CLASSES,
+                f"{name}.objects.{k}",
+                f"not an object class; known: {', '.join(OBJECT_CLASSES)}",
+            )
+            _need(
+                0 <= o.density <= 50,
+                f"{name}.objects.{k}.density",
+                f"{o.density} out of range [0, 50] per 100 m2",
+            )
+            _need(0 <= o.trail_density <= 20, f"{name}.objects.{k}.trail_density",
+                  f"{o.trail_density} out of range [0, 20] per 100 m2")  # fmt: skip
+            _need(len(o.size_m) == 2 and 0 < o.size_m[0] <= o.size_m[1], f"{name}.objects.{k}.size_m",
+                  f"{o.size_m} must be [min, max] with 0 < min <= max")  # fmt: skip
+            _need(0 <= o.patchiness <= 1, f"{name}.objects.{k}.patchiness", "must be in [0, 1]")
+        used = set(t.materials) | {tr.material} | set(self.objects)
+        for k in self.palette:
+            _need(k in BY_NAME, f"{name}.palette.{k}", f"not a class; known: {', '.join(BY_NAME)}")
+        missing = sorted(used - set(self.palette))
+        _need(not missing, f"{name}.palette", f"lacks colours for {', '.join(missing)}")
+        s = self.sun
+        _need(
+            0 < s.elevation_deg <= 90,
+            f"{name}.sun.elevation_deg",
+            f"{s.elevation_deg} must be in (0, 90]",
+        )
+        _need(self.test_region_m >= 10, f"{name}.test_region_m", "must be >= 10")
+
+
+# --------------------------------------------------------------------------------------------
+# simulate
+# --------------------------------------------------------------------------------------------
+@dataclass
+class OdometrySimConfig:
+    period_s: float = 0.15
+    """time between odometry messages (LIO-SAM's mapping cadence)"""
+    latency_s: float = 0.05
+    """record time - header stamp"""
+    drift_m_per_100m: float = 0.4
+    """translation drift (m) per 100 m driven"""
+    drift_yaw_deg_per_100m: float = 0.3
+    """heading drift (deg) per 100 m driven"""
+    noise_m: float = 0.01
+    """white position noise (m, std per axis)"""
+    noise_deg: float = 0.05
+    """white rotation noise (deg, std per axis)"""
+
+
+@dataclass
+class LidarSimConfig:
+    range_noise_m: float = 0.02
+    """range noise (m, std)"""
+    dropout_base: float = 0.01
+    """probability of a lost return anywhere"""
+    dropout_far: float = 0.35
+    """added loss probability at max range (quadratic in range)"""
+    dropout_grazing: float = 0.5
+    """added loss probability at grazing incidence"""
+    dust_clumps_per_scan: float = 1.5
+    """mean number of dust clumps per scan"""
+    dust_points_per_clump: int = 12
+    """mean spurious returns per clump"""
+    latency_s: float = 0.005
+    """record time - end of the sweep"""
+
+
+@dataclass
+class TestsetConfig:
+    frames: int = 40
+    """labelled images of the test region"""
+    lateral_jitter_m: float = 1.0
+    """random lateral offset of the test viewpoints from the trail (m)"""
+    yaw_jitter_deg: float = 8.0
+    """random heading offset of the test viewpoints (deg)"""
+
+
+@dataclass
+class SimulateConfig:
+    bag_format: str = "rosbag1"
+    """rosbag1 (.bag file), sqlite3 or mcap (ROS2 bag folder)"""
+    start_time_s: int = 1700000000
+    """epoch second of the first message"""
+    duration_s: float = 32.0
+    """length of the drive (s)"""
+    speed_kmh: float = 30.0
+    """mean driving speed"""
+    speed_variation: float = 0.08
+    """slow relative speed variation"""
+    lateral_wander_m: float = 0.3
+    """slow lateral wander about the trail's centre line (m)"""
+    camera_rate_hz: float = 10.0
+    """image rate"""
+    image_format: str = "jpeg"
+    """jpeg (CompressedImage) or raw (Image rgb8)"""
+    jpeg_quality: int = 90
+    """JPEG quality"""
+    camera_latency_s: float = 0.03
+    """record time - header stamp of images"""
+    gt_rate_hz: float = 200.0
+    """rate of the ground-truth poses"""
+    truth_horizon_s: float = 4.0
+    """future horizon of the true wheel trajectory (s)"""
+    truth_step_s: float = 0.1
+    """step between contact points in contacts.parquet (s)"""
+    visibility_lift_m: float = 0.1
+    """contact points are tested for visibility this far above the ground (m)"""
+    hood_height_m: float = 1.0
+    """height of the rendered hood in base_link (m); its outline is sensors.camera.hood_polygon"""
+    vehicle_color: list[float] = field(default_factory=lambda: [60.0, 62.0, 66.0])
+    """hood paint (RGB)"""
+    contact_sheet_frames: int = 4
+    """frames shown in contact_sheet.png"""
+    odometry: OdometrySimConfig = field(default_factory=OdometrySimConfig)
+    """LIO-SAM-like odometry"""
+    lidar: LidarSimConfig = field(default_factory=LidarSimConfig)
+    """LiDAR imperfections"""
+    testset: TestsetConfig = field(default_factory=TestsetConfig)
+    """the labelled test region"""
+
+    def validate(self) -> None:
+        _need(self.bag_format in BAG_FORMATS, "simulate.bag_format",
+              f"'{self.bag_format}' unknown; expected {', '.join(BAG_FORMATS)}")  # fmt: skip
+        _need(self.image_format in ("jpeg", "raw"), "simulate.image_format", "expected jpeg or raw")
+        _need(self.speed_kmh > 0, "simulate.speed_kmh", f"{self.speed_kmh} must be > 0")
+        _need(0 <= self.speed_variation < 0.5, "simulate.speed_variation", "must be in [0, 0.5)")
+        _need(self.duration_s > 0, "simulate.duration_s", "must be > 0")
+        _need(self.camera_rate_hz > 0, "simulate.camera_rate_hz", "must be > 0")
+        _need(self.truth_step_s > 0, "simulate.truth_step_s", "must be > 0")
+        _need(0 < self.truth_horizon_s < self.duration_s, "simulate.truth_horizon_s",
+              f"{self.truth_horizon_s} must be > 0 and shorter than simulate.duration_s ({self.duration_s})")  # fmt: skip
+        _need(self.gt_rate_hz >= 100, "simulate.gt_rate_hz", "must be >= 100")
+        _need(1 <= self.jpeg_quality <= 100, "simulate.jpeg_quality", "must be in [1, 100]")
+        _need(self.odometry.period_s > 0, "simulate.odometry.period_s", "must be > 0")
+        for k in ("drift_m_per_100m", "drift_yaw_deg_per_100m", "noise_m", "noise_deg"):
+            _need(getattr(self.odometry, k) >= 0, f"simulate.odometry.{k}", "must be >= 0")
+        li = self.lidar
+        for k in ("dropout_base", "dropout_far", "dropout_grazing"):
+            _need(0 <= getattr(li, k) <= 1, f"simulate.lidar.{k}", "must be in [0, 1]")
+        _need(li.range_noise_m >= 0, "simulate.lidar.range_noise_m", "must be >= 0")
+        _need(li.dust_clumps_per_scan >= 0, "simulate.lidar.dust_clumps_per_scan", "must be >= 0")
+        _need(self.testset.frames >= 1, "simulate.testset.frames", "must be >= 1")
+        _need(self.contact_sheet_frames >= 1, "simulate.contact_sheet_frames", "must be >= 1")

@@ -1,0 +1,573 @@
+"""Training loop of the masked VAE: seeded, resumable, logged, optionally distributed.
+
+Reproducibility design: nothing random is carried from one epoch to the next. At epoch ``e`` the
+shuffling is a permutation seeded with ``(seed, e)`` (a ``DistributedSampler``, also with one
+process) and the latent noise of frame ``row`` is drawn from a generator seeded with
+``(seed, e, row)``. So a run resumed from the checkpoint of epoch ``k`` continues exactly as an
+uninterrupted one, and ``P`` DDP processes with batch ``b`` see the same global batches and noise as
+one process with batch ``P*b`` (equal up to float rounding with ``model.norm=group``; BatchNorm
+statistics are per process).
+
+Distributed runs: start the stage with ``torchrun --nproc_per_node=P -m stages.train ...``; the
+backend is NCCL on CUDA and gloo on CPU. Only rank 0 writes checkpoints, logs and outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import os
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler, Subset
+from tqdm import tqdm
+
+from terrainrisk.atomic import atomic_path
+from terrainrisk.dataset import FramesDataset
+from terrainrisk.errors import ConfigError, TerrainRiskError
+from terrainrisk.model import ModelConfig, TerrainVAE, check_input_size, masked_vae_loss
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "terrainrisk.checkpoint"
+_CKPT_RE = re.compile(r"^epoch_(\d{4,})\.pt$")
+# Keys that change how fast or where a run goes, not what it computes: they do not invalidate
+# checkpoints (resume on another machine, with other workers, or with other output settings).
+_RUNTIME_KEYS = {
+    "device", "num_workers", "pin_memory", "threads", "resume", "keep_checkpoints",
+    "grid_images", "cache_frames", "calibration_percentiles", "risk_scale_percentile",
+    "risk_threshold_percentile", "export_onnx", "onnx_opset", "export_tolerance",
+}  # fmt: skip
+
+
+@dataclass
+class TrainConfig:
+    """The ``train`` params section (conf/train/<preset>.yaml)."""
+
+    seed: int = 0
+    """Seed of the split, the initial weights, the shuffling and the latent noise."""
+    input_size: list[int] = field(default_factory=lambda: [128, 128])
+    """Model input [H, W]; images are resized to it (INTER_AREA), masks with nearest neighbour."""
+    epochs: int = 10
+    """Number of epochs."""
+    batch_size: int = 8
+    """Global batch size (split over the DDP processes; must be divisible by their number)."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam weight decay."""
+    beta: float = 0.01
+    """Weight of the KL term (KL summed over latent dims, divided by w*h like the recon term)."""
+    loss_norm: str = "pixels"
+    """Masked MSE normalisation: ``pixels`` (1/(w h), the paper) or ``mask`` (mean inside mask)."""
+    val_fraction: float = 0.2
+    """Share of frames held out for validation and calibration."""
+    split: str = "random"
+    """``random`` (the paper) or ``time_blocks`` (contiguous blocks: no near-duplicate leakage)."""
+    split_blocks: int = 10
+    """Number of contiguous blocks for ``split=time_blocks``."""
+    min_mask_share: float = 0.01
+    """Frames whose mask covers less than this share of the image are left out (and counted)."""
+    select: str = "best"
+    """Which weights are kept: ``best`` (lowest validation loss) or ``last``."""
+    shuffle: bool = True
+    """Shuffle the training frames every epoch (seeded)."""
+    device: str = "auto"
+    """``auto`` (CUDA when available), ``cpu`` or ``cuda``."""
+    amp: bool = True
+    """Mixed precision (float16 autocast + GradScaler) on CUDA; ignored on CPU."""
+    num_workers: int = 0
+    """DataLoader worker processes."""
+    pin_memory: bool = False
+    """Pinned host memory for the DataLoader (useful on CUDA)."""
+    threads: int = 0
+    """torch CPU threads (0 = torch's default)."""
+    cache_frames: bool = True
+    """Keep decoded, resized frames in memory after their first use."""
+    resume: bool = True
+    """Resume from the newest checkpoint in <out>/checkpoints when it was made with the same
+    params and data; otherwise start afresh (stale checkpoints are removed)."""
+    keep_checkpoints: int = 2
+    """Per-epoch checkpoints kept (the newest ones; best.pt is kept besides)."""
+    grid_images: int = 4
+    """Validation frames shown in the per-epoch input / reconstruction / error grid (0 = none)."""
+    calibration_percentiles: list[float] = field(
+        default_factory=lambda: [50.0, 90.0, 95.0, 99.0, 99.9]
+    )
+    """Percentiles of the validation driven-pixel errors stored in model.pt."""
+    risk_scale_percentile: float = 99.0
+    """Percentile of the validation driven-pixel errors used as risk ``scale``."""
+    risk_threshold_percentile: float = 95.0
+    """Percentile of the validation driven-pixel errors that becomes the label-free threshold."""
+    export_onnx: bool = True
+    """Also export model.onnx (needs the onnx and onnxruntime packages)."""
+    onnx_opset: int = 17
+    """ONNX opset version."""
+    export_tolerance: float = 1e-4
+    """Largest absolute difference allowed between exported and eager outputs."""
+
+    def validate(self) -> None:
+        """Raise ConfigError for impossible values."""
+        checks = [
+            ("epochs", self.epochs >= 1, ">= 1"),
+            ("batch_size", self.batch_size >= 1, ">= 1"),
+            ("lr", self.lr > 0, "> 0"),
+            ("beta", self.beta >= 0, ">= 0"),
+            ("loss_norm", self.loss_norm in ("pixels", "mask"), "'pixels' or 'mask'"),
+            ("split", self.split in ("random", "time_blocks"), "'random' or 'time_blocks'"),
+            ("val_fraction", 0 < self.val_fraction < 1, "in (0, 1)"),
+            ("min_mask_share", 0 <= self.min_mask_share <= 1, "in [0, 1]"),
+            ("select", self.select in ("best", "last"), "'best' or 'last'"),
+            ("device", self.device in ("auto", "cpu", "cuda"), "'auto', 'cpu' or 'cuda'"),
+            ("num_workers", self.num_workers >= 0, ">= 0"),
+            ("keep_checkpoints", self.keep_checkpoints >= 1, ">= 1"),
+            ("input_size", len(self.input_size) == 2, "[H, W]"),
+            ("risk_scale_percentile", 0 < self.risk_scale_percentile <= 100, "in (0, 100]"),
+            ("risk_threshold_percentile", 0 < self.risk_threshold_percentile <= 100, "in (0, 100]"),
+        ]
+        for key, ok, expected in checks:
+            if not ok:
+                raise ConfigError(
+                    f"params 'train.{key}': expected {expected}, found {getattr(self, key)!r}"
+                )
+
+
+class TrainingError(TerrainRiskError):
+    """Training could not go on (non-finite loss)."""
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit` returns (on every rank; only rank 0 has written files)."""
+
+    model: TerrainVAE
+    """The unwrapped model with the selected weights, on CPU, in eval mode."""
+    best_epoch: int
+    best_val_loss: float
+    epochs_done: int
+    history: list[dict[str, float]]
+    resumed_from: int | None
+    train_images_per_s: float
+    data_wait_share: float
+    seconds: float
+    device: str
+    world_size: int
+    finished: bool
+    """False when ``stop_after`` ended the run before ``epochs``."""
+
+
+# ----------------------------------------------------------------------------- distributed
+
+
+def dist_env() -> tuple[int, int, int]:
+    """(rank, world_size, local_rank) from the torchrun environment (0, 1, 0 without it)."""
+    return (
+        int(os.environ.get("RANK", "0")),
+        int(os.environ.get("WORLD_SIZE", "1")),
+        int(os.environ.get("LOCAL_RANK", "0")),
+    )
+
+
+def _select_device(cfg: TrainConfig, local_rank: int) -> torch.device:
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("params 'train.device': 'cuda' requested but CUDA is not available")
+    if cfg.device == "cpu" or not torch.cuda.is_available():
+        return torch.device("cpu")
+    return torch.device("cuda", local_rank % torch.cuda.device_count())
+
+
+def _init_distributed(world: int, device: torch.device) -> bool:
+    if world <= 1:
+        return False
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return True
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def fingerprint(model_cfg: ModelConfig, cfg: TrainConfig, data: dict[str, Any]) -> str:
+    """sha256 of everything that determines the trained weights (for safe resume)."""
+    train = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _RUNTIME_KEYS}
+    blob = json.dumps(
+        {"model": dataclasses.asdict(model_cfg), "train": train, "data": data},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def latent_noise(rows: torch.Tensor, epoch: int, seed: int, n: int) -> torch.Tensor:
+    """Standard normal noise (len(rows), n), one seeded generator per frame and epoch."""
+    out = torch.empty(len(rows), n)
+    g = torch.Generator()
+    for i, row in enumerate(rows.tolist()):  # a loop over the batch (a few frames), not pixels
+        g.manual_seed((seed * 1_000_003 + epoch * 7_919 + int(row)) % (2**63 - 1))
+        out[i] = torch.randn(n, generator=g)
+    return out
+
+
+def _checkpoints(ckpt_dir: Path) -> list[tuple[int, Path]]:
+    if not ckpt_dir.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in ckpt_dir.iterdir() if (m := _CKPT_RE.match(p.name))]
+    return sorted(found)
+
+
+def _save(obj: dict[str, Any], path: Path) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def error_grid(images: torch.Tensor, recons: torch.Tensor, masks: torch.Tensor) -> np.ndarray:
+    """uint8 RGB grid, one row per frame: input (driven region outlined) | reconstruction | error.
+
+    The error column is colour-mapped (inferno) on a scale shared by all rows (its 99th percentile).
+    """
+    inp = (images.permute(0, 2, 3, 1).clamp(0, 1).numpy() * 255).astype(np.uint8)
+    rec = (recons.permute(0, 2, 3, 1).clamp(0, 1).numpy() * 255).astype(np.uint8)
+    err = ((recons - images) ** 2).mean(1).numpy()
+    scale = max(float(np.percentile(err, 99)), 1e-8)
+    err8 = (np.clip(err / scale, 0, 1) * 255).astype(np.uint8)
+    rows = []
+    for k in range(len(inp)):  # a few frames
+        outlined = inp[k].copy()
+        m = (masks[k, 0].numpy() > 0).astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(outlined, contours, -1, (0, 255, 0), 1)
+        heat = cv2.cvtColor(cv2.applyColorMap(err8[k], cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+        rows.append(np.concatenate([outlined, rec[k], heat], axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+@torch.no_grad()
+def evaluate(
+    model: TerrainVAE,
+    dataset: FramesDataset,
+    device: torch.device,
+    cfg: TrainConfig,
+    collect_errors: bool = False,
+) -> tuple[dict[str, float], np.ndarray | None]:
+    """Validation loss (eval mode: latent mean) summed over ``dataset``; optionally the errors of
+    the driven pixels (float32, flat) for calibration.
+
+    Returns:
+        ({"loss", "recon", "kl"} means over frames, errors or None); the sums are all-reduced
+        over DDP processes when running distributed (each process passes its own shard).
+    """
+    model.eval()
+    sums = torch.zeros(4, dtype=torch.float64)
+    errors = []
+    loader = DataLoader(dataset, batch_size=max(1, cfg.batch_size), shuffle=False, num_workers=0)
+    for x, m, _ in loader:
+        x, m = x.to(device), m.to(device)
+        recon, mu, logvar = model(x)
+        parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
+        n = len(x)
+        sums += torch.tensor(
+            [parts["loss"].item() * n, parts["recon"].item() * n, parts["kl"].item() * n, n],
+            dtype=torch.float64,
+        )
+        if collect_errors:
+            err = ((recon.float() - x) ** 2).mean(1)
+            errors.append(err[m[:, 0] > 0].cpu().numpy().astype(np.float32))
+    if dist.is_initialized():
+        dist.all_reduce(sums)
+    n = max(sums[3].item(), 1.0)
+    stats = {"loss": sums[0].item() / n, "recon": sums[1].item() / n, "kl": sums[2].item() / n}
+    return stats, (np.concatenate(errors) if collect_errors and errors else None)
+
+
+# ----------------------------------------------------------------------------- fit
+
+
+def fit(
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    train_set: FramesDataset,
+    val_set: FramesDataset,
+    ckpt_dir: str | Path,
+    live_dir: str | Path | None = None,
+    data_fingerprint: dict[str, Any] | None = None,
+    stop_after: int | None = None,
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+) -> FitResult:
+    """Train the VAE, checkpointing every epoch into ``ckpt_dir`` and resuming from it.
+
+    Args:
+        model_cfg, cfg: the ``model`` and ``train`` sections.
+        train_set, val_set: frames at ``cfg.input_size``.
+        ckpt_dir: folder of ``epoch_NNNN.pt`` (full state for resume) and ``best.pt`` (weights).
+        live_dir: dvclive folder (rank 0 logs per-epoch metrics and a reconstruction grid).
+        data_fingerprint: identifies the data (tables' sha256, split) for safe resume.
+        stop_after: end this call after that many epochs have been done in total (simulates an
+            interruption; the checkpoints let a later call continue).
+        on_epoch: called on rank 0 after every epoch with (epoch, metrics).
+
+    Raises:
+        TrainingError: a non-finite loss (names epoch and batch; checkpoints of earlier epochs
+            are kept).
+        ConfigError: the input size does not fit the decoder, or batch/world size mismatch.
+    """
+    t_start = time.perf_counter()
+    input_size = check_input_size(model_cfg, cfg.input_size)
+    rank, world, local_rank = dist_env()
+    if cfg.batch_size % world:
+        raise ConfigError(
+            f"params 'train.batch_size': {cfg.batch_size} is not divisible by the {world} "
+            "DDP processes"
+        )
+    device = _select_device(cfg, local_rank)
+    distributed = _init_distributed(world, device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    torch.backends.cudnn.benchmark = False
+    use_amp = cfg.amp and device.type == "cuda"
+    ckpt_dir = Path(ckpt_dir)
+    fp = fingerprint(model_cfg, cfg, data_fingerprint or {})
+
+    torch.manual_seed(cfg.seed)  # initial weights
+    model = TerrainVAE(model_cfg, input_size).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    history: list[dict[str, float]] = []
+    best_val, best_epoch, start, resumed_from = math.inf, -1, 0, None
+
+    ckpts = _checkpoints(ckpt_dir)
+    if ckpts and cfg.resume:
+        state = torch.load(ckpts[-1][1], map_location="cpu", weights_only=False)
+        if state.get("format") == CHECKPOINT_FORMAT and state.get("fingerprint") == fp:
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            if use_amp and state.get("scaler"):
+                scaler.load_state_dict(state["scaler"])
+            history = list(state["history"])
+            best_val, best_epoch = state["best_val"], state["best_epoch"]
+            start = resumed_from = int(state["epoch"])
+            if rank == 0:
+                log.info("resuming from %s (%d epochs done)", ckpts[-1][1], start)
+        else:
+            ckpts = _stale(ckpts, ckpt_dir, rank)
+    elif ckpts:
+        ckpts = _stale(ckpts, ckpt_dir, rank)
+    if distributed:
+        dist.barrier()
+
+    net: torch.nn.Module = model
+    if distributed:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    sampler = DistributedSampler(
+        train_set, num_replicas=world, rank=rank, shuffle=cfg.shuffle, seed=cfg.seed
+    )
+    loader = DataLoader(
+        train_set,
+        batch_size=cfg.batch_size // world,
+        sampler=sampler,
+        # a trailing batch of 1 breaks BatchNorm; keep it only when there is no full batch at all
+        drop_last=len(sampler) >= cfg.batch_size // world,
+        num_workers=cfg.num_workers,
+        pin_memory=cfg.pin_memory and device.type == "cuda",
+        persistent_workers=cfg.num_workers > 0,
+    )
+    val_shard = Subset(val_set, list(range(rank, len(val_set), world))) if distributed else val_set
+    live = _open_live(live_dir, history) if rank == 0 and live_dir is not None else None
+
+    end = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
+    n_images = 0
+    train_time = wait_time = 0.0
+    try:
+        for epoch in range(start, end):
+            sampler.set_epoch(epoch)
+            net.train()
+            sums = torch.zeros(3, dtype=torch.float64)
+            seen = 0
+            bar = tqdm(
+                total=len(loader), desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+                disable=rank != 0, leave=False,
+            )  # fmt: skip
+            t_epoch = time.perf_counter()
+            t_ready = time.perf_counter()
+            for b, (x, m, rows) in enumerate(loader):
+                wait_time += time.perf_counter() - t_ready
+                x = x.to(device, non_blocking=True)
+                m = m.to(device, non_blocking=True)
+                eps = latent_noise(rows, epoch, cfg.seed, model_cfg.bottleneck).to(device)
+                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+                    recon, mu, logvar = net(x, eps)
+                parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
+                loss = parts["loss"]
+                _check_finite(loss, epoch, b, distributed, ckpt_dir)
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.step(optimizer)
+                scaler.update()
+                n = len(x)
+                sums += torch.tensor(
+                    [loss.item() * n, parts["recon"].item() * n, parts["kl"].item() * n],
+                    dtype=torch.float64,
+                )
+                seen += n
+                n_images += n * world
+                rate = seen * world / max(time.perf_counter() - t_epoch, 1e-9)
+                bar.set_postfix(loss=f"{loss.item():.5f}", img_s=f"{rate:.1f}")
+                bar.update()
+                t_ready = time.perf_counter()
+            bar.close()
+            epoch_time = time.perf_counter() - t_epoch
+            train_time += epoch_time
+            if distributed:
+                sums = torch.cat([sums, torch.tensor([float(seen)], dtype=torch.float64)])
+                dist.all_reduce(sums)
+                seen_all = sums[3].item()
+            else:
+                seen_all = float(seen)
+            val, _ = evaluate(model, val_shard, device, cfg)
+            metrics = {
+                "epoch": epoch + 1,
+                "train_loss": sums[0].item() / seen_all,
+                "train_recon": sums[1].item() / seen_all,
+                "train_kl": sums[2].item() / seen_all,
+                "val_loss": val["loss"],
+                "val_recon": val["recon"],
+                "val_kl": val["kl"],
+                "lr": optimizer.param_groups[0]["lr"],
+                "images_per_s": seen_all / max(epoch_time, 1e-9),
+            }
+            history.append(metrics)
+            improved = val["loss"] < best_val
+            if improved:
+                best_val, best_epoch = val["loss"], epoch + 1
+            if rank == 0:
+                log.info(
+                    "epoch %d/%d: train loss %.6f, val loss %.6f (kl %.4f), %.1f img/s%s",
+                    epoch + 1, cfg.epochs, metrics["train_loss"], val["loss"], val["kl"],
+                    metrics["images_per_s"], " *best" if improved else "",
+                )  # fmt: skip
+                if improved:
+                    _save({"state_dict": model.state_dict(), "epoch": epoch + 1, "val_loss":
+                           best_val}, ckpt_dir / "best.pt")  # fmt: skip
+                _save(
+                    {
+                        "format": CHECKPOINT_FORMAT,
+                        "fingerprint": fp,
+                        "epoch": epoch + 1,
+                        "model": model.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "scaler": scaler.state_dict() if use_amp else None,
+                        "history": history,
+                        "best_val": best_val,
+                        "best_epoch": best_epoch,
+                    },
+                    ckpt_dir / f"epoch_{epoch + 1:04d}.pt",
+                )
+                for _, old in _checkpoints(ckpt_dir)[: -cfg.keep_checkpoints]:
+                    old.unlink(missing_ok=True)
+                if live is not None:
+                    _log_live(live, metrics, model, val_set, cfg, device)
+                if on_epoch is not None:
+                    on_epoch(epoch + 1, metrics)
+            if distributed:
+                dist.barrier()
+    finally:
+        if live is not None:
+            live.end()
+
+    done = max(start, end) if end > start else start
+    finished = done >= cfg.epochs
+    if cfg.select == "best" and best_epoch > 0 and (ckpt_dir / "best.pt").is_file():
+        if distributed:
+            dist.barrier()
+        best = torch.load(ckpt_dir / "best.pt", map_location="cpu", weights_only=True)
+        model.load_state_dict(best["state_dict"])
+    model = model.cpu().eval()
+    return FitResult(
+        model=model,
+        best_epoch=best_epoch,
+        best_val_loss=best_val,
+        epochs_done=done,
+        history=history,
+        resumed_from=resumed_from,
+        train_images_per_s=n_images / train_time if train_time > 0 else float("nan"),
+        data_wait_share=wait_time / train_time if train_time > 0 else float("nan"),
+        seconds=time.perf_counter() - t_start,
+        device=str(device),
+        world_size=world,
+        finished=finished,
+    )
+
+
+def _stale(ckpts: list[tuple[int, Path]], ckpt_dir: Path, rank: int) -> list:
+    """Checkpoints from other params or data: remove them so they cannot be resumed later."""
+    if rank == 0:
+        log.warning(
+            "checkpoints in %s were made with other params or data (or resume is off); "
+            "starting afresh",
+            ckpt_dir,
+        )
+        for _, p in ckpts:
+            p.unlink(missing_ok=True)
+        (ckpt_dir / "best.pt").unlink(missing_ok=True)
+    return []
+
+
+def _check_finite(
+    loss: torch.Tensor, epoch: int, batch: int, distributed: bool, ckpt_dir: Path
+) -> None:
+    bad = torch.tensor([0.0 if torch.isfinite(loss).item() else 1.0])
+    if distributed:
+        dist.all_reduce(bad)  # every process stops together instead of hanging in backward
+    if bad.item() > 0:
+        last = _checkpoints(ckpt_dir)
+        keep = f"last good checkpoint {last[-1][1]}" if last else "no checkpoint was written yet"
+        raise TrainingError(
+            f"non-finite loss ({loss.item()}) at epoch {epoch + 1}, batch {batch + 1}; training "
+            f"stopped ({keep}); lower train.lr or check the input frames"
+        )
+
+
+def _open_live(live_dir: str | Path, history: list[dict[str, float]]):
+    from dvclive import Live
+
+    live = Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None)
+    for metrics in history:  # a resumed run re-logs the epochs before the interruption
+        _log_metrics(live, metrics)
+        live.next_step()
+    return live
+
+
+def _log_metrics(live, metrics: dict[str, float]) -> None:
+    for key in ("loss", "recon", "kl"):
+        live.log_metric(f"train/{key}", metrics[f"train_{key}"])
+        live.log_metric(f"val/{key}", metrics[f"val_{key}"])
+    live.log_metric("lr", metrics["lr"])
+    live.log_metric("images_per_s", metrics["images_per_s"])
+
+
+def _log_live(live, metrics, model, val_set, cfg: TrainConfig, device) -> None:
+    _log_metrics(live, metrics)
+    k = min(cfg.grid_images, len(val_set))
+    if k > 0:
+        items = [val_set[i] for i in range(k)]
+        x = torch.stack([it[0] for it in items])
+        m = torch.stack([it[1] for it in items])
+        model.eval()
+        with torch.no_grad():
+            recon, _, _ = model(x.to(device))
+        grid = error_grid(x, recon.float().cpu(), m)
+        live.log_image(f"reconstruction/epoch_{int(metrics['epoch']):04d}.png", grid)
+    live.next_step()

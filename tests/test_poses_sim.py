@@ -1,0 +1,92 @@
+"""extract + poses on bags the simulator writes: imported base poses vs the simulator's truth.
+
+The simulator's odometry is the pose of the front LiDAR with a drift (``simulate.odometry``:
+``drift_m_per_100m``, ``drift_yaw_deg_per_100m``) and white noise (``noise_m``, ``noise_deg``).
+With drift and noise set to 0 the imported base_link poses equal the truth (to 1 mm / 0.01 deg:
+float32-free paths, only interpolation of the 200 Hz truth); with the defaults, they stay within
+the configured drift over the distance driven plus 4 sigma of noise (position error also picks
+up the heading error over the 1 to 2 m lever arm of the LiDAR).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
+from simtiny import tiny_params
+
+from stages import extract, poses, simulate
+from terrainrisk.bags import bag_config
+from terrainrisk.config import select, to_schema
+from terrainrisk.poses import PoseInterpolator, load_poses
+
+EXACT = [
+    "simulate.odometry.drift_m_per_100m=0.0",
+    "simulate.odometry.drift_yaw_deg_per_100m=0.0",
+    "simulate.odometry.noise_m=0.0",
+    "simulate.odometry.noise_deg=0.0",
+]
+
+
+def _run(tmp_path, extra):
+    params = tiny_params(*extra, f"dataset.bags.arroyo_train.path={tmp_path / 'a.bag'}")
+    simulate.run(params, "arroyo", tmp_path / "a.bag", tmp_path / "truth", tmp_path / "test")
+    entry, sensors, _ = bag_config(params, "arroyo_train")
+    ecfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
+    manifest = extract.run(ecfg, entry, sensors, tmp_path / "ext", "arroyo_train")
+    pcfg, entry, sensors = poses.load_config(params, "arroyo_train")
+    report = poses.run(pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "arroyo_train")
+    gt = pd.read_parquet(tmp_path / "truth" / "poses_gt.parquet")
+    truth = PoseInterpolator(
+        gt.stamp_ns.to_numpy(np.int64),
+        gt[["px", "py", "pz"]].to_numpy(),
+        gt[["qx", "qy", "qz", "qw"]].to_numpy(),
+    )
+    table = load_poses(tmp_path / "poses")
+    T = truth.interpolate(table.stamp_ns)
+    pos_err = np.linalg.norm(T[:, :3, 3] - table.pos, axis=1)
+    rot_err = np.degrees(
+        (Rotation.from_matrix(T[:, :3, :3]).inv() * Rotation.from_quat(table.quat)).magnitude()
+    )
+    dist = float(np.linalg.norm(np.diff(gt[["px", "py", "pz"]].to_numpy(), axis=0), axis=1).sum())
+    meta = json.loads((tmp_path / "truth" / "meta.json").read_text())
+    return manifest, report, pos_err, rot_err, dist, meta["drift"], params
+
+
+def test_exact_odometry_gives_the_truth(tmp_path):
+    manifest, report, pos_err, rot_err, _, _, _ = _run(tmp_path, EXACT)
+    assert pos_err.max() < 1e-3 and rot_err.max() < 0.01
+    # frames before LIO-SAM's first pose are left out, so the poses cover every kept frame
+    assert report["frames_covered"] and manifest["frames"]["selected"] >= 10
+    assert manifest["scans"]["front"]["scans"] >= 25 and set(manifest["scans"]) == {
+        "front",
+        "left",
+        "right",
+    }
+
+
+def test_drifting_odometry_stays_within_the_configured_drift(tmp_path):
+    _, report, pos_err, rot_err, dist, drift, _ = _run(tmp_path, [])
+    assert drift["drift_m_per_100m"] > 0 and dist > 5
+    rot_bound = drift["drift_yaw_deg_per_100m"] * dist / 100 + 4 * drift["noise_deg"]
+    pos_bound = (
+        drift["drift_m_per_100m"] * dist / 100 + 4 * drift["noise_m"] + 2.5 * np.radians(rot_bound)
+    )
+    assert rot_err.max() <= rot_bound, (rot_err.max(), rot_bound)
+    assert pos_err.max() <= pos_bound, (pos_err.max(), pos_bound)
+    assert pos_err.max() > 1e-3  # the drift is really there
+    assert report["source"]["pose_frame"] == "velodyne_front"
+
+
+def test_mojave_preset_extracts_and_imports(tmp_path):
+    params = tiny_params(f"dataset.bags.mojave_train.path={tmp_path / 'm.bag'}", site="mojave")
+    simulate.run(params, "mojave", tmp_path / "m.bag", tmp_path / "truth", tmp_path / "test")
+    entry, sensors, _ = bag_config(params, "mojave_train")
+    ecfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
+    extract.run(ecfg, entry, sensors, tmp_path / "ext", "mojave_train")
+    pcfg, entry, sensors = poses.load_config(params, "mojave_train")
+    assert poses.run(pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "mojave_train")[
+        "frames_covered"
+    ]

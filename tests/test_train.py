@@ -1,0 +1,151 @@
+"""Dataset, split and the training loop (overfitting, resume, NaN handling, dvclive)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from test_train_fixture import make_site
+
+from terrainrisk.dataset import FramesDataset, load_site_frames, split_frames
+from terrainrisk.errors import ConfigError, InputError
+from terrainrisk.model import ModelConfig
+from terrainrisk.training import TrainConfig, TrainingError, fit
+
+TINY_MODEL = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16)
+
+
+def tiny_cfg(**kw) -> TrainConfig:
+    base = {"input_size": [32, 32], "epochs": 3, "batch_size": 4, "grid_images": 0}
+    return TrainConfig(**{**base, **kw})
+
+
+def _sets(root: Path, n_train: int | None = None):
+    data = load_site_frames(root, "s", 0.01)
+    idx = np.arange(len(data.frames))
+    tr = idx if n_train is None else idx[:n_train]
+    va = idx if n_train is None else idx[n_train:]
+    return FramesDataset(data.frames, tr, (32, 32)), FramesDataset(data.frames, va, (32, 32))
+
+
+def test_frames_are_filtered_counted_and_resized(tmp_path: Path) -> None:
+    root = make_site(tmp_path / "s", bags=("b1", "b0"), n=6, unusable=2, empty=1)
+    data = load_site_frames(root, "s", min_mask_share=0.01)
+    assert data.total == 12
+    assert data.skipped == {"unusable": 4, "small_mask": 2}
+    assert len(data.frames) == 6
+    assert list(data.frames["bag"]) == ["b0"] * 3 + ["b1"] * 3  # sorted by bag, then time
+    assert data.frames.groupby("bag")["stamp_ns"].apply(lambda s: s.is_monotonic_increasing).all()
+    assert set(data.tables_sha256) == {"b0", "b1"}
+    with pytest.raises(InputError, match=r"4 flagged unusable, 8 with a mask share below"):
+        load_site_frames(root, "s", min_mask_share=0.99)
+    ds = FramesDataset(data.frames, np.array([0, 2]), (32, 48))
+    img, mask, row = ds[1]
+    assert img.shape == (3, 32, 48) and img.dtype == torch.float32
+    assert img.min() >= 0 and img.max() <= 1
+    assert mask.shape == (1, 32, 48) and set(mask.unique().tolist()) <= {0.0, 1.0}
+    assert mask.sum() > 0 and row == 2
+
+
+def test_site_without_usable_frames_names_site_and_reason(tmp_path: Path) -> None:
+    root = make_site(tmp_path / "s", n=3, unusable=2, empty=1)
+    with pytest.raises(
+        InputError, match=r"site 'mojave'.*all 3 frames.*2 flagged unusable, 1 with"
+    ):
+        load_site_frames(root, "mojave", 0.01)
+    with pytest.raises(InputError, match=r"site 'x'.*not found"):
+        load_site_frames(tmp_path / "absent", "x", 0.01)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match=r"site 'x': no bag folder"):
+        load_site_frames(tmp_path / "empty", "x", 0.01)
+    bad = tmp_path / "bad" / "bag"
+    bad.mkdir(parents=True)
+    pd.DataFrame({"stamp_ns": [1]}).to_parquet(bad / "frames.parquet")
+    with pytest.raises(InputError, match=r"lacks columns \['image_file'"):
+        load_site_frames(tmp_path / "bad", "x", 0.01)
+
+
+def test_splits_are_seeded_disjoint_and_time_blocks_are_contiguous() -> None:
+    frames = pd.DataFrame({"bag": ["a"] * 100, "stamp_ns": np.arange(100)})
+    tr, va = split_frames(frames, 0.2, seed=3, mode="random")
+    assert len(va) == 20 and len(tr) == 80 and not set(tr) & set(va)
+    tr2, va2 = split_frames(frames, 0.2, seed=3, mode="random")
+    assert np.array_equal(va, va2)
+    assert not np.array_equal(va, split_frames(frames, 0.2, seed=4)[1])
+    tr, va = split_frames(frames, 0.2, seed=3, mode="time_blocks", blocks=10)
+    assert len(va) == 20 and not set(tr) & set(va)
+    runs = np.split(va, np.flatnonzero(np.diff(va) != 1) + 1)
+    assert all(len(r) % 10 == 0 for r in runs)  # whole blocks of 10 contiguous frames
+    with pytest.raises(ConfigError, match="train.split"):
+        split_frames(frames, 0.2, 0, mode="alternate")
+    with pytest.raises(InputError, match="at least 2"):
+        split_frames(frames.iloc[:1], 0.2, 0)
+
+
+def test_tiny_model_overfits_a_few_frames(tmp_path: Path) -> None:
+    train, _ = _sets(make_site(tmp_path / "s", n=4))
+    cfg = tiny_cfg(epochs=15, lr=2e-3, beta=0.0, keep_checkpoints=1)
+    res = fit(TINY_MODEL, cfg, train, train, tmp_path / "ck")
+    first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
+    assert last < first / 10, (first, last)
+    assert res.finished and res.epochs_done == 15 and res.model.training is False
+
+
+def test_resume_after_interruption_matches_uninterrupted_run(tmp_path: Path) -> None:
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)
+    cfg = tiny_cfg(epochs=3)
+    full = fit(TINY_MODEL, cfg, train, val, tmp_path / "a", live_dir=tmp_path / "a_live")
+    part = fit(TINY_MODEL, cfg, train, val, tmp_path / "b", stop_after=2)
+    assert not part.finished and part.epochs_done == 2
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == [
+        "best.pt", "epoch_0001.pt", "epoch_0002.pt"
+    ]  # fmt: skip
+    resumed = fit(TINY_MODEL, cfg, train, val, tmp_path / "b", live_dir=tmp_path / "b_live")
+    assert resumed.resumed_from == 2 and resumed.finished
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [h["val_loss"] for h in full.history] == [h["val_loss"] for h in resumed.history]
+    # dvclive curves of the resumed run hold all epochs (re-logged from the checkpoint)
+    tsv = pd.read_csv(tmp_path / "b_live/plots/metrics/val/loss.tsv", sep="\t")
+    assert list(tsv["step"]) == [0, 1, 2]
+    # other params: stale checkpoints are not resumed
+    other = fit(TINY_MODEL, tiny_cfg(epochs=1, lr=5e-4), train, val, tmp_path / "b")
+    assert other.resumed_from is None
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["best.pt", "epoch_0001.pt"]
+
+
+def test_dvclive_logs_metrics_and_reconstruction_grids(tmp_path: Path) -> None:
+    train, val = _sets(make_site(tmp_path / "s", n=6), n_train=4)
+    fit(
+        TINY_MODEL,
+        tiny_cfg(epochs=2, grid_images=2),
+        train,
+        val,
+        tmp_path / "ck",
+        tmp_path / "live",
+    )
+    metrics = tmp_path / "live/plots/metrics"
+    for name in ("train/loss", "train/kl", "val/loss", "val/recon", "lr"):
+        df = pd.read_csv(metrics / f"{name}.tsv", sep="\t")
+        assert list(df["step"]) == [0, 1] and np.isfinite(df.iloc[:, -1]).all()
+    grids = sorted((tmp_path / "live/plots/images/reconstruction").glob("*.png"))
+    assert [g.name for g in grids] == ["epoch_0001.png", "epoch_0002.png"]
+    import cv2
+
+    img = cv2.imread(str(grids[0]))
+    assert img.shape == (2 * 32, 3 * 32, 3)  # 2 frames x (input | reconstruction | error)
+    assert not (tmp_path / "dvc.yaml").exists() and not (tmp_path / "live/dvc.yaml").exists()
+
+
+def test_nan_loss_stops_with_epoch_and_batch(tmp_path: Path) -> None:
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)
+    # Adam moves every weight by ~lr on the first step: 1e36 overflows the next forward pass
+    cfg = tiny_cfg(epochs=2, lr=1e36)
+    with pytest.raises(TrainingError, match=r"epoch 1, batch 2.*no checkpoint was written yet"):
+        fit(TINY_MODEL, cfg, train, val, tmp_path / "ck")
+    assert not list(tmp_path.glob("ck/epoch_*.pt"))
