@@ -253,9 +253,11 @@ def run(
             if f.is_file():
                 c = load_frame_cloud(f)
                 reg_pipe.append(registration_error(c["xyz"], c["cls"], c["lidar"]))
-    clean = lambda v: (
-        float(np.median([x for x in v if x is not None])) if any(x is not None for x in v) else None
-    )  # noqa: E731
+
+    def clean(v: list) -> float | None:
+        known = [x for x in v if x is not None]
+        return float(np.median(known)) if known else None
+
     metrics["clouds"]["registration_median_m_true_poses"] = clean(reg_true)
     metrics["clouds"]["registration_median_m_pipeline_poses"] = clean(reg_pipe)
     metrics["params"] = asdict(cfg)
