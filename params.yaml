@@ -566,15 +566,18 @@ clouds:
   dust:
     enabled: true
     max_range: 10.0
-    temporal_radius: 0.3
+    temporal_radius: 0.2
+    temporal_scans: 2
     radius: 0.5
     radius_nb_points: 0
     statistical_nb_neighbors: 0
     std_ratio: 2.0
   voxel: 0.15
-  ground_cell: 0.5
+  ground_cell: 0.25
   ground_window: 4.0
   obstacle_height: 0.25
+  obstacle_low_height: 0.08
+  obstacle_grow: 0.5
   crop_to_camera: true
   crop_margin_deg: 5.0
   segment_margin_deg: 30.0

@@ -62,6 +62,11 @@ class CloudsConfig(CloudParams):
             raise ConfigError(
                 "params 'clouds.voxel/ground_cell/ground_window' must satisfy voxel >= 0, 0 < cell <= window"
             )
+        if not 0 <= self.obstacle_low_height <= self.obstacle_height or self.obstacle_grow < 0:
+            raise ConfigError(
+                "params 'clouds.obstacle_low_height/obstacle_grow' must satisfy "
+                f"0 <= obstacle_low_height <= obstacle_height ({self.obstacle_height}) and grow >= 0"
+            )
 
 
 @dataclass

@@ -60,6 +60,9 @@ class LabelsConfig:
     """a contact point is occluded when (p_r - o_r) / p_r > rho"""
     gate_deg: float = 0.5
     """angular gate (deg): cloud points farther than this from a contact point's ray are ignored"""
+    gate_below_deg: float | None = None
+    """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
+    not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
     method: str = "range_image"
     """occlusion search: range_image (fast) or kdtree (exact)"""
     cell_deg: float = 0.25
@@ -215,6 +218,7 @@ def run(
                 cfg.method,
                 cfg.cell_deg,
                 cfg.near_plane,
+                cfg.gate_below_deg,
             )
             share = float((lab.mask > 0).mean())
             horizon = (covered - 1) * cfg.step_s

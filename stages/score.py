@@ -218,6 +218,7 @@ def run(
             labels_cfg.method,
             labels_cfg.cell_deg,
             labels_cfg.near_plane,
+            labels_cfg.gate_below_deg,
         )
         counts.append(
             mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))

@@ -145,6 +145,27 @@ def test_ground_obstacle_split_on_slope_with_boxes():
     assert precision > 0.95 and recall > 0.95
 
 
+def test_hysteresis_takes_the_low_flanks_of_a_bush_and_spares_bare_bumps():
+    rng = np.random.default_rng(6)
+    x, y = rng.uniform(0, 20, 20000), rng.uniform(-5, 5, 20000)
+    ground = np.stack([x, y, 0.1 * x], 1)
+    # a dome-shaped bush of radius 1 m and height 0.8 m at (10, 0): half its surface is low
+    a, r = rng.uniform(0, 2 * np.pi, 3000), np.sqrt(rng.uniform(0, 1, 3000))
+    bx, by = 10 + r * np.cos(a), r * np.sin(a)
+    bush = np.stack([bx, by, 0.1 * bx + 0.8 * np.sqrt(1 - r**2)], 1)
+    # a bare bump 0.15 m high far from any obstacle stays ground
+    bump = np.stack([np.full(50, 4.0), np.linspace(-0.2, 0.2, 50), np.full(50, 0.4 + 0.15)], 1)
+    xyz = np.vstack([ground, bush, bump])
+    single = segment_ground(xyz, 0.25, 4.0, 0.25)
+    hyst = segment_ground(xyz, 0.25, 4.0, 0.25, low_height=0.08, grow=0.5)
+    low = slice(len(ground), len(ground) + len(bush))
+    flank = (bush[:, 2] - 0.1 * bush[:, 0]) < 0.25
+    assert flank.mean() > 0.08  # the outer rim of the dome
+    assert (single[low][flank] == OBSTACLE).mean() < 0.3
+    assert (hyst[low][flank & ((bush[:, 2] - 0.1 * bush[:, 0]) > 0.1)] == OBSTACLE).mean() > 0.95
+    assert (hyst[-len(bump) :] == 0).all() and (hyst[: len(ground)] == OBSTACLE).mean() < 0.01
+
+
 def test_each_scan_processed_once_across_overlapping_windows():
     t, pos, quat, _ = _poses()
     interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)

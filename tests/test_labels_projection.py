@@ -41,15 +41,15 @@ def test_straight_drive_projects_to_expected_pixels():
     lab = label_frame(
         cam, invert(T_base_cam), fut[0], fut, veh.contact_points(), None, None, 0.35, 0.5
     )
-    # contact point of the left tyre's outer side at time k: base (2.67 + 0.8 k, 0.885, 0)
+    # contact point of the left tyre's outer side (side 1) at time k: base (2.67 + 0.8 k, 0.885, 0)
     # in the level camera: X = -0.885, Y = 1.75, Z = 2.67 + 0.8 k - 1.2
     k = np.arange(41)
     Z = 2.67 + 0.8 * k - 1.2
     f, cx, cy = cam.K[0, 0], cam.K[0, 2], cam.K[1, 2]
     u_exp = cx + f * (-(0.76 + 0.125)) / Z
     v_exp = cy + f * 1.75 / Z
-    np.testing.assert_allclose(lab.uv[:, 0, 0, 0], u_exp, atol=1e-6)
-    np.testing.assert_allclose(lab.uv[:, 0, 0, 1], v_exp, atol=1e-6)
+    np.testing.assert_allclose(lab.uv[:, 0, 1, 0], u_exp, atol=1e-6)
+    np.testing.assert_allclose(lab.uv[:, 0, 1, 1], v_exp, atol=1e-6)
     # the filled mask: a pixel between the left tyre's two projected lines at Z = 10 m is set,
     # a pixel between the two wheels is not
     Z0 = 10.0

@@ -69,3 +69,18 @@ def test_sign_convention_visible_ground_is_not_occluded():
     assert not occ[0]
     occ, _ = occluded_points(q * 0.5, q)  # something at half the distance on the same ray
     assert occ[0]
+
+
+@pytest.mark.parametrize("method", ["kdtree", "range_image"])
+def test_gate_cut_below_the_ray_spares_a_crest_the_ray_passes_over(method):
+    def at(r, el_deg, az_deg=0.0):
+        e, a = np.radians(el_deg), np.radians(az_deg)
+        return np.array([r * np.cos(e) * np.sin(a), -r * np.sin(e), r * np.cos(e) * np.cos(a)])
+
+    p = at(30.0, -3.0)[None]
+    crest_face = np.array([at(15.0, -3.0 - d, a) for d in (0.3, 0.4) for a in (-0.1, 0.1)])
+    bush = np.array([at(15.0, -3.0 + d, a) for d in (0.1, 0.3) for a in (-0.1, 0.1)])
+    kw = dict(rho=0.35, gate_deg=0.5, method=method, cell_deg=0.1)
+    assert occluded_points(crest_face, p, **kw)[0].all()  # round gate: the near face counts
+    assert not occluded_points(crest_face, p, below_deg=0.1, **kw)[0].any()
+    assert occluded_points(bush, p, below_deg=0.1, **kw)[0].all()  # on / above the ray: hidden

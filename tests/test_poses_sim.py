@@ -72,7 +72,10 @@ def test_drifting_odometry_stays_within_the_configured_drift(tmp_path):
     assert drift["drift_m_per_100m"] > 0 and dist > 5
     rot_bound = drift["drift_yaw_deg_per_100m"] * dist / 100 + 4 * drift["noise_deg"]
     pos_bound = (
-        drift["drift_m_per_100m"] * dist / 100 + 4 * drift["noise_m"] + 2.5 * np.radians(rot_bound)
+        drift["drift_m_per_100m"] * dist / 100
+        + 0.5 * np.radians(drift["drift_yaw_deg_per_100m"] / 100) * dist**2  # integrated heading
+        + 4 * drift["noise_m"]
+        + 2.5 * np.radians(rot_bound)
     )
     assert rot_err.max() <= rot_bound, (rot_err.max(), rot_bound)
     assert pos_err.max() <= pos_bound, (pos_err.max(), pos_bound)

@@ -216,7 +216,8 @@ def test_odometry_gives_truth_up_to_drift(outputs, bag_messages):
         )
         T_true = pose(_stamp(od))[0]
         err = np.linalg.norm(T_base[:3, 3] - T_true[:3, 3])
-        assert err < drift["drift_m_per_100m"] * dist / 100 + 5 * drift["noise_m"] + 0.02
+        heading = 0.5 * np.radians(drift["drift_yaw_deg_per_100m"] / 100) * dist**2
+        assert err < drift["drift_m_per_100m"] * dist / 100 + heading + 5 * drift["noise_m"] + 0.02
         ang = Rotation.from_matrix(T_base[:3, :3].T @ T_true[:3, :3]).magnitude()
         assert (
             np.degrees(ang)

@@ -58,6 +58,19 @@ def test_drift_model_zero_and_bounded():
     assert np.allclose(drifted(T, d, cfg, rng), T, atol=1e-12)
     cfg = SimulateConfig()
     cfg.odometry.noise_m = cfg.odometry.noise_deg = 0.0
+    cfg.odometry.drift_yaw_deg_per_100m = 0.0
     est = drifted(T, d, cfg, rng)
     err = np.linalg.norm(est[:, :3, 3] - T[:, :3, 3], axis=1)
     assert np.allclose(err, cfg.odometry.drift_m_per_100m * d / 100)
+    # heading drift alone: the estimate follows the true increments rotated by the heading error,
+    # so its position error is the integrated heading error, and local motion stays consistent
+    cfg = SimulateConfig()
+    cfg.odometry.noise_m = cfg.odometry.noise_deg = cfg.odometry.drift_m_per_100m = 0.0
+    est = drifted(T, d, cfg, rng)
+    rate = np.radians(cfg.odometry.drift_yaw_deg_per_100m / 100)
+    err = np.linalg.norm(est[:, :3, 3] - T[:, :3, 3], axis=1)
+    assert np.allclose(err, rate * d**2 / 2, rtol=0.02, atol=1e-6)
+    rel = np.einsum("ij,njk->nik", np.linalg.inv(est[10]), est[11:20])
+    true_rel = np.einsum("ij,njk->nik", np.linalg.inv(T[10]), T[11:20])
+    lateral = np.abs(rel[:, 1, 3] - true_rel[:, 1, 3])
+    assert lateral.max() < rate * 20 * 20  # heading change over the stretch only

@@ -12,15 +12,20 @@ body_box_max: [3.3, 0.85, 2.1]
 dust:                     # dust and outlier removal per scan, on near points only
   enabled: true
   max_range: 10.0         # only points nearer than this to the sensor are tested (m)
-  temporal_radius: 0.3    # transient test: no point of the neighbouring scans within 0.3 m => dust
+  temporal_radius: 0.2    # transient test: no point of the neighbouring scans within 0.2 m => dust
+                          #   (measured on arroyo: 96 % of dust removed, 1.4 % of true points lost)
+  temporal_scans: 2       # neighbouring scans compared with: this many each side per LiDAR
   radius: 0.5             # open3d radius outlier removal (radius_nb_points 0 = off)
   radius_nb_points: 0
   statistical_nb_neighbors: 0   # open3d statistical outlier removal (0 = off)
   std_ratio: 2.0
 voxel: 0.15               # voxel size of the merged frame cloud (m)
-ground_cell: 0.5          # ground/obstacle segmentation grid (m)
+ground_cell: 0.25         # ground/obstacle segmentation grid (m)
 ground_window: 4.0        # morphological opening width (m): wider objects than this stay ground
 obstacle_height: 0.25     # points higher above the ground estimate are obstacles (m)
+obstacle_low_height: 0.08 # hysteresis: within obstacle_grow of an obstacle point, points higher than
+obstacle_grow: 0.5        #   this are obstacles too (a bush's low flanks); measured on the synthetic
+                          #   sites: obstacle recall 0.84 -> 0.92 (arroyo), 0.61 -> 0.84 (mojave)
 crop_to_camera: true      # keep what the camera can see (plus margins)
 crop_margin_deg: 5.0
 segment_margin_deg: 30.0

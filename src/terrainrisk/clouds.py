@@ -143,13 +143,21 @@ def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def segment_ground(
-    xyz: np.ndarray, cell: float, window: float, height_threshold: float
+    xyz: np.ndarray,
+    cell: float,
+    window: float,
+    height_threshold: float,
+    low_height: float | None = None,
+    grow: float = 0.0,
 ) -> np.ndarray:
     """Ground (0) / obstacle (1) by height above a morphological ground estimate on a grid.
 
     The lowest point per ``cell`` is opened (grey erosion then dilation) with a ``window``-wide
     structuring element: objects narrower than the window vanish from the estimate while slopes
     survive unchanged, so rolling terrain stays ground and bushes, rocks and logs stand out.
+    Points higher than ``height_threshold`` are obstacles; with hysteresis (``low_height``,
+    ``grow`` metres) so are the points higher than ``low_height`` in cells within ``grow`` of such
+    a point: the low flanks of a bush, which a single threshold would call ground.
     """
     cls = np.zeros(len(xyz), np.uint8)
     if len(xyz) == 0:
@@ -180,7 +188,15 @@ def segment_ground(
         pad : -pad or None, pad : -pad or None
     ]
     height = xyz[:, 2] - ground.ravel()[flat]
-    cls[height > height_threshold] = OBSTACLE
+    seed = height > height_threshold
+    cls[seed] = OBSTACLE
+    if low_height is not None and low_height < height_threshold and seed.any():
+        near = np.zeros(shape[0] * shape[1], bool)
+        near[flat[seed]] = True
+        steps = int(round(grow / cell))
+        if steps:
+            near = ndimage.binary_dilation(near.reshape(shape), iterations=steps).ravel()
+        cls[near[flat] & (height > low_height)] = OBSTACLE
     return cls
 
 
@@ -194,10 +210,13 @@ class DustFilter:
     max_range: float = 10.0
     """only points closer than this to the sensor are tested (m): dust is a near phenomenon, and
     far returns are too sparse for neighbourhood tests"""
-    temporal_radius: float = 0.3
+    temporal_radius: float = 0.2
     """temporal consistency: a near point with no point of the neighbouring scans (same LiDAR
     before/after, other LiDARs nearest in time) within this radius (m) is transient: dust.
     0 disables"""
+    temporal_scans: int = 2
+    """scans of the same LiDAR each side compared with (and of each other LiDAR: the nearest in
+    time and its neighbours up to this many minus one): more scans cover more of the surface"""
     radius: float = 0.5
     """open3d radius outlier removal: neighbourhood radius (m)"""
     radius_nb_points: int = 0
@@ -229,12 +248,16 @@ class CloudParams:
     dust: DustFilter = field(default_factory=DustFilter)
     voxel: float = 0.15
     """voxel size (m) of the merged frame cloud; 0 keeps every point"""
-    ground_cell: float = 0.5
+    ground_cell: float = 0.25
     """segmentation grid cell (m)"""
     ground_window: float = 4.0
     """width (m) of the opening that removes objects from the ground estimate"""
     obstacle_height: float = 0.25
     """points higher than this above the ground estimate are obstacles (m)"""
+    obstacle_low_height: float = 0.08
+    """hysteresis: near an obstacle point, points higher than this are obstacles too (m)"""
+    obstacle_grow: float = 0.5
+    """reach (m) of that neighbourhood; 0 with obstacle_low_height = obstacle_height turns it off"""
 
 
 # --------------------------------------------------------------------------------------------
@@ -345,13 +368,16 @@ class ScanCache:
 
     def _neighbours(self, lidar: str, i: int) -> list[tuple[str, int]]:
         """The scans a scan's dust test compares with: same LiDAR before/after, others nearest."""
-        out = [(lidar, j) for j in (i - 1, i + 1) if 0 <= j < len(self.scans[lidar])]
+        n = max(1, self.p.dust.temporal_scans)
+        near = [j for j in range(i - n, i + n + 1) if j != i]
+        out = [(lidar, j) for j in near if 0 <= j < len(self.scans[lidar])]
         t = self.scans[lidar].stamp_ns[i]
         for other, sc in self.scans.items():
             if other != lidar and len(sc):
                 j = int(np.argmin(np.abs(sc.stamp_ns - t)))
-                if abs(int(sc.stamp_ns[j]) - int(t)) < 0.2e9:
-                    out.append((other, j))
+                for jj in range(j - n + 1, j + n):  # the nearest in time and its neighbours
+                    if 0 <= jj < len(sc) and abs(int(sc.stamp_ns[jj]) - int(t)) < 0.3e9:
+                        out.append((other, jj))
         return out
 
     def _process(self, lidar: str, i: int) -> ProcessedScan | None:
@@ -445,7 +471,14 @@ def build_frame_cloud(
     keep = voxel_keep_first(xyz, p.voxel)
     xyz, lid, src = xyz[keep], lid[keep], src[keep]
     summary["voxel"] = len(xyz)
-    cls = segment_ground(xyz.astype(np.float64), p.ground_cell, p.ground_window, p.obstacle_height)
+    cls = segment_ground(
+        xyz.astype(np.float64),
+        p.ground_cell,
+        p.ground_window,
+        p.obstacle_height,
+        p.obstacle_low_height,
+        p.obstacle_grow,
+    )
     if crop is not None and len(xyz):
         m = crop(xyz)
         xyz, lid, src, cls = xyz[m], lid[m], src[m], cls[m]

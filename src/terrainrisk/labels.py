@@ -166,6 +166,7 @@ def label_frame(
     method: str = "range_image",
     cell_deg: float = 0.25,
     near: float = 0.5,
+    below_deg: float | None = None,
 ) -> FrameLabel:
     """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O)."""
     p_cam = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, contacts_base)
@@ -184,15 +185,20 @@ def label_frame(
     if cloud_odom is not None and len(cloud_odom):
         T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)
         cloud_cam = np.asarray(cloud_odom, np.float32) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
-        occ, ev = occluded_points(cloud_cam, flat, rho, gate_deg, method, cell_deg)
+        occ, ev = occluded_points(cloud_cam, flat, rho, gate_deg, method, cell_deg, below_deg)
     else:
         occ = np.zeros(len(flat), bool)
         ev = np.zeros(len(flat), bool)
     occ &= in_front
-    visible = ~occ
-    mask = fill_polygons(camera, quad_polygons(p_cam, visible.reshape(shape)), near)
+    # quads are drawn between corners no obstacle hides; the hood is cut out of the mask after
+    mask = fill_polygons(camera, quad_polygons(p_cam, (~occ).reshape(shape)), near)
     if hood_mask is not None:
         mask[hood_mask > 0] = 0
+        # a contact point seen through the hood is hidden by the vehicle itself
+        px = np.floor(uv[in_view]).astype(np.intp)
+        under_hood = np.zeros(len(flat), bool)
+        under_hood[in_view] = hood_mask[px[:, 1], px[:, 0]] > 0
+        occ |= under_hood
     return FrameLabel(
         mask,
         uv.reshape(*shape, 2),

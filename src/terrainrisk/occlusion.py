@@ -28,31 +28,50 @@ def spherical(points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.hypot(horiz, y), np.arctan2(x, z), np.arctan2(-y, horiz)
 
 
-def min_range_kdtree(cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float) -> np.ndarray:
-    """For each query ray, the smallest range among the cloud points within the angular gate (exact)."""
+def min_range_kdtree(
+    cloud_cam: np.ndarray,
+    query_cam: np.ndarray,
+    gate_deg: float,
+    below_deg: float | None = None,
+) -> np.ndarray:
+    """For each query ray, the smallest range among the cloud points within the angular gate (exact).
+
+    With ``below_deg``, cloud points more than that far *below* the ray (in elevation) do not
+    count: the ray passes over them (a crest's near face is not an occluder).
+    """
     out = np.full(len(query_cam), np.inf)
     if len(cloud_cam) == 0 or len(query_cam) == 0:
         return out
-    r_cloud = np.linalg.norm(cloud_cam, axis=1)
-    ok = r_cloud > 1e-6
-    r_cloud = r_cloud[ok]
-    tree = cKDTree(cloud_cam[ok] / r_cloud[:, None])
+    cloud_cam = cloud_cam[np.linalg.norm(cloud_cam, axis=1) > 1e-6]
+    r_cloud, _, e_cloud = spherical(cloud_cam)
+    tree = cKDTree(cloud_cam / r_cloud[:, None])
     q = query_cam / np.maximum(np.linalg.norm(query_cam, axis=1, keepdims=True), 1e-9)
+    _, _, e_query = spherical(q)
     chord = 2 * np.sin(np.radians(gate_deg) / 2)
     hits = tree.query_ball_point(q, chord, return_sorted=False)
+    low = None if below_deg is None else e_query - np.radians(below_deg)
     # one list per query ray (a few hundred per frame), not per cloud point
     for i, idx in enumerate(hits):
         if idx:
-            out[i] = r_cloud[idx].min()
+            r = r_cloud[idx]
+            if low is not None:
+                r = r[e_cloud[idx] >= low[i]]
+            if len(r):
+                out[i] = r.min()
     return out
 
 
 def min_range_image(
-    cloud_cam: np.ndarray, query_cam: np.ndarray, gate_deg: float, cell_deg: float = 0.25
+    cloud_cam: np.ndarray,
+    query_cam: np.ndarray,
+    gate_deg: float,
+    cell_deg: float = 0.25,
+    below_deg: float | None = None,
 ) -> np.ndarray:
     """The same as ``min_range_kdtree`` through a spherical min-range image around the queries.
 
-    Only queries and cloud points in front of the camera (z > 0) take part.
+    Only queries and cloud points in front of the camera (z > 0) take part. ``below_deg`` cuts
+    the gate's lower part at that many degrees below the ray (rounded to whole cells).
     """
     out = np.full(len(query_cam), np.inf)
     ahead = query_cam[:, 2] > 1e-6
@@ -86,6 +105,9 @@ def min_range_image(
     np.minimum.at(grid, ie[inside] * na + ia[inside], rc[inside])
     yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
     disk = xx**2 + yy**2 <= (reach + 0.5) ** 2  # the gate is a cone: a disk of cells
+    if below_deg is not None:
+        # the filter reads grid[j + dy]: footprint rows dy < 0 look at lower elevations
+        disk &= yy >= -int(np.ceil(below_deg / cell_deg - 1e-9))
     grid = ndimage.minimum_filter(
         grid.reshape(ne, na), footprint=disk, mode="constant", cval=np.inf
     )
@@ -102,16 +124,20 @@ def occluded_points(
     gate_deg: float = 0.5,
     method: str = "range_image",
     cell_deg: float = 0.25,
+    below_deg: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Occlusion test of contact points against a cloud, both in the camera frame.
+
+    ``below_deg`` (None: a round gate) limits how far below a contact point's ray a cloud point
+    may lie and still count as on the ray.
 
     Returns:
         ``occluded`` (bool per query) and ``evidence`` (a cloud point was found within the gate).
     """
     if method == "kdtree":
-        o_r = min_range_kdtree(cloud_cam, query_cam, gate_deg)
+        o_r = min_range_kdtree(cloud_cam, query_cam, gate_deg, below_deg)
     elif method == "range_image":
-        o_r = min_range_image(cloud_cam, query_cam, gate_deg, cell_deg)
+        o_r = min_range_image(cloud_cam, query_cam, gate_deg, cell_deg, below_deg)
     else:
         raise ValueError(
             f"occlusion method '{method}' unknown; expected one of {', '.join(METHODS)}"

@@ -150,9 +150,12 @@ def drifted(
 ) -> np.ndarray:
     """LIO-SAM-like estimates of poses ``T_true`` (N, 4, 4): slow drift with distance plus noise.
 
-    The error is applied about each pose's own position (p + dp, Rz(dyaw) R), so position error
-    is ``drift_m_per_100m * distance / 100`` (+ noise) and heading error
-    ``drift_yaw_deg_per_100m * distance / 100`` (+ noise).
+    Like a real odometry, the heading error is integrated: the estimate moves along the true
+    increments rotated by its heading error ``psi = drift_yaw_deg_per_100m * distance / 100``, so
+    motion over a short stretch is right in the estimate's own frame (what the labels use), while
+    the absolute error grows. Position error = that integration (at most ``psi' * distance**2 / 2``)
+    + a translation drift ``drift_m_per_100m * distance / 100`` in a random direction (+ noise);
+    heading error = ``psi`` (+ noise).
     """
     o = sim.odometry
     n = len(T_true)
@@ -168,7 +171,16 @@ def drifted(
     R_err = Rotation.from_rotvec(drot)
     out = T_true.copy()
     out[:, :3, :3] = (R_err * Rotation.from_matrix(T_true[:, :3, :3])).as_matrix()
-    out[:, :3, 3] += dp
+    p = T_true[:, :3, 3]
+    if n > 1:
+        inc = np.diff(p, axis=0)
+        psi = 0.5 * (dyaw[1:] + dyaw[:-1])  # heading error over each increment
+        c, s = np.cos(psi), np.sin(psi)
+        rotated = np.column_stack(
+            [c * inc[:, 0] - s * inc[:, 1], s * inc[:, 0] + c * inc[:, 1], inc[:, 2]]
+        )
+        p = np.vstack([p[:1], p[:1] + np.cumsum(rotated, axis=0)])
+    out[:, :3, 3] = p + dp
     return out
 
 
