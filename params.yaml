@@ -585,8 +585,9 @@ clouds:
 labels:
   horizon_s: 4.0
   step_s: 0.1
-  rho: 0.35
-  gate_deg: 0.5
+  rho: 0.25
+  gate_deg: 0.25
+  gate_below_deg: 0.0
   method: range_image
   cell_deg: 0.25
   occluders: all

@@ -149,7 +149,9 @@ def main() -> None:
         "--gate", default="", help="gates (deg); default: half, 1x and 2x labels.gate_deg"
     )
     ap.add_argument(
-        "--below", default="", help="gate cuts below the ray (deg, 'none' = round gate); default: the config's"
+        "--below",
+        default="",
+        help="gate cuts below the ray (deg, 'none' = round gate); default: the config's",
     )
     ap.add_argument("--poses", choices=("true", "pipeline"), default="true",
                     help="true: the simulator's poses (as score's labels_true_poses); pipeline: LIO-SAM's")  # fmt: skip
@@ -200,7 +202,13 @@ def main() -> None:
     print(f"\n{'rho':>5} {'gate':>6} {'below':>5} | {'occ prec':>8} {'occ rec':>8} | {'mask IoU':>8} "
           f"{'mask P':>7} {'mask R':>7} | flagged | ms/frame")  # fmt: skip
     for rho, gate, below, r in res:
-        star = "*" if np.isclose(rho, cfg.rho) and np.isclose(gate, cfg.gate_deg) and below == default_below else " "
+        star = (
+            "*"
+            if np.isclose(rho, cfg.rho)
+            and np.isclose(gate, cfg.gate_deg)
+            and below == default_below
+            else " "
+        )
         bl = "none" if below is None else f"{below:.2f}"
         print(f"{rho:5.2f} {gate:5.2f} {bl:>5}{star} |   {_f(r['occluded_precision'])}   {_f(r['occluded_recall'])} |   "
               f"{_f(r['mask_iou'])}  {_f(r['mask_precision'])}  {_f(r['mask_recall'])} | "

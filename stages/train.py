@@ -27,7 +27,7 @@ from omegaconf import OmegaConf
 from stages._cli import parser, run_main
 from terrainrisk.atomic import atomic_file, atomic_path
 from terrainrisk.config import apply_overrides, read_params, select, to_schema
-from terrainrisk.dataset import FramesDataset, load_site_frames, split_frames
+from terrainrisk.dataset import FramesDataset, load_site_frames, read_rgb, split_frames
 from terrainrisk.export import export_onnx, export_torchscript
 from terrainrisk.model import ModelConfig, arch_dict, check_input_size
 from terrainrisk.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
@@ -117,6 +117,8 @@ def run(
         "frames_skipped_by_reason": data.skipped,
         "frames_train": len(train_idx),
         "frames_val": len(val_idx),
+        # [H, W] of the camera images trained on (predict resizes other sizes, or refuses them)
+        "image_size": list(read_rgb(data.frames["image_path"].iloc[0]).shape[:2]),
         "train_images_per_s": result.train_images_per_s,
         "data_wait_share": result.data_wait_share,
         "train_seconds": result.seconds,

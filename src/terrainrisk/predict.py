@@ -7,54 +7,134 @@ calibration's label-free threshold: ``risk > threshold`` is the binary high-risk
 
 Backends: ``eager`` (the torch model rebuilt from ``model.pt``), ``torchscript`` (``model.ts``)
 and ``onnx`` (``model.onnx`` through onnxruntime). The exported backends run no model code of
-ours: ``model.pt`` is read with torch's safe loader for its input size and calibration only.
+ours: ``model.pt`` is read with torch's safe loader for its input size and calibration only, and
+neither ``terrainrisk.model`` nor ``terrainrisk.training`` is imported (so this module does not
+import ``terrainrisk.risk`` either; its format constants and risk mapping are repeated here and a
+test keeps the two equal).
+
+Image size: every image is resized (area averaging) to the model's input size, and its risk map
+is resized back (bilinear) to the image's own size. An image whose size differs from the reference
+size (the training images' size when ``model.pt`` records it as ``train_summary.image_size``
+[H, W], otherwise the model's input size) is logged once per distinct size; with
+``strict_size=True`` it is an InputError naming both sizes.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from terrainrisk.errors import InputError
-from terrainrisk.risk import calibrated_risk
 
 log = logging.getLogger(__name__)
 
 BACKENDS = ("eager", "torchscript", "onnx")
+# The same values as terrainrisk.risk (not imported: it imports the model code).
+MODEL_FORMAT = "terrainrisk.vae"
+MODEL_FORMAT_VERSION = 1
+RISK_MAPPING = "1-exp(-raw/scale)"
 
 
-def _read_header(path: Path) -> dict:
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _read_header(path: Path) -> dict[str, Any]:
+    """The model file's dict, checked for format, version, arch and calibration."""
     import torch
 
     if not path.is_file():
-        raise InputError(f"model file {path} not found (expected models/<site>/model.pt)")
+        what = "is a folder" if path.is_dir() else "not found"
+        raise InputError(f"model file {path} {what} (expected models/<site>/model.pt)")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise InputError(
-            f"model file {path} is not a model written by the train stage ({type(exc).__name__})"
+            f"model file {path} is not a model written by the train stage (torch cannot load it: "
+            f"{_first_line(exc)})"
         ) from exc
-    if not isinstance(obj, dict) or obj.get("format") != "terrainrisk.vae":
+    if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
+        found = (
+            f"a dict with format={obj.get('format')!r}"
+            if isinstance(obj, dict)
+            else f"a {type(obj).__name__}"
+        )
+        raise InputError(f"model file {path} holds {found}; expected format '{MODEL_FORMAT}'")
+    if obj.get("format_version") != MODEL_FORMAT_VERSION:
         raise InputError(
-            f"model file {path} is not a terrainrisk model (expected format 'terrainrisk.vae')"
+            f"model file {path} has format_version {obj.get('format_version')!r}; this code reads "
+            f"version {MODEL_FORMAT_VERSION} (re-run the train stage)"
         )
     for key in ("arch", "calibration"):
-        if key not in obj:
-            raise InputError(f"model file {path} lacks '{key}'; it is from an incompatible version")
+        if not isinstance(obj.get(key), dict):
+            raise InputError(f"model file {path} lacks the entry '{key}'")
+    size = obj["arch"].get("input_size")
+    if not (isinstance(size, list | tuple) and len(size) == 2 and all(int(s) > 0 for s in size)):
+        raise InputError(f"model file {path}: arch.input_size should be [H, W], found {size!r}")
+    cal = obj["calibration"]
+    mapping = cal.get("mapping", RISK_MAPPING)
+    if mapping != RISK_MAPPING:
+        raise InputError(
+            f"model file {path}: calibration mapping '{mapping}' unknown; expected '{RISK_MAPPING}'"
+        )
+    scale, thr = cal.get("scale"), cal.get("threshold")
+    if not isinstance(scale, int | float) or not np.isfinite(scale) or scale <= 0:
+        raise InputError(f"model file {path}: calibration.scale should be > 0, found {scale!r}")
+    if not isinstance(thr, int | float) or not 0.0 <= thr <= 1.0:
+        raise InputError(
+            f"model file {path}: calibration.threshold should be in [0, 1], found {thr!r}"
+        )
     return obj
 
 
+def risk_from_error(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
+    """Raw error -> risk in [0, 1]: ``1 - exp(-raw / scale)`` (as terrainrisk.risk.calibrated_risk)."""
+    scale = float(calibration["scale"])
+    raw = np.asarray(raw, dtype=np.float64)
+    return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
+
+
+def _check_device(device: str, backend: str):
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError) as exc:
+        raise InputError(f"device '{device}' is not a torch device (expected cpu or cuda)") from exc
+    if dev.type not in ("cpu", "cuda"):
+        raise InputError(f"device '{device}': expected cpu or cuda[:index]")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device '{device}' asked for, but torch sees no CUDA device here")
+    if backend == "onnx" and dev.type == "cuda":
+        import onnxruntime as ort
+
+        if "CUDAExecutionProvider" not in ort.get_available_providers():
+            raise InputError(
+                f"device '{device}' with backend onnx needs onnxruntime's CUDAExecutionProvider; "
+                f"this onnxruntime has {', '.join(ort.get_available_providers())} "
+                "(use the torchscript backend on CUDA, or --device cpu)"
+            )
+    return dev
+
+
 class RiskPredictor:
-    """Risk maps in [0, 1] from RGB images, on CPU or CUDA, one image or a batch."""
+    """Risk maps in [0, 1] from uint8 RGB images, on CPU or CUDA, one image or a batch.
+
+    Build it with :meth:`from_file`. Attributes: ``input_size`` (H, W) of the model,
+    ``reference_size`` (H, W) that images are checked against, ``calibration``, ``backend``.
+    """
 
     def __init__(
         self,
-        run_error,
+        run_error: Callable[[np.ndarray], np.ndarray],
         input_size: tuple[int, int],
-        calibration: dict,
+        calibration: dict[str, Any],
         backend: str,
         train_image_size: tuple[int, int] | None = None,
         strict_size: bool = False,
@@ -64,13 +144,17 @@ class RiskPredictor:
         self.calibration = calibration
         self.backend = backend
         self.train_image_size = train_image_size
+        self.reference_size = train_image_size or input_size
+        self._reference_what = (
+            "the training images'" if train_image_size else "the model's input size"
+        )
         self.strict_size = strict_size
-        self._size_noted = False
+        self._sizes_noted: set[tuple[int, int]] = set()
 
     @property
     def threshold(self) -> float:
         """Label-free risk threshold in [0, 1] (from the model's calibration)."""
-        return float(self.calibration.get("threshold", 0.5))
+        return float(self.calibration["threshold"])
 
     @classmethod
     def from_file(
@@ -79,39 +163,61 @@ class RiskPredictor:
         backend: str = "eager",
         device: str = "cpu",
         strict_size: bool = False,
+        threads: int | None = None,
     ) -> RiskPredictor:
-        """Load ``model.pt`` (and, for exported backends, ``model.ts`` / ``model.onnx`` beside it)."""
+        """Load ``model.pt`` (and, for exported backends, ``model.ts`` / ``model.onnx`` beside it).
+
+        Args:
+            threads: CPU threads for inference (None: the libraries' defaults). For ``onnx`` the
+                session's intra-op threads; for ``eager``/``torchscript`` ``torch.set_num_threads``,
+                which is process-wide. On a loaded machine fewer threads than cores can be faster.
+
+        Raises:
+            InputError: unknown backend or device, a missing or foreign model file, another
+                format_version, a missing or unreadable exported file.
+        """
         path = Path(path)
         if backend not in BACKENDS:
             raise InputError(f"backend '{backend}' unknown; expected one of {', '.join(BACKENDS)}")
+        if threads is not None and threads < 1:
+            raise InputError(f"threads should be >= 1, found {threads}")
         head = _read_header(path)
+        dev = _check_device(device, backend)
         input_size = (int(head["arch"]["input_size"][0]), int(head["arch"]["input_size"][1]))
         summary = head.get("train_summary") or {}
         train_size = summary.get("image_size")
         train_size = (int(train_size[0]), int(train_size[1])) if train_size else None
         import torch
 
+        if threads is not None and backend != "onnx":
+            torch.set_num_threads(threads)
         if backend == "eager":
             from terrainrisk.risk import load_model
 
-            loaded = load_model(path, device)
+            loaded = load_model(path, dev)
 
             def run(x: np.ndarray) -> np.ndarray:
-                with torch.no_grad():
-                    t = torch.from_numpy(x).to(loaded.device)
+                with torch.inference_mode():
+                    t = torch.from_numpy(x).to(dev)
                     mu, _ = loaded.model.encode(t)
                     rec = loaded.model.decoder(mu)
-                    return ((rec - t) ** 2).mean(1).cpu().numpy()
+                    return ((rec - t) ** 2).mean(1).float().cpu().numpy()
 
         elif backend == "torchscript":
             ts = path.with_suffix(".ts")
             if not ts.is_file():
                 raise InputError(f"TorchScript model {ts} not found beside {path}")
-            module = torch.jit.load(str(ts), map_location=device).eval()
+            try:
+                module = torch.jit.load(str(ts), map_location=dev).eval()
+            except Exception as exc:
+                raise InputError(
+                    f"TorchScript model {ts} cannot be loaded ({_first_line(exc)}); re-run the "
+                    "train stage"
+                ) from exc
 
             def run(x: np.ndarray) -> np.ndarray:
-                with torch.no_grad():
-                    return module(torch.from_numpy(x).to(device))[1].cpu().numpy()
+                with torch.inference_mode():
+                    return module(torch.from_numpy(x).to(dev))[1].float().cpu().numpy()
 
         else:
             onnx_path = path.with_suffix(".onnx")
@@ -119,59 +225,84 @@ class RiskPredictor:
                 raise InputError(f"ONNX model {onnx_path} not found beside {path}")
             import onnxruntime as ort
 
-            providers = (
-                ["CUDAExecutionProvider", "CPUExecutionProvider"]
-                if device.startswith("cuda")
-                else ["CPUExecutionProvider"]
-            )
-            sess = ort.InferenceSession(str(onnx_path), providers=providers)
+            providers = ["CPUExecutionProvider"]
+            if dev.type == "cuda":
+                providers.insert(0, ("CUDAExecutionProvider", {"device_id": dev.index or 0}))
+            try:
+                opts = ort.SessionOptions()
+                if threads is not None:
+                    opts.intra_op_num_threads = threads
+                sess = ort.InferenceSession(str(onnx_path), opts, providers=providers)
+            except Exception as exc:
+                raise InputError(
+                    f"ONNX model {onnx_path} cannot be loaded ({_first_line(exc)}); re-run the "
+                    "train stage"
+                ) from exc
             name = sess.get_inputs()[0].name
             out_names = [o.name for o in sess.get_outputs()]
-            err_index = out_names.index("error") if "error" in out_names else 1
+            if "error" not in out_names:
+                raise InputError(
+                    f"ONNX model {onnx_path} has outputs {out_names}; expected one named 'error'"
+                )
 
             def run(x: np.ndarray) -> np.ndarray:
-                return sess.run(None, {name: x})[err_index]
+                return sess.run(["error"], {name: x})[0]
 
+        log.info(
+            "model %s: backend %s on %s, input %dx%d, threshold %.3f",
+            path, backend, dev, input_size[1], input_size[0], head["calibration"]["threshold"],
+        )  # fmt: skip
         return cls(run, input_size, dict(head["calibration"]), backend, train_size, strict_size)
+
+    def _check_size(self, size: tuple[int, int]) -> None:
+        if size == self.reference_size:
+            return
+        ref_h, ref_w = self.reference_size
+        msg = f"image size {size[1]}x{size[0]} differs from {self._reference_what} {ref_w}x{ref_h}"
+        if self.strict_size:
+            raise InputError(msg + " (strict size checking is on)")
+        if size not in self._sizes_noted:
+            h, w = self.input_size
+            log.warning("%s: resized to the model's input %dx%d and back", msg, w, h)
+            self._sizes_noted.add(size)
 
     def _prepare(self, images: np.ndarray) -> np.ndarray:
         h, w = self.input_size
-        if self.train_image_size and images.shape[1:3] != self.train_image_size:
-            msg = (
-                f"image size {images.shape[2]}x{images.shape[1]} differs from the training images' "
-                f"{self.train_image_size[1]}x{self.train_image_size[0]}"
-            )
-            if self.strict_size:
-                raise InputError(msg + " (strict size checking is on)")
-            if not self._size_noted:
-                log.warning("%s: resized to the model's input %dx%d", msg, w, h)
-                self._size_noted = True
-        x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images])
-        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+        self._check_size(images.shape[1:3])
+        if images.shape[1:3] == (h, w):
+            x = images
+        else:
+            x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images])
+        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32) / np.float32(255)
 
-    def raw_error(self, images: np.ndarray) -> np.ndarray:
-        """Raw per-pixel error (N, H, W) at the model's input size, for uint8 RGB images."""
-        images = np.asarray(images)
-        single = images.ndim == 3
-        if single:
-            images = images[None]
-        if images.ndim != 4 or images.shape[-1] != 3:
-            raise InputError(
-                f"expected RGB image(s) (H, W, 3) or (N, H, W, 3), got shape {images.shape}"
-            )
-        err = self._run_error(self._prepare(images))
-        return err[0] if single else err
-
-    def predict(self, images: np.ndarray) -> np.ndarray:
-        """Risk in [0, 1] at each image's own resolution (bilinear), for uint8 RGB images."""
+    @staticmethod
+    def _as_batch(images) -> tuple[np.ndarray, bool]:
         images = np.asarray(images)
         single = images.ndim == 3
         batch = images[None] if single else images
-        raw = self.raw_error(batch)
-        risk = calibrated_risk(raw, self.calibration)
+        if batch.ndim != 4 or batch.shape[-1] != 3 or 0 in batch.shape:
+            raise InputError(
+                f"expected RGB image(s) (H, W, 3) or (N, H, W, 3), got shape {images.shape}"
+            )
+        if batch.dtype != np.uint8:
+            raise InputError(f"expected uint8 RGB images, got dtype {batch.dtype}")
+        return batch, single
+
+    def raw_error(self, images: np.ndarray) -> np.ndarray:
+        """Raw per-pixel error (N, H, W) at the model's input size, for uint8 RGB images."""
+        batch, single = self._as_batch(images)
+        err = np.asarray(self._run_error(self._prepare(batch)), dtype=np.float32)
+        return err[0] if single else err
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """Risk float32 in [0, 1] at each image's own resolution (bilinear), for uint8 RGB
+        images (H, W, 3) -> (H, W) or (N, H, W, 3) -> (N, H, W)."""
+        batch, single = self._as_batch(images)
+        risk = risk_from_error(self.raw_error(batch), self.calibration)
         h, w = batch.shape[1:3]
-        out = np.stack([cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR) for r in risk])
-        return out[0] if single else out
+        if (h, w) != risk.shape[1:]:
+            risk = np.stack([cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR) for r in risk])
+        return risk[0] if single else risk
 
     def high_risk(self, risk: np.ndarray) -> np.ndarray:
         """The binary high-risk mask at the label-free threshold."""
