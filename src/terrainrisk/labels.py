@@ -22,6 +22,7 @@ from terrainrisk.occlusion import occluded_points
 
 WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
 FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
+SUPERSAMPLE = 4  # masks are filled at this many times the image resolution, then area-averaged
 
 
 @dataclass
@@ -138,8 +139,17 @@ def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) 
             if len(clipped) >= 3:
                 pix.append(camera.project(clipped))
     lim = 4.0 * max(camera.width, camera.height)  # far-off vertices only slow the rasteriser down
-    scaled = [np.round(np.clip(p, -lim, lim) * (1 << FILL_SHIFT)).astype(np.int32) for p in pix]
-    cv2.fillPoly(mask, scaled, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT)
+    # fillPoly sets every pixel the outline touches, which widens a 3-pixel far stripe by a third:
+    # fill at SUPERSAMPLE x and keep the pixels at least half covered (pixel-area semantics)
+    s = SUPERSAMPLE
+    fine = np.zeros((camera.height * s, camera.width * s), np.uint8)
+    scaled = [
+        np.round(((np.clip(p, -lim, lim) + 0.5) * s - 0.5) * (1 << FILL_SHIFT)).astype(np.int32)
+        for p in pix
+    ]
+    cv2.fillPoly(fine, scaled, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT)
+    cover = cv2.resize(fine, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+    mask[cover >= 128] = 255
     return mask
 
 
