@@ -6,10 +6,11 @@ process) and the latent noise of frame ``row`` is drawn from a generator seeded 
 ``(seed, e, row)``. So a run resumed from the checkpoint of epoch ``k`` continues exactly as an
 uninterrupted one, and ``P`` DDP processes with batch ``b`` see the same global batches and noise as
 one process with batch ``P*b`` (equal up to float rounding with ``model.norm=group``; BatchNorm
-statistics are per process).
+statistics are per process while training; before each validation every rank takes rank 0's).
 
 Distributed runs: start the stage with ``torchrun --nproc_per_node=P -m stages.train ...``; the
-backend is NCCL on CUDA and gloo on CPU. Only rank 0 writes checkpoints, logs and outputs.
+backend is gloo on CPU and NCCL on CUDA (with gloo beside it for the CPU metric tensors). Only
+rank 0 writes checkpoints, logs and outputs.
 """
 
 from __future__ import annotations
@@ -192,7 +193,11 @@ def _init_distributed(world: int, device: torch.device) -> bool:
     if world <= 1:
         return False
     if not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        # NCCL reduces CUDA tensors only; the loop's metric sums and NaN flag are CPU tensors,
+        # so on CUDA those go through gloo (one backend per device type)
+        dist.init_process_group(backend="cpu:gloo,cuda:nccl" if device.type == "cuda" else "gloo")
     return True
 
 
@@ -260,13 +265,18 @@ def evaluate(
     device: torch.device,
     cfg: TrainConfig,
     collect_errors: bool = False,
+    all_reduce: bool = False,
 ) -> tuple[dict[str, float], np.ndarray | None]:
     """Validation loss (eval mode: latent mean) summed over ``dataset``; optionally the errors of
     the driven pixels (float32, flat) for calibration.
 
+    Args:
+        all_reduce: sum over the DDP processes, each of which passes its own shard (every process
+            must call it then); False: this process's ``dataset`` only (e.g. rank 0 alone after
+            :func:`fit`).
+
     Returns:
-        ({"loss", "recon", "kl"} means over frames, errors or None); the sums are all-reduced
-        over DDP processes when running distributed (each process passes its own shard).
+        ({"loss", "recon", "kl"} means over frames, errors or None).
     """
     model.eval()
     sums = torch.zeros(4, dtype=torch.float64)
@@ -284,7 +294,7 @@ def evaluate(
         if collect_errors:
             err = ((recon.float() - x) ** 2).mean(1)
             errors.append(err[m[:, 0] > 0].cpu().numpy().astype(np.float32))
-    if dist.is_initialized():
+    if all_reduce:
         dist.all_reduce(sums)
     n = max(sums[3].item(), 1.0)
     stats = {"loss": sums[0].item() / n, "recon": sums[1].item() / n, "kl": sums[2].item() / n}
@@ -436,7 +446,10 @@ def fit(
                 seen_all = sums[3].item()
             else:
                 seen_all = float(seen)
-            val, _ = evaluate(model, val_shard, device, cfg)
+            if distributed:  # BatchNorm running stats are per process: validate (and keep)
+                for buf in model.buffers():  # rank 0's, the weights it saves, on every rank
+                    dist.broadcast(buf, 0)
+            val, _ = evaluate(model, val_shard, device, cfg, all_reduce=distributed)
             metrics = {
                 "epoch": epoch + 1,
                 "train_loss": sums[0].item() / seen_all,
