@@ -223,9 +223,9 @@ sites:
       trail_depth_m: 0.08
       rim_height_m: 10.0
       materials:
-        hardpack: 1.0
-        gravel: 0.3
-        sand: 0.4
+        sand: 1.0
+        hardpack: 0.5
+        gravel: 0.15
       material_scale_m: 25.0
     trail:
       material: sand
@@ -449,7 +449,7 @@ train:
   input_size:
   - 96
   - 160
-  epochs: 8
+  epochs: 20
   batch_size: 8
   lr: 0.001
   weight_decay: 0.0
@@ -588,6 +588,7 @@ labels:
   rho: 0.25
   gate_deg: 0.25
   gate_below_deg: 0.0
+  occlusion_lift: 0.1
   method: range_image
   cell_deg: 0.25
   occluders: all

@@ -109,7 +109,7 @@ def sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate
     t0 = time.perf_counter()
     for f in frames:
         lab = label_frame(camera, T_cam_base, f["T_fut"][0], f["T_fut"], contacts, f["cloud"], hood,
-                          rho, gate, cfg.method, cfg.cell_deg, cfg.near_plane, cfg.gate_below_deg)  # fmt: skip
+                          rho, gate, cfg.method, cfg.cell_deg, cfg.near_plane, cfg.gate_below_deg, cfg.occlusion_lift)  # fmt: skip
         counts.append(mask_scores(lab.mask > 0, f["truth_mask"]))
         k, w, s = np.meshgrid(
             np.arange(len(f["T_fut"])), np.arange(len(wheels)), np.arange(2), indexing="ij"
@@ -153,6 +153,9 @@ def main() -> None:
         default="",
         help="gate cuts below the ray (deg, 'none' = round gate); default: the config's",
     )
+    ap.add_argument(
+        "--lift", type=float, default=None, help="labels.occlusion_lift (m); default: the config's"
+    )
     ap.add_argument("--poses", choices=("true", "pipeline"), default="true",
                     help="true: the simulator's poses (as score's labels_true_poses); pipeline: LIO-SAM's")  # fmt: skip
     args = ap.parse_args()
@@ -189,6 +192,8 @@ def main() -> None:
         contacts = vehicle.contact_points()
         res = []
         default_below = cfg.gate_below_deg
+        if args.lift is not None:
+            cfg.occlusion_lift = args.lift
         for below in belows:
             cfg.gate_below_deg = below
             for rho in rhos:

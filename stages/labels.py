@@ -63,6 +63,9 @@ class LabelsConfig:
     gate_below_deg: float | None = None
     """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
     not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
+    occlusion_lift: float = 0.1
+    """the occlusion test looks at each contact point raised by this much (m): visible when the
+    tyre just above it is, so a rut or a stone a few cm high does not cut the trajectory"""
     method: str = "range_image"
     """occlusion search: range_image (fast) or kdtree (exact)"""
     cell_deg: float = 0.25
@@ -219,6 +222,7 @@ def run(
                 cfg.cell_deg,
                 cfg.near_plane,
                 cfg.gate_below_deg,
+                cfg.occlusion_lift,
             )
             share = float((lab.mask > 0).mean())
             horizon = (covered - 1) * cfg.step_s

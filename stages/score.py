@@ -82,18 +82,35 @@ def _read_mask(path: Path) -> np.ndarray:
 
 
 def registration_error(xyz: np.ndarray, cls: np.ndarray, lidar: np.ndarray) -> float | None:
-    """Median distance from ground points of one LiDAR to the nearest ground point of another."""
+    """Median point-to-plane distance from ground points of one LiDAR to the ground of another.
+
+    The plane is fitted to the 8 nearest ground points of the other LiDAR (within 0.5 m): the
+    distance along its normal is what a misregistration shows; a point-to-point distance would
+    measure the rings' spacing instead.
+    """
+    rng = np.random.default_rng(0)
     dists = []
     ids = np.unique(lidar)
     for a in ids:
         for b in ids:
             if a >= b:
                 continue
-            pa = xyz[(lidar == a) & (cls == GROUND)]
-            pb = xyz[(lidar == b) & (cls == GROUND)]
-            if len(pa) > 50 and len(pb) > 50:
-                d, _ = cKDTree(pb).query(pa, k=1, distance_upper_bound=0.5)
-                dists.append(d[np.isfinite(d)])
+            pa = xyz[(lidar == a) & (cls == GROUND)].astype(np.float64)
+            pb = xyz[(lidar == b) & (cls == GROUND)].astype(np.float64)
+            if len(pa) <= 50 or len(pb) <= 50:
+                continue
+            if len(pa) > 20000:
+                pa = pa[rng.choice(len(pa), 20000, replace=False)]
+            d, idx = cKDTree(pb).query(pa, k=8, distance_upper_bound=0.5)
+            full = np.isfinite(d).all(1)
+            if not full.any():
+                continue
+            nb = pb[idx[full]]  # (n, 8, 3)
+            centre = nb.mean(1)
+            centred = nb - centre[:, None]
+            cov = np.einsum("nki,nkj->nij", centred, centred)
+            normal = np.linalg.eigh(cov)[1][:, :, 0]  # eigenvector of the smallest eigenvalue
+            dists.append(np.abs(np.einsum("ni,ni->n", pa[full] - centre, normal)))
     return float(np.median(np.concatenate(dists))) if dists else None
 
 
@@ -219,6 +236,7 @@ def run(
             labels_cfg.cell_deg,
             labels_cfg.near_plane,
             labels_cfg.gate_below_deg,
+            labels_cfg.occlusion_lift,
         )
         counts.append(
             mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))

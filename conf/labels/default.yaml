@@ -7,6 +7,7 @@ step_s: 0.1
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray
 gate_below_deg: 0.0       # cloud points below a contact point's ray do not hide it (null: round gate)
+occlusion_lift: 0.1        # the occlusion test looks at each contact point raised this much (m), as the truth does
 method: range_image       # range_image (fast) or kdtree (exact)
 cell_deg: 0.25
 occluders: all            # all points, or obstacles only

@@ -10,7 +10,7 @@ terrain:
   trail_flatten_m: 4.0
   trail_depth_m: 0.08
   rim_height_m: 10.0
-  materials: {hardpack: 1.0, gravel: 0.3, sand: 0.4}
+  materials: {sand: 1.0, hardpack: 0.5, gravel: 0.15}   # sand-dominant like the trail, hardpack patches
   material_scale_m: 25.0
 trail: {material: sand, width_m: 3.6, curve_amplitude_m: 10.0, curve_wavelength_m: 140.0, edge_noise_m: 0.5, track_darkening: 0.12}
 objects:

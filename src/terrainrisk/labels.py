@@ -177,8 +177,14 @@ def label_frame(
     cell_deg: float = 0.25,
     near: float = 0.5,
     below_deg: float | None = None,
+    lift: float = 0.0,
 ) -> FrameLabel:
-    """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O)."""
+    """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O).
+
+    The occlusion test looks at each contact point raised by ``lift`` (m, up in base_link at its
+    time): a contact point counts as visible when the tyre just above it is, so a rut or a stone
+    a few centimetres high does not cut the trajectory.
+    """
     p_cam = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, contacts_base)
     shape = p_cam.shape[:-1]
     flat = p_cam.reshape(-1, 3)
@@ -195,7 +201,12 @@ def label_frame(
     if cloud_odom is not None and len(cloud_odom):
         T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)
         cloud_cam = np.asarray(cloud_odom, np.float32) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
-        occ, ev = occluded_points(cloud_cam, flat, rho, gate_deg, method, cell_deg, below_deg)
+        query = flat
+        if lift:
+            raised = np.asarray(contacts_base, float) + [0.0, 0.0, lift]
+            query = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, raised)
+            query = query.reshape(-1, 3)
+        occ, ev = occluded_points(cloud_cam, query, rho, gate_deg, method, cell_deg, below_deg)
     else:
         occ = np.zeros(len(flat), bool)
         ev = np.zeros(len(flat), bool)
