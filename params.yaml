@@ -460,6 +460,8 @@ train:
   split_blocks: 10
   min_mask_share: 0.01
   select: best
+  augment_flip: 0.5
+  augment_shift: 0.3
   shuffle: true
   device: auto
   amp: true

@@ -210,10 +210,22 @@ def test_s3_remote_roundtrip_and_failed_push(tiny_repo, tmp_path):
 
 
 def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
-    res = run([*DVC, "exp", "run", "-S", "model.bottleneck=32"], tiny_repo, timeout=900)
+    import torch
+
+    res = run(
+        [*DVC, "exp", "run", "-S", "model=resnet50", "-S", "model.bottleneck=512"],
+        tiny_repo,
+        timeout=900,
+    )
     ran = {
         line.split("'")[1] for line in res.stdout.splitlines() if line.startswith("Running stage")
     }
     assert ran, res.stdout
     assert all(name.split("@")[0] in {"train", "evaluate", "report"} for name in ran), ran
     assert any(name.startswith("train") for name in ran)
+    # the experiment's results are in the workspace: that variant was trained and evaluated
+    arch = torch.load(tiny_repo / "models/arroyo/model.pt", weights_only=True)["arch"]
+    assert (arch["backbone"], arch["bottleneck"]) == ("resnet50", 512)
+    assert "resnet50" in (tiny_repo / "reports/table1.md").read_text()
+    shown = run([*DVC, "exp", "show", "--json"], tiny_repo).stdout
+    assert "auroc" in shown.lower()

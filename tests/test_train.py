@@ -149,3 +149,27 @@ def test_nan_loss_stops_with_epoch_and_batch(tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match=r"epoch 1, batch 2.*no checkpoint was written yet"):
         fit(TINY_MODEL, cfg, train, val, tmp_path / "ck")
     assert not list(tmp_path.glob("ck/epoch_*.pt"))
+
+
+def test_augmentation_moves_image_and_mask_together_and_is_seeded() -> None:
+    from terrainrisk.training import TrainConfig, augment
+
+    rng = np.random.default_rng(0)
+    x = torch.from_numpy(rng.random((6, 3, 8, 20), dtype=np.float32))
+    m = torch.zeros(6, 1, 8, 20)
+    m[:, :, :, 3:5] = 1  # a stripe at columns 3-4
+    x[:, :, :, 3:5] = 2.0  # marked pixels under the stripe
+    rows = torch.arange(6)
+    off = TrainConfig()
+    xo, mo = augment(x, m, rows, 0, off)
+    assert torch.equal(xo, x) and torch.equal(mo, m)  # off by default: the paper's training
+    cfg = TrainConfig(augment_flip=0.5, augment_shift=0.3)
+    xa, ma = augment(x, m, rows, 0, cfg)
+    assert torch.equal(xa[:, 0:1] == 2.0, ma == 1)  # the mask still covers the same pixels
+    cols = {tuple(torch.nonzero(ma[i, 0, 0]).ravel().tolist()) for i in range(6)}
+    assert len(cols) > 1  # the stripe moved, differently per frame
+    xb, mb = augment(x, m, rows, 0, cfg)
+    assert torch.equal(xa, xb) and torch.equal(ma, mb)  # seeded by frame and epoch
+    xc, _ = augment(x, m, rows, 1, cfg)
+    assert not torch.equal(xa, xc)  # another epoch, other draws
+    assert torch.equal(x[:, :, :, 3:5], torch.full_like(x[:, :, :, 3:5], 2.0))  # input untouched

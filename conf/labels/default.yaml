@@ -1,9 +1,10 @@
 # The labels stage: future wheel trajectory (paper: tau = 4 s at 10 Hz), occlusion filtering.
 horizon_s: 4.0
 step_s: 0.1
-# rho, gate and gate_below chosen by measurement (bench/bench_occlusion_sweep.py, arroyo, true poses):
-# the paper's rho 0.35 with a round 0.5 deg gate gives occluded-flag precision 0.70 / recall 0.84;
-# rho 0.25, gate 0.25 deg cut at the ray gives 0.83 / 0.92 (mask IoU unchanged, 0.89).
+# rho, gate, gate_below and occlusion_lift chosen by measurement (bench/bench_occlusion_sweep.py,
+# arroyo, true poses, occluded-flag precision / recall): the paper's rho 0.35 with a round 0.5 deg
+# gate 0.70 / 0.84; rho 0.25, gate 0.25 deg cut at the ray 0.83 / 0.92; and tested 0.1 m above
+# the contact points 0.90 / 0.90.
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray
 gate_below_deg: 0.0       # cloud points below a contact point's ray do not hide it (null: round gate)

@@ -83,6 +83,12 @@ class TrainConfig:
     """Frames whose mask covers less than this share of the image are left out (and counted)."""
     select: str = "best"
     """Which weights are kept: ``best`` (lowest validation loss) or ``last``."""
+    augment_flip: float = 0.0
+    """Probability of a left-right mirror of a training frame and its mask (0 = off, the paper)."""
+    augment_shift: float = 0.0
+    """Largest horizontal shift (circular, fraction of the width) of a training frame and its mask:
+    the driven stripes then appear at many image columns, so the decoder learns to reconstruct
+    terrain beyond the few columns the vehicle's wheels cover (0 = off, the paper)."""
     shuffle: bool = True
     """Shuffle the training frames every epoch (seeded)."""
     device: str = "auto"
@@ -131,6 +137,8 @@ class TrainConfig:
             ("val_fraction", 0 < self.val_fraction < 1, "in (0, 1)"),
             ("min_mask_share", 0 <= self.min_mask_share <= 1, "in [0, 1]"),
             ("select", self.select in ("best", "last"), "'best' or 'last'"),
+            ("augment_flip", 0 <= self.augment_flip <= 1, "in [0, 1]"),
+            ("augment_shift", 0 <= self.augment_shift <= 0.5, "in [0, 0.5]"),
             ("device", self.device in ("auto", "cpu", "cuda"), "'auto', 'cpu' or 'cuda'"),
             ("num_workers", self.num_workers >= 0, ">= 0"),
             ("keep_checkpoints", self.keep_checkpoints >= 1, ">= 1"),
@@ -213,6 +221,26 @@ def fingerprint(model_cfg: ModelConfig, cfg: TrainConfig, data: dict[str, Any]) 
         default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def augment(
+    x: torch.Tensor, m: torch.Tensor, rows: torch.Tensor, epoch: int, cfg: "TrainConfig"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Seeded per frame and epoch (so resume and DDP see the same): mirror and shift x and m."""
+    if cfg.augment_flip <= 0 and cfg.augment_shift <= 0:
+        return x, m
+    x, m = x.clone(), m.clone()
+    g = torch.Generator()
+    width = x.shape[-1]
+    for i, row in enumerate(rows.tolist()):  # a loop over the batch (a few frames), not pixels
+        g.manual_seed((cfg.seed * 2_000_003 + epoch * 7_919 + int(row) + 17) % (2**63 - 1))
+        flip, shift = torch.rand(2, generator=g).tolist()
+        if flip < cfg.augment_flip:
+            x[i], m[i] = x[i].flip(-1), m[i].flip(-1)
+        pixels = int(round((2 * shift - 1) * cfg.augment_shift * width))
+        if pixels:
+            x[i], m[i] = x[i].roll(pixels, -1), m[i].roll(pixels, -1)
+    return x, m
 
 
 def latent_noise(rows: torch.Tensor, epoch: int, seed: int, n: int) -> torch.Tensor:
@@ -414,6 +442,7 @@ def fit(
             t_ready = time.perf_counter()
             for b, (x, m, rows) in enumerate(loader):
                 wait_time += time.perf_counter() - t_ready
+                x, m = augment(x, m, rows, epoch, cfg)
                 x = x.to(device, non_blocking=True)
                 m = m.to(device, non_blocking=True)
                 eps = latent_noise(rows, epoch, cfg.seed, model_cfg.bottleneck).to(device)
