@@ -224,7 +224,7 @@ def fingerprint(model_cfg: ModelConfig, cfg: TrainConfig, data: dict[str, Any]) 
 
 
 def augment(
-    x: torch.Tensor, m: torch.Tensor, rows: torch.Tensor, epoch: int, cfg: "TrainConfig"
+    x: torch.Tensor, m: torch.Tensor, rows: torch.Tensor, epoch: int, cfg: TrainConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Seeded per frame and epoch (so resume and DDP see the same): mirror and shift x and m."""
     if cfg.augment_flip <= 0 and cfg.augment_shift <= 0:
