@@ -3,6 +3,10 @@
 # Idempotent: with an unchanged lock a second run takes a few seconds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# the Makefile puts .venv/bin first on PATH: look for uv and python3 outside the environment
+# this script builds (its python3 has neither pip nor uv)
+PATH="$(printf '%s' "$PATH" | tr ':' '\n' | grep -vxF "$PWD/.venv/bin" | paste -sd: -)"
+export PATH
 
 UV_VERSION=0.13.8
 
