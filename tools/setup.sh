@@ -11,7 +11,8 @@ export PATH
 UV_VERSION=0.13.8
 
 # open3d links against libusb-1.0 (a system library on Debian/Ubuntu).
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# (no grep -q: it would close the pipe early and, with pipefail, fail the test)
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing libusb-1.0-0 (needed by open3d)"
     apt-get install -y -q libusb-1.0-0 >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q libusb-1.0-0 >/dev/null; }
