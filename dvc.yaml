@@ -154,6 +154,7 @@ stages:
         - models/${key}/model.pt
         - models/${key}/model.ts
         - models/${key}/model.onnx
+        - models/${key}/live/plots/images   # per-epoch input | reconstruction | error grids
       metrics:
         - models/${key}/metrics.json:
             cache: false

@@ -449,7 +449,7 @@ train:
   input_size:
   - 96
   - 160
-  epochs: 20
+  epochs: 40
   batch_size: 8
   lr: 0.001
   weight_decay: 0.0
@@ -615,7 +615,7 @@ evaluate:
   max_images: 0
   read_threads: 2
 score:
-  true_pose_every: 1
+  true_pose_every: 2
   registration_frames: 5
 report:
   decimals: 1

@@ -274,8 +274,8 @@ def run(
                     "manifest.json",
                 ]
                 + [f"scans/{lid}.npz" for lid in scan_summary],
-                "seconds": round(time.perf_counter() - t_start, 3),
             }
+            # no wall-clock figures in outputs: the same bag and params give the same bytes
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
     log.info(
         "wrote %s: %d of %d frames, %s scans, in %.1f s",
@@ -283,7 +283,7 @@ def run(
         len(frames),
         n_frames,
         {k: v["scans"] for k, v in scan_summary.items()},
-        manifest["seconds"],
+        time.perf_counter() - t_start,
     )
     return manifest
 

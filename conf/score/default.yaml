@@ -1,3 +1,3 @@
 # The score stage (synthetic drives only): label and cloud quality against the simulator's truth.
-true_pose_every: 1        # re-label every n-th frame with true poses (1 = all)
+true_pose_every: 2        # re-label every n-th frame with true poses (1 = all; 2 halves the cost)
 registration_frames: 5    # frames used for the registration figure

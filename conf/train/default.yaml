@@ -1,9 +1,10 @@
-# The embedded default, sized for a 2-core CPU: about 2 minutes per model on ~150 frames
-# (ResNet18-256, 96x160 input, 20 epochs of ~5 s + ~15 s loading, calibration, export).
+# The embedded default, sized for a 2-core CPU: about 3.5 minutes per model on ~150 frames
+# (ResNet18-256, 96x160 input, 40 epochs of ~5 s + ~15 s loading, calibration, export; mojave
+# in-site AUROC 0.62 after 20 epochs, 0.82 after 40).
 # `-S train=paper` selects the paper's setting (conf/train/paper.yaml). Both files have the same keys.
 seed: 0                   # split, initial weights, shuffling, latent noise
 input_size: [96, 160]     # [H, W] model input (multiples of 2**len(model.decoder_channels)); keeps the camera's ~1.6 aspect
-epochs: 20
+epochs: 40
 batch_size: 8             # global batch (split over DDP processes)
 lr: 1.0e-3                # Adam
 weight_decay: 0.0
