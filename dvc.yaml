@@ -15,6 +15,7 @@ stages:
         - src/terrainrisk/geometry.py
         - src/terrainrisk/camera.py
         - src/terrainrisk/ontology.py
+        - src/terrainrisk/vehicle.py
       params:
         - sites.${key}
         - simulate
@@ -75,6 +76,7 @@ stages:
         - src/terrainrisk/clouds.py
         - src/terrainrisk/poses.py
         - src/terrainrisk/geometry.py
+        - src/terrainrisk/vehicle.py
       params:
         - dataset.bags.${key}
         - vehicle.body_box
@@ -92,6 +94,7 @@ stages:
         - data/clouds/${key}
         - stages/labels.py
         - src/terrainrisk/labels.py
+        - src/terrainrisk/vehicle.py
         - src/terrainrisk/occlusion.py
         - src/terrainrisk/camera.py
         - src/terrainrisk/poses.py
@@ -121,6 +124,7 @@ stages:
         - src/terrainrisk/scoring.py
         - src/terrainrisk/clouds.py
         - src/terrainrisk/labels.py
+        - src/terrainrisk/vehicle.py
         - src/terrainrisk/occlusion.py
       params:
         - dataset.bags.${key}

@@ -49,6 +49,7 @@ from terrainrisk.camera import CameraModel  # noqa: E402
 from terrainrisk.config import apply_overrides, load_section, read_params, select, to_schema  # noqa: E402
 from terrainrisk.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.tf import load_transforms  # noqa: E402
+from terrainrisk.vehicle import BodyBox  # noqa: E402
 
 PAPER_AZIMUTH_DEG = 0.2  # VLP-32C at 600 rpm (10 Hz)
 
@@ -99,7 +100,7 @@ def make_drive(
 def clouds_config(params) -> clouds_stage.CloudsConfig:
     """The stage's typed config, with the vehicle's body box as its ``main`` sets it."""
     cfg = load_section(clouds_stage.CloudsConfig, "clouds", params)
-    box = load_section(clouds_stage.BodyBox, "vehicle.body_box", params)
+    box = load_section(BodyBox, "vehicle.body_box", params)
     cfg.body_box_min, cfg.body_box_max = list(box.min), list(box.max)
     return cfg
 

@@ -17,7 +17,8 @@ from _machine import describe  # noqa: E402
 
 from terrainrisk.camera import CameraModel  # noqa: E402
 from terrainrisk.geometry import body_to_optical, from_xyz_rpy, invert  # noqa: E402
-from terrainrisk.labels import VehicleGeometry, label_frame  # noqa: E402
+from terrainrisk.labels import label_frame  # noqa: E402
+from terrainrisk.vehicle import VehicleGeometry  # noqa: E402
 
 
 def scene(n=200_000, seed=0):

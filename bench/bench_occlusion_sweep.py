@@ -37,7 +37,7 @@ from _machine import describe  # noqa: E402
 from bench_clouds import clouds_config, make_drive  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from stages.labels import LabelsConfig, VehicleConfig  # noqa: E402
+from stages.labels import LabelsConfig  # noqa: E402
 from terrainrisk.camera import CameraModel, polygon_mask  # noqa: E402
 from terrainrisk.clouds import OBSTACLE, LidarScans, ScanCache, build_frame_cloud, camera_view_crop  # noqa: E402
 from terrainrisk.config import load_section, select  # noqa: E402
@@ -46,6 +46,7 @@ from terrainrisk.labels import future_poses, horizon_offsets_ns, label_frame  # 
 from terrainrisk.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 from terrainrisk.tf import load_transforms  # noqa: E402
+from terrainrisk.vehicle import VehicleConfig  # noqa: E402
 
 
 def frames_to_label(

@@ -36,6 +36,7 @@ from terrainrisk.config import apply_overrides, load_section, read_params, selec
 from terrainrisk.errors import ConfigError, InputError
 from terrainrisk.poses import PoseInterpolator
 from terrainrisk.tf import load_transforms
+from terrainrisk.vehicle import BodyBox
 
 log = logging.getLogger("clouds")
 
@@ -67,14 +68,6 @@ class CloudsConfig(CloudParams):
                 "params 'clouds.obstacle_low_height/obstacle_grow' must satisfy "
                 f"0 <= obstacle_low_height <= obstacle_height ({self.obstacle_height}) and grow >= 0"
             )
-
-
-@dataclass
-class BodyBox:
-    min: list[float]
-    """box corner (m, base_link)"""
-    max: list[float]
-    """opposite corner"""
 
 
 def run(cfg: CloudsConfig, extracted: Path, poses_dir: Path, out: Path) -> dict:

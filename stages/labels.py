@@ -20,7 +20,7 @@ import json
 import logging
 import shutil
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -37,7 +37,6 @@ from terrainrisk.config import apply_overrides, load_section, read_params, selec
 from terrainrisk.errors import ConfigError, InputError
 from terrainrisk.geometry import invert
 from terrainrisk.labels import (
-    VehicleGeometry,
     future_poses,
     horizon_offsets_ns,
     label_frame,
@@ -46,6 +45,7 @@ from terrainrisk.labels import (
 from terrainrisk.occlusion import METHODS
 from terrainrisk.poses import PoseInterpolator
 from terrainrisk.tf import load_transforms
+from terrainrisk.vehicle import VehicleConfig, VehicleGeometry
 
 log = logging.getLogger("labels")
 
@@ -104,44 +104,6 @@ class LabelsConfig:
             raise ConfigError(
                 f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project"
             )
-
-
-@dataclass
-class BodyBox:
-    min: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    """box corner (m, base_link)"""
-    max: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    """opposite corner"""
-
-
-@dataclass
-class VehicleConfig:
-    name: str = ""
-    """vehicle name"""
-    wheelbase: float = 0.0
-    """rear to front axle (m)"""
-    track: float = 0.0
-    """between the tyres' centre lines (m)"""
-    tyre_width: float = 0.0
-    """tyre width (m): the two contact points of a wheel are this far apart"""
-    tyre_radius: float = 0.0
-    """tyre radius (m)"""
-    body_box: BodyBox = field(default_factory=BodyBox)
-    """the vehicle body in base_link"""
-    projected_wheels: list[str] = field(default_factory=list)
-    """wheels whose contact lines are projected"""
-
-    def geometry(self) -> VehicleGeometry:
-        g = VehicleGeometry(
-            self.wheelbase,
-            self.track,
-            self.tyre_width,
-            list(self.body_box.min),
-            list(self.body_box.max),
-            list(self.projected_wheels),
-        )
-        g.validate()
-        return g
 
 
 def run(

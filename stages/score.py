@@ -28,8 +28,8 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from stages._cli import parser, run_main
-from stages.clouds import BodyBox, CloudsConfig
-from stages.labels import LabelsConfig, VehicleConfig
+from stages.clouds import CloudsConfig
+from stages.labels import LabelsConfig
 from terrainrisk.atomic import atomic_dir
 from terrainrisk.camera import CameraModel, polygon_mask
 from terrainrisk.clouds import (
@@ -44,7 +44,7 @@ from terrainrisk.clouds import (
 from terrainrisk.config import apply_overrides, load_section, read_params, select
 from terrainrisk.errors import ConfigError, InputError
 from terrainrisk.geometry import invert
-from terrainrisk.labels import VehicleGeometry, future_poses, horizon_offsets_ns, label_frame
+from terrainrisk.labels import future_poses, horizon_offsets_ns, label_frame
 from terrainrisk.poses import PoseInterpolator
 from terrainrisk.scoring import (
     check_aligned,
@@ -56,6 +56,7 @@ from terrainrisk.scoring import (
     summarise_masks,
 )
 from terrainrisk.tf import load_transforms
+from terrainrisk.vehicle import BodyBox, VehicleConfig, VehicleGeometry
 
 log = logging.getLogger("score")
 

@@ -9,7 +9,8 @@ import pytest
 from terrainrisk.camera import CameraModel
 from terrainrisk.errors import ConfigError
 from terrainrisk.geometry import body_to_optical, from_xyz_rpy, invert
-from terrainrisk.labels import VehicleGeometry, clip_polygon_near, fill_polygons, label_frame
+from terrainrisk.labels import clip_polygon_near, fill_polygons, label_frame
+from terrainrisk.vehicle import VehicleGeometry
 
 
 def _vehicle(**kw):

@@ -16,52 +16,11 @@ import cv2
 import numpy as np
 
 from terrainrisk.camera import CameraModel
-from terrainrisk.errors import ConfigError
 from terrainrisk.geometry import invert
 from terrainrisk.occlusion import occluded_points
 
-WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
 FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
 SUPERSAMPLE = 4  # masks are filled at this many times the image resolution, then area-averaged
-
-
-@dataclass
-class VehicleGeometry:
-    wheelbase: float
-    track: float
-    tyre_width: float
-    body_box_min: list[float]
-    body_box_max: list[float]
-    projected_wheels: list[str]
-
-    def validate(self) -> None:
-        for key in ("wheelbase", "track", "tyre_width"):
-            if getattr(self, key) <= 0:
-                raise ConfigError(
-                    f"params 'vehicle.{key}' must be positive, got {getattr(self, key)}"
-                )
-        unknown = [w for w in self.projected_wheels if w not in WHEELS]
-        if unknown or not self.projected_wheels:
-            raise ConfigError(
-                f"params 'vehicle.projected_wheels': {unknown or 'empty'}; expected some of {', '.join(WHEELS)}"
-            )
-        pts = self.contact_points().reshape(-1, 3)
-        lo, hi = np.asarray(self.body_box_min), np.asarray(self.body_box_max)
-        if np.any(pts[:, :2] < lo[:2] - 0.5) or np.any(pts[:, :2] > hi[:2] + 0.5):
-            raise ConfigError(
-                "params 'vehicle': wheels lie outside the vehicle's body_box (check wheelbase, track, body_box)"
-            )
-
-    def contact_points(self) -> np.ndarray:
-        """(W, 2, 3) contact points in base_link: per projected wheel, the two sides of the tyre,
-        side 0 inner (toward the centre line), side 1 outer (the simulator's truth convention)."""
-        out = []
-        for w in self.projected_wheels:
-            x = self.wheelbase if w.startswith("front") else 0.0
-            y = self.track / 2 if w.endswith("left") else -self.track / 2
-            half = np.sign(y) * self.tyre_width / 2
-            out.append([[x, y - half, 0.0], [x, y + half, 0.0]])
-        return np.asarray(out, float)
 
 
 def horizon_offsets_ns(horizon_s: float, step_s: float) -> np.ndarray:

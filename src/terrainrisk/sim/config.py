@@ -11,11 +11,11 @@ from typing import Any
 
 from terrainrisk.errors import ConfigError
 from terrainrisk.ontology import BY_NAME
+from terrainrisk.vehicle import WHEELS
 
 TERRAIN_CLASSES = ("trail", "gravel", "sand", "hardpack")
 OBJECT_CLASSES = ("bush", "tree", "grass", "rock", "log")
 BAG_FORMATS = ("rosbag1", "sqlite3", "mcap")
-WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
 
 
 def _need(cond: bool, key: str, msg: str) -> None:

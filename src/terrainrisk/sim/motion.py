@@ -12,37 +12,25 @@ from scipy.spatial.transform import Rotation, Slerp
 from terrainrisk.geometry import make_transform, to_pos_quat
 from terrainrisk.sim.config import SimulateConfig, VehicleConfig
 from terrainrisk.sim.world import World
-
-WHEEL_XY = {  # as fractions: (x in wheelbases, y in tracks)
-    "front_left": (1.0, 0.5),
-    "front_right": (1.0, -0.5),
-    "rear_left": (0.0, 0.5),
-    "rear_right": (0.0, -0.5),
-}
+from terrainrisk.vehicle import WHEELS, wheel_centre, wheel_contact_points
 
 
 def wheel_offsets(vehicle: VehicleConfig, wheel: str) -> tuple[float, float]:
     """(x, y) of a wheel's contact centre in base_link."""
-    fx, fy = WHEEL_XY[wheel]
-    return fx * vehicle.wheelbase, fy * vehicle.track
+    return wheel_centre(vehicle.wheelbase, vehicle.track, wheel)
 
 
 def contact_points_base(vehicle: VehicleConfig, wheels: list[str]) -> np.ndarray:
-    """(len(wheels), 2, 3) contact points in base_link: [wheel, side] with side 0 inner, 1 outer."""
-    out = np.zeros((len(wheels), 2, 3))
-    for i, w in enumerate(wheels):
-        x, y = wheel_offsets(vehicle, w)
-        sgn = np.sign(y)
-        out[i, 0] = [x, y - sgn * vehicle.tyre_width / 2, 0.0]
-        out[i, 1] = [x, y + sgn * vehicle.tyre_width / 2, 0.0]
-    return out
+    """(len(wheels), 2, 3) contact points in base_link: [wheel, side] with side 0 inner, 1 outer
+    (the same definition as the labels stage's, :func:`terrainrisk.vehicle.wheel_contact_points`)."""
+    return wheel_contact_points(vehicle.wheelbase, vehicle.track, vehicle.tyre_width, wheels)
 
 
 def ground_attitude(world: World, vehicle: VehicleConfig, x, y, yaw) -> tuple[np.ndarray, ...]:
     """z, roll, pitch of base_link resting on the terrain at (x, y) with heading ``yaw``."""
     c, s = np.cos(yaw), np.sin(yaw)
     h = {}
-    for w in WHEEL_XY:
+    for w in WHEELS:
         wx, wy = wheel_offsets(vehicle, w)
         h[w] = world.height(x + c * wx - s * wy, y + s * wx + c * wy)
     front = (h["front_left"] + h["front_right"]) / 2

@@ -1,0 +1,110 @@
+"""The vehicle: its wheels' contact points in base_link and the schema of the ``vehicle`` params.
+
+One definition serves the labels (projected contact lines), the clouds (the body box) and the
+simulator's truth, so that prediction and truth cannot disagree on which point is which.
+base_link is the centre of the rear axle on the ground (x forward, y left, z up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from terrainrisk.errors import ConfigError
+
+WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
+
+
+def wheel_centre(wheelbase: float, track: float, wheel: str) -> tuple[float, float]:
+    """(x, y) of a wheel's contact centre in base_link."""
+    x = wheelbase if wheel.startswith("front") else 0.0
+    y = track / 2 if wheel.endswith("left") else -track / 2
+    return x, y
+
+
+def wheel_contact_points(
+    wheelbase: float, track: float, tyre_width: float, wheels: list[str]
+) -> np.ndarray:
+    """(len(wheels), 2, 3) contact points in base_link: per wheel the two edges of the tyre,
+    side 0 inner (toward the centre line), side 1 outer."""
+    out = []
+    for w in wheels:  # a handful of wheels
+        x, y = wheel_centre(wheelbase, track, w)
+        half = np.sign(y) * tyre_width / 2
+        out.append([[x, y - half, 0.0], [x, y + half, 0.0]])
+    return np.asarray(out, float).reshape(len(wheels), 2, 3)
+
+
+@dataclass
+class VehicleGeometry:
+    wheelbase: float
+    track: float
+    tyre_width: float
+    body_box_min: list[float]
+    body_box_max: list[float]
+    projected_wheels: list[str]
+
+    def validate(self) -> None:
+        for key in ("wheelbase", "track", "tyre_width"):
+            if getattr(self, key) <= 0:
+                raise ConfigError(
+                    f"params 'vehicle.{key}' must be positive, got {getattr(self, key)}"
+                )
+        unknown = [w for w in self.projected_wheels if w not in WHEELS]
+        if unknown or not self.projected_wheels:
+            raise ConfigError(
+                f"params 'vehicle.projected_wheels': {unknown or 'empty'}; expected some of {', '.join(WHEELS)}"
+            )
+        pts = self.contact_points().reshape(-1, 3)
+        lo, hi = np.asarray(self.body_box_min), np.asarray(self.body_box_max)
+        if np.any(pts[:, :2] < lo[:2] - 0.5) or np.any(pts[:, :2] > hi[:2] + 0.5):
+            raise ConfigError(
+                "params 'vehicle': wheels lie outside the vehicle's body_box (check wheelbase, track, body_box)"
+            )
+
+    def contact_points(self) -> np.ndarray:
+        """(W, 2, 3) contact points of the projected wheels (see :func:`wheel_contact_points`)."""
+        return wheel_contact_points(
+            self.wheelbase, self.track, self.tyre_width, self.projected_wheels
+        )
+
+
+@dataclass
+class BodyBox:
+    min: list[float]
+    """box corner (m, base_link)"""
+    max: list[float]
+    """opposite corner"""
+
+
+@dataclass
+class VehicleConfig:
+    """Schema of the ``vehicle`` params section (conf/vehicle/) as the pipeline's stages read it."""
+
+    name: str = ""
+    """vehicle name"""
+    wheelbase: float = 0.0
+    """rear to front axle (m)"""
+    track: float = 0.0
+    """between the tyres' centre lines (m)"""
+    tyre_width: float = 0.0
+    """tyre width (m): the two contact points of a wheel are this far apart"""
+    tyre_radius: float = 0.0
+    """tyre radius (m)"""
+    body_box: BodyBox = field(default_factory=lambda: BodyBox([0.0] * 3, [0.0] * 3))
+    """the vehicle body in base_link"""
+    projected_wheels: list[str] = field(default_factory=list)
+    """wheels whose contact lines are projected"""
+
+    def geometry(self) -> VehicleGeometry:
+        g = VehicleGeometry(
+            self.wheelbase,
+            self.track,
+            self.tyre_width,
+            list(self.body_box.min),
+            list(self.body_box.max),
+            list(self.projected_wheels),
+        )
+        g.validate()
+        return g
