@@ -19,6 +19,7 @@ Scores (``terrainrisk.scoring``):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
@@ -42,7 +43,7 @@ from terrainrisk.camera import CameraModel, polygon_mask  # noqa: E402
 from terrainrisk.clouds import OBSTACLE, LidarScans, ScanCache, build_frame_cloud, camera_view_crop  # noqa: E402
 from terrainrisk.config import load_section, select  # noqa: E402
 from terrainrisk.geometry import invert  # noqa: E402
-from terrainrisk.labels import future_poses, horizon_offsets_ns, label_frame  # noqa: E402
+from terrainrisk.labels import future_poses, horizon_offsets_ns  # noqa: E402
 from terrainrisk.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 from terrainrisk.tf import load_transforms  # noqa: E402
@@ -107,10 +108,10 @@ def frames_to_label(
 
 def sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate, tcontacts):
     counts, rows = [], []
+    swept = dataclasses.replace(cfg, rho=rho, gate_deg=gate)
     t0 = time.perf_counter()
     for f in frames:
-        lab = label_frame(camera, T_cam_base, f["T_fut"][0], f["T_fut"], contacts, f["cloud"], hood,
-                          rho, gate, cfg.method, cfg.cell_deg, cfg.near_plane, cfg.gate_below_deg, cfg.occlusion_lift)  # fmt: skip
+        lab = swept.label(camera, T_cam_base, f["T_fut"], contacts, f["cloud"], hood)
         counts.append(mask_scores(lab.mask > 0, f["truth_mask"]))
         k, w, s = np.meshgrid(
             np.arange(len(f["T_fut"])), np.arange(len(wheels)), np.arange(2), indexing="ij"

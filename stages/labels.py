@@ -37,6 +37,7 @@ from terrainrisk.config import apply_overrides, load_section, read_params, selec
 from terrainrisk.errors import ConfigError, InputError
 from terrainrisk.geometry import invert
 from terrainrisk.labels import (
+    FrameLabel,
     future_poses,
     horizon_offsets_ns,
     label_frame,
@@ -84,6 +85,25 @@ class LabelsConfig:
     """poses further apart than this are a gap; the horizon stops there"""
     overlays: bool = True
     """write an overlay JPEG per frame"""
+
+    def label(self, camera, T_cam_base, T_fut, contacts, cloud, hood) -> FrameLabel:
+        """``label_frame`` of the frame at ``T_fut[0]`` with these params (one place for them all)."""
+        return label_frame(
+            camera,
+            T_cam_base,
+            T_fut[0],
+            T_fut,
+            contacts,
+            cloud,
+            hood,
+            self.rho,
+            self.gate_deg,
+            self.method,
+            self.cell_deg,
+            self.near_plane,
+            self.gate_below_deg,
+            self.occlusion_lift,
+        )
 
     def validate(self) -> None:
         if self.step_s <= 0 or self.horizon_s < self.step_s:
@@ -170,22 +190,7 @@ def run(
                 if cfg.without_cloud == "skip":
                     rows.append({**row, "flags": ",".join(flags)})
                     continue
-            lab = label_frame(
-                camera,
-                T_cam_base,
-                T_fut[0],
-                T_fut,
-                contacts,
-                cloud,
-                hood,
-                cfg.rho,
-                cfg.gate_deg,
-                cfg.method,
-                cfg.cell_deg,
-                cfg.near_plane,
-                cfg.gate_below_deg,
-                cfg.occlusion_lift,
-            )
+            lab = cfg.label(camera, T_cam_base, T_fut, contacts, cloud, hood)
             share = float((lab.mask > 0).mean())
             horizon = (covered - 1) * cfg.step_s
             if share < cfg.min_mask_share:

@@ -44,7 +44,7 @@ from terrainrisk.clouds import (
 from terrainrisk.config import apply_overrides, load_section, read_params, select
 from terrainrisk.errors import ConfigError, InputError
 from terrainrisk.geometry import invert
-from terrainrisk.labels import future_poses, horizon_offsets_ns, label_frame
+from terrainrisk.labels import future_poses, horizon_offsets_ns
 from terrainrisk.poses import PoseInterpolator
 from terrainrisk.scoring import (
     check_aligned,
@@ -223,22 +223,7 @@ def run(
         if reg_every and j % reg_every == 0:
             reg_true.append(registration_error(fc.xyz, fc.cls, fc.lidar))
         occ_cloud = fc.xyz if labels_cfg.occluders == "all" else fc.xyz[fc.cls == OBSTACLE]
-        lab = label_frame(
-            camera,
-            T_cam_base,
-            T_fut[0],
-            T_fut,
-            contacts,
-            occ_cloud,
-            hood,
-            labels_cfg.rho,
-            labels_cfg.gate_deg,
-            labels_cfg.method,
-            labels_cfg.cell_deg,
-            labels_cfg.near_plane,
-            labels_cfg.gate_below_deg,
-            labels_cfg.occlusion_lift,
-        )
+        lab = labels_cfg.label(camera, T_cam_base, T_fut, contacts, occ_cloud, hood)
         counts.append(
             mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))
         )
