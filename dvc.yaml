@@ -10,12 +10,12 @@ stages:
       deps:
         - stages/simulate.py
         - src/terrainrisk/sim
-        - src/terrainrisk/pointcloud2.py
-        - src/terrainrisk/pcd.py
-        - src/terrainrisk/geometry.py
-        - src/terrainrisk/camera.py
-        - src/terrainrisk/ontology.py
-        - src/terrainrisk/vehicle.py
+        - src/terrainrisk/io/pointcloud2.py
+        - src/terrainrisk/io/pcd.py
+        - src/terrainrisk/core/geometry.py
+        - src/terrainrisk/core/camera.py
+        - src/terrainrisk/core/ontology.py
+        - src/terrainrisk/core/vehicle.py
       params:
         - sites.${key}
         - simulate
@@ -33,11 +33,11 @@ stages:
       deps:
         - ${item.path}
         - stages/extract.py
-        - src/terrainrisk/bags.py
-        - src/terrainrisk/images.py
-        - src/terrainrisk/pointcloud2.py
-        - src/terrainrisk/tf.py
-        - src/terrainrisk/camera.py
+        - src/terrainrisk/io/bags.py
+        - src/terrainrisk/io/images.py
+        - src/terrainrisk/io/pointcloud2.py
+        - src/terrainrisk/io/tf.py
+        - src/terrainrisk/core/camera.py
       params:
         - dataset.bags.${key}
         - sensors
@@ -53,11 +53,11 @@ stages:
         - ${item.path}
         - data/extracted/${key}
         - stages/poses.py
-        - src/terrainrisk/bags.py
-        - src/terrainrisk/poses.py
-        - src/terrainrisk/pcd.py
-        - src/terrainrisk/tf.py
-        - src/terrainrisk/geometry.py
+        - src/terrainrisk/io/bags.py
+        - src/terrainrisk/io/poses.py
+        - src/terrainrisk/io/pcd.py
+        - src/terrainrisk/io/tf.py
+        - src/terrainrisk/core/geometry.py
       params:
         - dataset.bags.${key}
         - sensors
@@ -73,10 +73,10 @@ stages:
         - data/extracted/${key}
         - data/poses/${key}
         - stages/clouds.py
-        - src/terrainrisk/clouds.py
-        - src/terrainrisk/poses.py
-        - src/terrainrisk/geometry.py
-        - src/terrainrisk/vehicle.py
+        - src/terrainrisk/terrain/clouds.py
+        - src/terrainrisk/io/poses.py
+        - src/terrainrisk/core/geometry.py
+        - src/terrainrisk/core/vehicle.py
       params:
         - dataset.bags.${key}
         - vehicle.body_box
@@ -93,12 +93,12 @@ stages:
         - data/poses/${key}
         - data/clouds/${key}
         - stages/labels.py
-        - src/terrainrisk/labels.py
-        - src/terrainrisk/vehicle.py
-        - src/terrainrisk/occlusion.py
-        - src/terrainrisk/camera.py
-        - src/terrainrisk/poses.py
-        - src/terrainrisk/geometry.py
+        - src/terrainrisk/terrain/labels.py
+        - src/terrainrisk/core/vehicle.py
+        - src/terrainrisk/terrain/occlusion.py
+        - src/terrainrisk/core/camera.py
+        - src/terrainrisk/io/poses.py
+        - src/terrainrisk/core/geometry.py
       params:
         - dataset.bags.${key}
         - sensors.camera.hood_polygon
@@ -121,11 +121,11 @@ stages:
         - stages/score.py
         - stages/clouds.py
         - stages/labels.py
-        - src/terrainrisk/scoring.py
-        - src/terrainrisk/clouds.py
-        - src/terrainrisk/labels.py
-        - src/terrainrisk/vehicle.py
-        - src/terrainrisk/occlusion.py
+        - src/terrainrisk/terrain/scoring.py
+        - src/terrainrisk/terrain/clouds.py
+        - src/terrainrisk/terrain/labels.py
+        - src/terrainrisk/core/vehicle.py
+        - src/terrainrisk/terrain/occlusion.py
       params:
         - dataset.bags.${key}
         - sensors.camera.hood_polygon
@@ -146,11 +146,11 @@ stages:
       deps:
         - data/labels/${key}
         - stages/train.py
-        - src/terrainrisk/model.py
-        - src/terrainrisk/dataset.py
-        - src/terrainrisk/training.py
-        - src/terrainrisk/risk.py
-        - src/terrainrisk/export.py
+        - src/terrainrisk/learn/model.py
+        - src/terrainrisk/learn/dataset.py
+        - src/terrainrisk/learn/training.py
+        - src/terrainrisk/learn/risk.py
+        - src/terrainrisk/learn/export.py
       params:
         - model
         - train
@@ -176,10 +176,10 @@ stages:
       - models/${item.model}/model.pt
       - data/testsets/${item.testset}
       - stages/evaluate.py
-      - src/terrainrisk/evaluation.py
-      - src/terrainrisk/roc.py
-      - src/terrainrisk/risk.py
-      - src/terrainrisk/testsets.py
+      - src/terrainrisk/eval/evaluation.py
+      - src/terrainrisk/eval/roc.py
+      - src/terrainrisk/learn/risk.py
+      - src/terrainrisk/eval/testsets.py
     params:
       - dataset.testsets.${item.testset}
       - evaluate
@@ -201,7 +201,7 @@ stages:
     deps:
       - eval
       - stages/report.py
-      - src/terrainrisk/report.py
+      - src/terrainrisk/eval/report.py
     params:
       - report
     outs:

@@ -41,15 +41,15 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from _machine import describe  # noqa: E402
 
-import terrainrisk.clouds as tc  # noqa: E402
+import terrainrisk.terrain.clouds as tc  # noqa: E402
 from stages import clouds as clouds_stage  # noqa: E402
 from stages import extract, poses, simulate  # noqa: E402
-from terrainrisk.bags import bag_config  # noqa: E402
-from terrainrisk.camera import CameraModel  # noqa: E402
-from terrainrisk.config import apply_overrides, load_section, read_params, select, to_schema  # noqa: E402
-from terrainrisk.poses import PoseInterpolator  # noqa: E402
-from terrainrisk.tf import load_transforms  # noqa: E402
-from terrainrisk.vehicle import BodyBox  # noqa: E402
+from terrainrisk.core.camera import CameraModel  # noqa: E402
+from terrainrisk.core.config import apply_overrides, load_section, read_params, select, to_schema  # noqa: E402
+from terrainrisk.core.vehicle import BodyBox  # noqa: E402
+from terrainrisk.io.bags import bag_config  # noqa: E402
+from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
+from terrainrisk.io.tf import load_transforms  # noqa: E402
 
 PAPER_AZIMUTH_DEG = 0.2  # VLP-32C at 600 rpm (10 Hz)
 

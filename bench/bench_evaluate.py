@@ -6,7 +6,7 @@ fresh subprocess per configuration, so that each peak RSS is that run's own:
 
 - ``metrics``: a zero-cost scorer (error = image intensity at 96 x 160): reading, resizing,
   binning and counting only;
-- ``model``: a randomly initialised ResNet18 VAE through ``terrainrisk.risk`` at the default
+- ``model``: a randomly initialised ResNet18 VAE through ``terrainrisk.learn.risk`` at the default
   model input size, on ``--device`` (cpu, or cuda where available).
 
 Also runs a tenth of the images to show that memory does not grow with the number of pixels.
@@ -37,7 +37,7 @@ sys.path[:0] = [str(ROOT / "src"), str(ROOT)]
 
 
 def make_set(root: Path, n: int, h: int, w: int, seed: int = 0) -> None:
-    from terrainrisk.ontology import to_classes_yaml
+    from terrainrisk.core.ontology import to_classes_yaml
 
     rng = np.random.default_rng(seed)
     for sub in ("images", "labels", "shadow"):
@@ -89,13 +89,13 @@ class IntensityScorer:
 def worker(args: argparse.Namespace) -> None:
     import torch
 
-    from terrainrisk.evaluation import EvalOptions, ModelScorer, evaluate, metrics
-    from terrainrisk.testsets import open_testset
+    from terrainrisk.eval.evaluation import EvalOptions, ModelScorer, evaluate, metrics
+    from terrainrisk.eval.testsets import open_testset
 
     size = tuple(args.input_size)
     if args.mode == "model":
-        from terrainrisk import risk
-        from terrainrisk.model import ModelConfig, TerrainVAE, arch_dict
+        from terrainrisk.learn import risk
+        from terrainrisk.learn.model import ModelConfig, TerrainVAE, arch_dict
 
         torch.manual_seed(0)
         cfg = ModelConfig(backbone=args.backbone)

@@ -27,8 +27,8 @@ from omegaconf import OmegaConf  # noqa: E402
 from tinybags import DriveSpec, params_for, write_drive  # noqa: E402
 
 from stages import extract  # noqa: E402
-from terrainrisk.bags import bag_config, open_bag  # noqa: E402
-from terrainrisk.config import read_params, select, to_schema  # noqa: E402
+from terrainrisk.core.config import read_params, select, to_schema  # noqa: E402
+from terrainrisk.io.bags import bag_config, open_bag  # noqa: E402
 
 
 def bare_read(bag_path, sensors) -> tuple[float, int, int]:

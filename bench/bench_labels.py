@@ -15,10 +15,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _machine import describe  # noqa: E402
 
-from terrainrisk.camera import CameraModel  # noqa: E402
-from terrainrisk.geometry import body_to_optical, from_xyz_rpy, invert  # noqa: E402
-from terrainrisk.labels import label_frame  # noqa: E402
-from terrainrisk.vehicle import VehicleGeometry  # noqa: E402
+from terrainrisk.core.camera import CameraModel  # noqa: E402
+from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert  # noqa: E402
+from terrainrisk.core.vehicle import VehicleGeometry  # noqa: E402
+from terrainrisk.terrain.labels import label_frame  # noqa: E402
 
 
 def scene(n=200_000, seed=0):

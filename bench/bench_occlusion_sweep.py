@@ -6,7 +6,7 @@ folder. Then, like the ``score`` stage's ``labels_true_poses`` group, it builds 
 frame's cloud with the simulator's true poses (``ScanCache`` + ``build_frame_cloud``, params
 ``clouds``) once, and labels every frame with ``label_frame`` for each (``labels.rho``,
 ``labels.gate_deg``) pair, the other ``labels`` params as configured (method, cell, occluders).
-Scores (``terrainrisk.scoring``):
+Scores (``terrainrisk.terrain.scoring``):
 
 - occluded precision / recall: the occluded flag of each contact point in view against the
   truth's ``visible`` (contacts.parquet; a point is truly occluded when not visible);
@@ -39,15 +39,21 @@ from bench_clouds import clouds_config, make_drive  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from stages.labels import LabelsConfig  # noqa: E402
-from terrainrisk.camera import CameraModel, polygon_mask  # noqa: E402
-from terrainrisk.clouds import OBSTACLE, LidarScans, ScanCache, build_frame_cloud, camera_view_crop  # noqa: E402
-from terrainrisk.config import load_section, select  # noqa: E402
-from terrainrisk.geometry import invert  # noqa: E402
-from terrainrisk.labels import future_poses, horizon_offsets_ns  # noqa: E402
-from terrainrisk.poses import PoseInterpolator  # noqa: E402
-from terrainrisk.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
-from terrainrisk.tf import load_transforms  # noqa: E402
-from terrainrisk.vehicle import VehicleConfig  # noqa: E402
+from terrainrisk.core.camera import CameraModel, polygon_mask  # noqa: E402
+from terrainrisk.core.config import load_section, select  # noqa: E402
+from terrainrisk.core.geometry import invert  # noqa: E402
+from terrainrisk.core.vehicle import VehicleConfig  # noqa: E402
+from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
+from terrainrisk.io.tf import load_transforms  # noqa: E402
+from terrainrisk.terrain.clouds import (  # noqa: E402
+    OBSTACLE,
+    LidarScans,
+    ScanCache,
+    build_frame_cloud,
+    camera_view_crop,
+)
+from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns  # noqa: E402
+from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 
 
 def frames_to_label(

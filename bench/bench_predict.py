@@ -4,7 +4,7 @@ end-to-end ``terrainrisk predict`` on a bag (read + decode + infer + write maps,
 The model is the default architecture (ResNet18 encoder, bottleneck 256, decoder 256-128-64-32-16)
 at 224x224, randomly initialised (throughput does not depend on the weights), written as the train
 stage writes it: model.pt (with a label-free calibration from its own errors), model.ts and
-model.onnx through terrainrisk.export. Backends eager / torchscript / onnx, batch 1 and 4, on CPU
+model.onnx through terrainrisk.learn.export. Backends eager / torchscript / onnx, batch 1 and 4, on CPU
 and, when available, CUDA (onnx on CUDA only with onnxruntime's CUDAExecutionProvider).
 
 Usage: python bench/bench_predict.py [--seconds 3] [--bag-frames 40] [--threads N] [--skip-e2e]
@@ -30,10 +30,10 @@ from _machine import describe  # noqa: E402
 from tinybags import DriveSpec, write_drive  # noqa: E402
 
 from terrainrisk import cli  # noqa: E402
-from terrainrisk.export import export_onnx, export_torchscript  # noqa: E402
-from terrainrisk.model import ModelConfig, TerrainVAE, arch_dict  # noqa: E402
-from terrainrisk.predict import RiskPredictor  # noqa: E402
-from terrainrisk.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate  # noqa: E402
+from terrainrisk.learn.export import export_onnx, export_torchscript  # noqa: E402
+from terrainrisk.learn.model import ModelConfig, TerrainVAE, arch_dict  # noqa: E402
+from terrainrisk.learn.predict import RiskPredictor  # noqa: E402
+from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate  # noqa: E402
 
 SIZE = (224, 224)
 BACKENDS = ("eager", "torchscript", "onnx")

@@ -70,8 +70,8 @@ def worker(site_name: str, frames: int, scans: int) -> dict:
     import numpy as np
 
     from stages.simulate import load
-    from terrainrisk.camera import CameraModel
-    from terrainrisk.config import read_params
+    from terrainrisk.core.camera import CameraModel
+    from terrainrisk.core.config import read_params
     from terrainrisk.sim.drive import Simulation
     from terrainrisk.sim.lidar import LidarSim
     from terrainrisk.sim.render import CameraRenderer, Vehicle

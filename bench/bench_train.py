@@ -1,6 +1,6 @@
 """Training and inference throughput of the masked VAE (ResNet18, bottleneck 256).
 
-Training = forward + masked VAE loss + backward + Adam step, as in terrainrisk.training.fit (float16
+Training = forward + masked VAE loss + backward + Adam step, as in terrainrisk.learn.training.fit (float16
 autocast + GradScaler on CUDA when the preset has ``amp: true``); inference = eval-mode forward and
 the per-pixel error map, under ``torch.inference_mode``. Synthetic random images and masks (no I/O,
 no decoding: the loader's cost is not in these figures). Input sizes: the embedded default
@@ -28,7 +28,7 @@ from omegaconf import OmegaConf
 sys.path.insert(0, str(Path(__file__).parent))
 from _machine import describe  # noqa: E402
 
-from terrainrisk.model import ModelConfig, TerrainVAE, masked_vae_loss, per_pixel_error  # noqa: E402
+from terrainrisk.learn.model import ModelConfig, TerrainVAE, masked_vae_loss, per_pixel_error  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

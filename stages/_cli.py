@@ -7,7 +7,7 @@ import logging
 import sys
 from collections.abc import Callable
 
-from terrainrisk.errors import TerrainRiskError
+from terrainrisk.core.errors import TerrainRiskError
 
 
 def parser(description: str) -> argparse.ArgumentParser:

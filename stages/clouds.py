@@ -2,7 +2,7 @@
 
 python -m stages.clouds --bag-id ID --extracted data/extracted/ID --poses data/poses/ID --out data/clouds/ID
 
-Outputs (``--out``): ``frames/<stamp_ns>.npz`` (see ``terrainrisk.clouds``), ``summary.parquet``
+Outputs (``--out``): ``frames/<stamp_ns>.npz`` (see ``terrainrisk.terrain.clouds``), ``summary.parquet``
 (one row per frame: scans used, points merged / pre-cropped / voxelised / kept, ground, obstacle,
 flags), ``scans.parquet`` (one row per scan: points raw / finite / in range / outside the body /
 after dust removal, pose found), ``kept/<lidar>.npz`` (bit-packed flags over every raw point of
@@ -22,9 +22,14 @@ import pandas as pd
 from tqdm import tqdm
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.camera import CameraModel
-from terrainrisk.clouds import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.config import apply_overrides, load_section, read_params, select
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.vehicle import BodyBox
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.io.tf import load_transforms
+from terrainrisk.terrain.clouds import (
     CloudParams,
     LidarScans,
     ScanCache,
@@ -32,11 +37,6 @@ from terrainrisk.clouds import (
     camera_view_crop,
     save_frame_cloud,
 )
-from terrainrisk.config import apply_overrides, load_section, read_params, select
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.poses import PoseInterpolator
-from terrainrisk.tf import load_transforms
-from terrainrisk.vehicle import BodyBox
 
 log = logging.getLogger("clouds")
 

@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.config import load_section, read_params
-from terrainrisk.errors import InputError
-from terrainrisk.evaluation import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.config import load_section, read_params
+from terrainrisk.core.errors import InputError
+from terrainrisk.eval.evaluation import (
     EvalOptions,
     ModelScorer,
     Scorer,
@@ -29,7 +29,7 @@ from terrainrisk.evaluation import (
     metrics,
     write_outputs,
 )
-from terrainrisk.testsets import open_testset
+from terrainrisk.eval.testsets import open_testset
 
 log = logging.getLogger("stages.evaluate")
 
@@ -122,8 +122,8 @@ def _device(name: str) -> str:
 
 
 def load_scorer(model_path: Path, cfg: EvaluateConfig) -> tuple[Scorer, dict]:
-    """Load a model file through ``terrainrisk.risk``; return the scorer and the model's identity."""
-    from terrainrisk import risk
+    """Load a model file through ``terrainrisk.learn.risk``; return the scorer and the model's identity."""
+    from terrainrisk.learn import risk
 
     if not model_path.is_file():
         raise InputError(f"model file {model_path} not found (run the train stage first)")

@@ -11,8 +11,8 @@ atomically, into ``--out``:
   (recording time), ``index`` (the frame's position among all frames of the topic).
 - ``images/``: the image files.
 - ``camera.yaml``: ``CameraModel.save`` format, from CameraInfo or ``sensors.camera.calibration``.
-- ``transforms.yaml``: extrinsics in base_link (see ``terrainrisk.tf``).
-- ``scans/<lidar_id>.npz``: every scan of each LiDAR (see ``terrainrisk.bags.ScanSet``).
+- ``transforms.yaml``: extrinsics in base_link (see ``terrainrisk.io.tf``).
+- ``scans/<lidar_id>.npz``: every scan of each LiDAR (see ``terrainrisk.io.bags.ScanSet``).
 - ``manifest.json``: the bag's identity, per-topic counts/types/time ranges, what was written.
 """
 
@@ -35,9 +35,12 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from stages._cli import parser, run_main
-from terrainrisk import pointcloud2
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.bags import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.config import read_params, select, to_schema
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.io import pointcloud2
+from terrainrisk.io.bags import (
     BagEntry,
     ScanWriter,
     SensorsConfig,
@@ -46,11 +49,8 @@ from terrainrisk.bags import (
     odometry_positions,
     open_bag,
 )
-from terrainrisk.camera import CameraModel
-from terrainrisk.config import read_params, select, to_schema
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.images import IMAGE_TYPES, FrameSelector, encode_image
-from terrainrisk.tf import save_transforms, tree_from_bag
+from terrainrisk.io.images import IMAGE_TYPES, FrameSelector, encode_image
+from terrainrisk.io.tf import save_transforms, tree_from_bag
 
 log = logging.getLogger("extract")
 
@@ -384,7 +384,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     params = read_params(args.params)
     if args.overrides:
-        from terrainrisk.config import apply_overrides
+        from terrainrisk.core.config import apply_overrides
 
         params = apply_overrides(params, args.overrides)
     entry, sensors, _ = bag_config(params, args.bag_id)

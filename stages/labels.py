@@ -30,23 +30,23 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.camera import CameraModel, polygon_mask
-from terrainrisk.clouds import OBSTACLE, load_frame_cloud
-from terrainrisk.config import apply_overrides, load_section, read_params, select
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.geometry import invert
-from terrainrisk.labels import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.camera import CameraModel, polygon_mask
+from terrainrisk.core.config import apply_overrides, load_section, read_params, select
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.geometry import invert
+from terrainrisk.core.vehicle import VehicleConfig, VehicleGeometry
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.io.tf import load_transforms
+from terrainrisk.terrain.clouds import OBSTACLE, load_frame_cloud
+from terrainrisk.terrain.labels import (
     FrameLabel,
     future_poses,
     horizon_offsets_ns,
     label_frame,
     overlay,
 )
-from terrainrisk.occlusion import METHODS
-from terrainrisk.poses import PoseInterpolator
-from terrainrisk.tf import load_transforms
-from terrainrisk.vehicle import VehicleConfig, VehicleGeometry
+from terrainrisk.terrain.occlusion import METHODS
 
 log = logging.getLogger("labels")
 

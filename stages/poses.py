@@ -26,11 +26,11 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.bags import BagEntry, SensorsConfig, bag_config, open_bag
-from terrainrisk.config import apply_overrides, read_params, select, to_schema
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.poses import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.config import apply_overrides, read_params, select, to_schema
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.io.bags import BagEntry, SensorsConfig, bag_config, open_bag
+from terrainrisk.io.poses import (
     NS,
     POSE_TYPES,
     PoseTable,
@@ -44,7 +44,7 @@ from terrainrisk.poses import (
     tf_chain_poses,
     to_base_link,
 )
-from terrainrisk.tf import load_transforms, tree_from_bag
+from terrainrisk.io.tf import load_transforms, tree_from_bag
 
 log = logging.getLogger("poses")
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_dir, atomic_file
-from terrainrisk.config import load_section
-from terrainrisk.errors import ConfigError
-from terrainrisk.report import load_evaluations, markdown, roc_figures, table
+from terrainrisk.core.atomic import atomic_dir, atomic_file
+from terrainrisk.core.config import load_section
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.eval.report import load_evaluations, markdown, roc_figures, table
 
 log = logging.getLogger("stages.report")
 

@@ -30,9 +30,15 @@ from tqdm import tqdm
 from stages._cli import parser, run_main
 from stages.clouds import CloudsConfig
 from stages.labels import LabelsConfig
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.camera import CameraModel, polygon_mask
-from terrainrisk.clouds import (
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.camera import CameraModel, polygon_mask
+from terrainrisk.core.config import apply_overrides, load_section, read_params, select
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.geometry import invert
+from terrainrisk.core.vehicle import BodyBox, VehicleConfig, VehicleGeometry
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.io.tf import load_transforms
+from terrainrisk.terrain.clouds import (
     GROUND,
     OBSTACLE,
     LidarScans,
@@ -41,12 +47,8 @@ from terrainrisk.clouds import (
     camera_view_crop,
     load_frame_cloud,
 )
-from terrainrisk.config import apply_overrides, load_section, read_params, select
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.geometry import invert
-from terrainrisk.labels import future_poses, horizon_offsets_ns
-from terrainrisk.poses import PoseInterpolator
-from terrainrisk.scoring import (
+from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns
+from terrainrisk.terrain.scoring import (
     check_aligned,
     dust_scores,
     load_lidar_truth,
@@ -55,8 +57,6 @@ from terrainrisk.scoring import (
     occlusion_scores,
     summarise_masks,
 )
-from terrainrisk.tf import load_transforms
-from terrainrisk.vehicle import BodyBox, VehicleConfig, VehicleGeometry
 
 log = logging.getLogger("score")
 

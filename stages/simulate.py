@@ -12,8 +12,8 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from stages._cli import parser, run_main
-from terrainrisk.config import apply_overrides, read_params, to_schema
-from terrainrisk.errors import ConfigError
+from terrainrisk.core.config import apply_overrides, read_params, to_schema
+from terrainrisk.core.errors import ConfigError
 from terrainrisk.sim.config import SensorsConfig, SimulateConfig, SiteConfig, VehicleConfig
 from terrainrisk.sim.drive import Simulation
 

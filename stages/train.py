@@ -4,8 +4,8 @@
     torchrun --nproc_per_node=2 -m stages.train --site arroyo ...   # DDP (gloo on CPU, NCCL on CUDA)
 
 Writes ``<out>/model.pt`` (weights + arch + normalisation + label-free calibration + provenance,
-see terrainrisk.risk), ``model.ts`` and ``model.onnx`` (image -> reconstruction, error; see
-terrainrisk.export), ``metrics.json``, ``checkpoints/`` (resume) and ``live/`` (dvclive).
+see terrainrisk.learn.risk), ``model.ts`` and ``model.onnx`` (image -> reconstruction, error; see
+terrainrisk.learn.export), ``metrics.json``, ``checkpoints/`` (resume) and ``live/`` (dvclive).
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ import torch
 from omegaconf import OmegaConf
 
 from stages._cli import parser, run_main
-from terrainrisk.atomic import atomic_file, atomic_path
-from terrainrisk.config import apply_overrides, read_params, select, to_schema
-from terrainrisk.dataset import FramesDataset, load_site_frames, read_rgb, split_frames
-from terrainrisk.export import export_onnx, export_torchscript
-from terrainrisk.model import ModelConfig, arch_dict, check_input_size
-from terrainrisk.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
-from terrainrisk.training import TrainConfig, dist_env, evaluate, fit
+from terrainrisk.core.atomic import atomic_file, atomic_path
+from terrainrisk.core.config import apply_overrides, read_params, select, to_schema
+from terrainrisk.learn.dataset import FramesDataset, load_site_frames, read_rgb, split_frames
+from terrainrisk.learn.export import export_onnx, export_torchscript
+from terrainrisk.learn.model import ModelConfig, arch_dict, check_input_size
+from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
+from terrainrisk.learn.training import TrainConfig, dist_env, evaluate, fit
 
 log = logging.getLogger("stages.train")
 

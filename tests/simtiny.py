@@ -6,7 +6,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from terrainrisk.config import apply_overrides, read_params
+from terrainrisk.core.config import apply_overrides, read_params
 
 ROOT = Path(__file__).resolve().parent.parent
 

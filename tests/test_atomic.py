@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from terrainrisk.atomic import atomic_dir, atomic_file, atomic_path
+from terrainrisk.core.atomic import atomic_dir, atomic_file, atomic_path
 
 
 def test_atomic_dir_replaces_only_on_success(tmp_path):

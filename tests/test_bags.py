@@ -8,10 +8,16 @@ import cv2
 import numpy as np
 import pytest
 
-from terrainrisk import pointcloud2
-from terrainrisk.bags import ScanWriter, bag_paths, load_scans
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.images import FrameSelector, encode_compressed, jpeg_size, png_size, raw_to_array
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.io import pointcloud2
+from terrainrisk.io.bags import ScanWriter, bag_paths, load_scans
+from terrainrisk.io.images import (
+    FrameSelector,
+    encode_compressed,
+    jpeg_size,
+    png_size,
+    raw_to_array,
+)
 
 
 def _fields(n, seed):

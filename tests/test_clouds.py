@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrainrisk.clouds import (
+from terrainrisk.core.geometry import from_xyz_rpy, invert, to_pos_quat
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.terrain.clouds import (
     OBSTACLE,
     CloudParams,
     DustFilter,
@@ -16,8 +18,6 @@ from terrainrisk.clouds import (
     segment_ground,
     voxel_keep_first,
 )
-from terrainrisk.geometry import from_xyz_rpy, invert, to_pos_quat
-from terrainrisk.poses import PoseInterpolator
 
 S = 1_000_000_000
 
@@ -233,7 +233,7 @@ def test_nan_points_dropped_and_counted():
 
 @pytest.mark.parametrize("missing", ["stamp_ns", "x"])
 def test_scan_file_errors(tmp_path, missing):
-    from terrainrisk.errors import InputError
+    from terrainrisk.core.errors import InputError
 
     arrays = {
         "stamp_ns": np.zeros(1, np.int64),

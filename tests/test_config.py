@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 import pytest
 from omegaconf import OmegaConf
 
-from terrainrisk.config import apply_overrides, load_section, select
-from terrainrisk.errors import ConfigError
+from terrainrisk.core.config import apply_overrides, load_section, select
+from terrainrisk.core.errors import ConfigError
 
 
 @dataclass

@@ -14,10 +14,10 @@ import yaml
 from sklearn.metrics import roc_auc_score
 
 from stages.evaluate import EvaluateConfig, TestsetConfig, main, run
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.evaluation import EvalOptions, evaluate, metrics
-from terrainrisk.ontology import to_classes_yaml
-from terrainrisk.testsets import open_testset, read_sample
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.ontology import to_classes_yaml
+from terrainrisk.eval.evaluation import EvalOptions, evaluate, metrics
+from terrainrisk.eval.testsets import open_testset, read_sample
 
 H, W = 30, 40
 TRAIL, SAND, BUSH, SKY = 1, 3, 5, 0

@@ -14,8 +14,8 @@ from test_eval import make_testset
 
 from stages._cli import run_main
 from stages.evaluate import main
-from terrainrisk.model import ModelConfig, TerrainVAE, arch_dict
-from terrainrisk.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
+from terrainrisk.learn.model import ModelConfig, TerrainVAE, arch_dict
+from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
 
 
 def _write_model(path: Path, version: int = MODEL_FORMAT_VERSION) -> None:

@@ -24,10 +24,10 @@ from tinybags import (
 )
 
 from stages import extract
-from terrainrisk.bags import load_scans, open_bag
-from terrainrisk.camera import CameraModel
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.tf import load_transforms
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.io.bags import load_scans, open_bag
+from terrainrisk.io.tf import load_transforms
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -264,7 +264,7 @@ def test_split_ros1_files_read_as_one(tmp_path):
     # a second file holding only later camera frames
     from rosbags.rosbag1 import Writer
 
-    from terrainrisk.bags import ros1_typestore
+    from terrainrisk.io.bags import ros1_typestore
 
     store = ros1_typestore()
     b = tmp_path / "b.bag"

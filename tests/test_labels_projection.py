@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from terrainrisk.camera import CameraModel
-from terrainrisk.errors import ConfigError
-from terrainrisk.geometry import body_to_optical, from_xyz_rpy, invert
-from terrainrisk.labels import clip_polygon_near, fill_polygons, label_frame
-from terrainrisk.vehicle import VehicleGeometry
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert
+from terrainrisk.core.vehicle import VehicleGeometry
+from terrainrisk.terrain.labels import clip_polygon_near, fill_polygons, label_frame
 
 
 def _vehicle(**kw):

@@ -8,8 +8,8 @@ import pytest
 import torch
 import torchvision
 
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.model import ModelConfig, TerrainVAE, check_input_size, masked_vae_loss
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.learn.model import ModelConfig, TerrainVAE, check_input_size, masked_vae_loss
 
 TINY = {"decoder_channels": [32, 16, 8], "bottleneck": 16}
 

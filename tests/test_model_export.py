@@ -8,8 +8,8 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from terrainrisk.export import InferenceModule, export_onnx, export_torchscript
-from terrainrisk.model import ModelConfig, TerrainVAE
+from terrainrisk.learn.export import InferenceModule, export_onnx, export_torchscript
+from terrainrisk.learn.model import ModelConfig, TerrainVAE
 
 
 def _model() -> TerrainVAE:

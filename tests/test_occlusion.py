@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrainrisk.occlusion import min_range_image, min_range_kdtree, occluded_points
+from terrainrisk.terrain.occlusion import min_range_image, min_range_kdtree, occluded_points
 
 
 def _scene(rng):

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from terrainrisk.config import read_params
+from terrainrisk.core.config import read_params
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -11,10 +11,10 @@ from scipy.spatial.transform import Rotation, Slerp
 from tinybags import NS, T0, DriveSpec, T_base, params_for, truth_pose, write_drive
 
 from stages import extract, poses
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.geometry import from_pos_quat, to_pos_quat
-from terrainrisk.pcd import write_lio_sam_transformations
-from terrainrisk.poses import (
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.geometry import from_pos_quat, to_pos_quat
+from terrainrisk.io.pcd import write_lio_sam_transformations
+from terrainrisk.io.poses import (
     PoseInterpolator,
     clean_poses,
     load_poses,
@@ -361,7 +361,7 @@ def test_bag_sources_of_base_link(drive, overrides, tmp_path):
 
 
 def _with_bag(params, bag, overrides):
-    from terrainrisk.config import apply_overrides, read_params
+    from terrainrisk.core.config import apply_overrides, read_params
 
     cfg = apply_overrides(read_params(params), [*overrides, "poses.source.pose_frame=base_link"])
     cfg.dataset.bags.tiny.path = str(bag)

@@ -18,9 +18,9 @@ from scipy.spatial.transform import Rotation
 from simtiny import tiny_params
 
 from stages import extract, poses, simulate
-from terrainrisk.bags import bag_config
-from terrainrisk.config import select, to_schema
-from terrainrisk.poses import PoseInterpolator, load_poses
+from terrainrisk.core.config import select, to_schema
+from terrainrisk.io.bags import bag_config
+from terrainrisk.io.poses import PoseInterpolator, load_poses
 
 EXACT = [
     "simulate.odometry.drift_m_per_100m=0.0",

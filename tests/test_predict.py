@@ -21,9 +21,10 @@ from test_train_fixture import make_frame, make_site
 from tinybags import DriveSpec, write_drive
 
 from stages.train import main as train_main
-from terrainrisk import cli, risk
-from terrainrisk.errors import InputError
-from terrainrisk.predict import (
+from terrainrisk import cli
+from terrainrisk.core.errors import InputError
+from terrainrisk.learn import risk
+from terrainrisk.learn.predict import (
     MODEL_FORMAT,
     MODEL_FORMAT_VERSION,
     RISK_MAPPING,
@@ -124,7 +125,7 @@ def test_threshold_comes_from_calibration(predictors, images: np.ndarray, model_
 
 def test_exported_backends_do_not_import_model_code(model_pt: Path) -> None:
     code = (
-        "import json, sys\nimport numpy as np\nfrom terrainrisk.predict import RiskPredictor\n"
+        "import json, sys\nimport numpy as np\nfrom terrainrisk.learn.predict import RiskPredictor\n"
         "img = np.zeros((60, 96, 3), np.uint8)\nout = {}\n"
         "for b in ('torchscript', 'onnx'):\n"
         f"    r = RiskPredictor.from_file({str(model_pt)!r}, backend=b).predict(img)\n"
@@ -137,8 +138,12 @@ def test_exported_backends_do_not_import_model_code(model_pt: Path) -> None:
     out = json.loads(res.stdout.strip().splitlines()[-1])
     for backend, (shape, mods) in out.items():
         assert shape == [60, 96], backend
-        assert "terrainrisk.predict" in mods
-        for forbidden in ("terrainrisk.model", "terrainrisk.training", "terrainrisk.risk"):
+        assert "terrainrisk.learn.predict" in mods
+        for forbidden in (
+            "terrainrisk.learn.model",
+            "terrainrisk.learn.training",
+            "terrainrisk.learn.risk",
+        ):
             assert forbidden not in mods, (backend, mods)
 
 
@@ -146,7 +151,7 @@ def test_other_size_is_resized_with_a_note(predictors, caplog) -> None:
     rng = np.random.default_rng(7)
     big = make_frame(rng, 75, 130, 2)[0]
     pred = predictors["onnx"]
-    with caplog.at_level(logging.WARNING, logger="terrainrisk.predict"):
+    with caplog.at_level(logging.WARNING, logger="terrainrisk.learn.predict"):
         r = pred.predict(big)
         pred.predict(big)  # the same size is noted once
     assert r.shape == (75, 130) and r.min() >= 0 and r.max() <= 1

@@ -9,10 +9,10 @@ from scipy.spatial.transform import Rotation
 from tinybags import params_for
 
 from stages import extract
-from terrainrisk.bags import open_bag
-from terrainrisk.errors import InputError
-from terrainrisk.pcd import read_pcd
-from terrainrisk.poses import (
+from terrainrisk.core.errors import InputError
+from terrainrisk.io.bags import open_bag
+from terrainrisk.io.pcd import read_pcd
+from terrainrisk.io.poses import (
     PoseInterpolator,
     clean_poses,
     poses_from_bag,
@@ -21,7 +21,7 @@ from terrainrisk.poses import (
     read_tum,
     tf_chain_poses,
 )
-from terrainrisk.tf import tree_from_bag
+from terrainrisk.io.tf import tree_from_bag
 
 
 def _all_messages(path):

@@ -14,7 +14,7 @@ from stages._cli import run_main
 from stages.evaluate import EvaluateConfig, TestsetConfig
 from stages.evaluate import run as run_evaluate
 from stages.report import ReportConfig, main, run
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 
 def _evals(tmp_path: Path) -> Path:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import roc_auc_score
 
-from terrainrisk.roc import (
+from terrainrisk.eval.roc import (
     Binning,
     ScoreHistogram,
     auroc,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from stages.score import registration_error
-from terrainrisk.clouds import GROUND
+from terrainrisk.terrain.clouds import GROUND
 
 
 def _rings(rng, n_rings, offset, z):

@@ -16,11 +16,11 @@ from scipy.spatial.transform import Rotation, Slerp
 from simtiny import tiny_params
 
 from stages.simulate import load, run
-from terrainrisk.camera import CameraModel
-from terrainrisk.geometry import from_pos_quat, invert, transform_points
-from terrainrisk.ontology import ids_in_group, to_classes_yaml
-from terrainrisk.pcd import LIO_SAM_FIELDS, read_pcd
-from terrainrisk.pointcloud2 import decode
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.geometry import from_pos_quat, invert, transform_points
+from terrainrisk.core.ontology import ids_in_group, to_classes_yaml
+from terrainrisk.io.pcd import LIO_SAM_FIELDS, read_pcd
+from terrainrisk.io.pointcloud2 import decode
 from terrainrisk.sim.drive import Simulation
 from terrainrisk.sim.lidar import DUST
 

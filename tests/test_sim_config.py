@@ -8,7 +8,7 @@ from simtiny import ROOT, tiny_params
 
 from stages._cli import run_main
 from stages.simulate import load, main
-from terrainrisk.errors import ConfigError
+from terrainrisk.core.errors import ConfigError
 from terrainrisk.sim.config import SimulateConfig
 from terrainrisk.sim.drive import Simulation
 from terrainrisk.sim.motion import drifted

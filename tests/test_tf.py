@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrainrisk.errors import InputError
-from terrainrisk.geometry import from_xyz_rpy, invert
-from terrainrisk.tf import TransformTree, load_transforms, save_transforms
+from terrainrisk.core.errors import InputError
+from terrainrisk.core.geometry import from_xyz_rpy, invert
+from terrainrisk.io.tf import TransformTree, load_transforms, save_transforms
 
 A = from_xyz_rpy([1.0, 0.0, 2.0], [0.1, 0.0, 0.3])
 B = from_xyz_rpy([0.0, 0.5, 0.0], [0.0, 0.2, 0.0])

@@ -10,10 +10,10 @@ import pytest
 import torch
 from test_train_fixture import make_site
 
-from terrainrisk.dataset import FramesDataset, load_site_frames, split_frames
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.model import ModelConfig
-from terrainrisk.training import TrainConfig, TrainingError, fit
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.learn.dataset import FramesDataset, load_site_frames, split_frames
+from terrainrisk.learn.model import ModelConfig
+from terrainrisk.learn.training import TrainConfig, TrainingError, fit
 
 TINY_MODEL = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16)
 
@@ -152,7 +152,7 @@ def test_nan_loss_stops_with_epoch_and_batch(tmp_path: Path) -> None:
 
 
 def test_augmentation_moves_image_and_mask_together_and_is_seeded() -> None:
-    from terrainrisk.training import TrainConfig, augment
+    from terrainrisk.learn.training import TrainConfig, augment
 
     rng = np.random.default_rng(0)
     x = torch.from_numpy(rng.random((6, 3, 8, 20), dtype=np.float32))

@@ -8,7 +8,7 @@ tests/test_train_ddp.py LABELS OUT`` trains twice on every rank (``model.norm=gr
 what ``torchrun -m stages.train`` calls) into ``OUT/stage``. One launch for all three, shared by
 the tests: process start-up (importing torch and torchvision) is most of the time.
 
-Why equality holds (terrainrisk.training's design): the DistributedSampler permutation depends on
+Why equality holds (terrainrisk.learn.training's design): the DistributedSampler permutation depends on
 (seed, epoch) only, rank r takes positions r, r+P, ... of it, so with per-rank batch b = B/P the
 two ranks' batch k together are exactly the 1-process batch k of size B; the latent noise is
 seeded per (seed, epoch, frame); DDP averages the two per-rank mean gradients, which is the mean
@@ -31,9 +31,9 @@ import numpy as np
 import pytest
 import torch
 
-from terrainrisk.dataset import FramesDataset, load_site_frames
-from terrainrisk.model import ModelConfig, TerrainVAE
-from terrainrisk.training import TrainConfig, dist_env, evaluate, fit
+from terrainrisk.learn.dataset import FramesDataset, load_site_frames
+from terrainrisk.learn.model import ModelConfig, TerrainVAE
+from terrainrisk.learn.training import TrainConfig, dist_env, evaluate, fit
 
 # 40-70 s in all on a shared (loaded) 2-core machine, most of it starting torchrun and its workers
 pytestmark = pytest.mark.slow

@@ -15,8 +15,8 @@ from omegaconf import OmegaConf
 from test_train_fixture import make_frame, make_site
 
 from stages.train import load_configs, main
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.risk import calibrated_risk, error_maps, load_model, reconstruct
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.learn.risk import calibrated_risk, error_maps, load_model, reconstruct
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [

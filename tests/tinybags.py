@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from terrainrisk import pointcloud2
-from terrainrisk.bags import ros1_typestore
-from terrainrisk.geometry import from_pos_quat, from_xyz_rpy, to_pos_quat
+from terrainrisk.core.geometry import from_pos_quat, from_xyz_rpy, to_pos_quat
+from terrainrisk.io import pointcloud2
+from terrainrisk.io.bags import ros1_typestore
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS  # start of the recordings
@@ -287,7 +287,7 @@ def params_for(bag_path, tmp_path: Path, extra: dict | None = None, replace: dic
     """
     from omegaconf import OmegaConf
 
-    from terrainrisk.config import read_params
+    from terrainrisk.core.config import read_params
 
     root = Path(__file__).resolve().parent.parent
     params = read_params(root / "params.yaml")

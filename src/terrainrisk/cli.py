@@ -37,8 +37,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from terrainrisk.atomic import atomic_dir
-from terrainrisk.errors import InputError, TerrainRiskError
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.errors import InputError, TerrainRiskError
 
 log = logging.getLogger("terrainrisk")
 
@@ -119,7 +119,7 @@ def folder_source(folder: Path, skipped: Skipped) -> tuple[int, Iterator[tuple[s
 
 def _decode(conn, msg, source: str) -> np.ndarray | None:
     """A camera message as BGR uint8, or None when it cannot be decoded."""
-    from terrainrisk.images import raw_to_array
+    from terrainrisk.io.images import raw_to_array
 
     if conn.msgtype.endswith("CompressedImage"):
         buf = np.frombuffer(bytes(memoryview(msg.data)), np.uint8)
@@ -139,7 +139,7 @@ def bag_source(
 ) -> tuple[int, Iterator[tuple[str, np.ndarray]]]:
     """(number of messages, iterator of (stamp name, RGB)) for a bag's image topic; the bag stays
     open until ``stack`` closes. The topic is checked before anything is read."""
-    from terrainrisk.bags import header_stamp_ns, open_bag
+    from terrainrisk.io.bags import header_stamp_ns, open_bag
 
     if not bag_path.exists():
         raise InputError(f"bag {bag_path} not found (expected a ROS1 .bag file or a ROS2 folder)")
@@ -277,7 +277,7 @@ def _check_out(out: Path, inputs: list[Path]) -> None:
 
 def predict_command(args: argparse.Namespace) -> dict:
     """Run ``terrainrisk predict``; return the summary written to summary.json."""
-    from terrainrisk.predict import RiskPredictor
+    from terrainrisk.learn.predict import RiskPredictor
 
     if args.batch < 1:
         raise InputError(f"--batch should be >= 1, found {args.batch}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrainrisk.ontology import class_id
+from terrainrisk.core.ontology import class_id
 from terrainrisk.sim.config import SiteConfig
 from terrainrisk.sim.world import ValueNoise, World
 

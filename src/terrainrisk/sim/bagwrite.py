@@ -14,9 +14,9 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from terrainrisk.camera import CameraModel
-from terrainrisk.geometry import to_pos_quat
-from terrainrisk.pointcloud2 import make_message
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.geometry import to_pos_quat
+from terrainrisk.io.pointcloud2 import make_message
 
 # a latched /tf_static as ROS2 recorders store it (transient local durability)
 _LATCHED_QOS = (

@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from terrainrisk.errors import ConfigError
-from terrainrisk.ontology import BY_NAME
-from terrainrisk.vehicle import WHEELS
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.ontology import BY_NAME
+from terrainrisk.core.vehicle import WHEELS
 
 TERRAIN_CLASSES = ("trail", "gravel", "sand", "hardpack")
 OBJECT_CLASSES = ("bush", "tree", "grass", "rock", "log")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from terrainrisk.ontology import palette
+from terrainrisk.core.ontology import palette
 
 
 def colorize(labels: np.ndarray) -> np.ndarray:

@@ -24,18 +24,18 @@ import yaml
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from terrainrisk.atomic import atomic_dir, atomic_path
-from terrainrisk.camera import CameraModel, polygon_mask
-from terrainrisk.errors import ConfigError
-from terrainrisk.geometry import (
+from terrainrisk.core.atomic import atomic_dir, atomic_path
+from terrainrisk.core.camera import CameraModel, polygon_mask
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.geometry import (
     body_to_optical,
     from_xyz_rpy,
     invert,
     to_pos_quat,
     transform_points,
 )
-from terrainrisk.ontology import class_id, ids_in_group, to_classes_yaml
-from terrainrisk.pcd import write_lio_sam_transformations
+from terrainrisk.core.ontology import class_id, ids_in_group, to_classes_yaml
+from terrainrisk.io.pcd import write_lio_sam_transformations
 from terrainrisk.sim.appearance import Appearance
 from terrainrisk.sim.bagwrite import BagWriter
 from terrainrisk.sim.config import SensorsConfig, SimulateConfig, SiteConfig, VehicleConfig

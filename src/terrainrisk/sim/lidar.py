@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrainrisk.ontology import class_id
+from terrainrisk.core.ontology import class_id
 from terrainrisk.sim.config import LidarModelConfig, LidarSimConfig
 from terrainrisk.sim.motion import Trajectory
 from terrainrisk.sim.render import Vehicle

@@ -9,10 +9,10 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
-from terrainrisk.geometry import make_transform, to_pos_quat
+from terrainrisk.core.geometry import make_transform, to_pos_quat
+from terrainrisk.core.vehicle import WHEELS, wheel_centre, wheel_contact_points
 from terrainrisk.sim.config import SimulateConfig, VehicleConfig
 from terrainrisk.sim.world import World
-from terrainrisk.vehicle import WHEELS, wheel_centre, wheel_contact_points
 
 
 def wheel_offsets(vehicle: VehicleConfig, wheel: str) -> tuple[float, float]:
@@ -22,7 +22,7 @@ def wheel_offsets(vehicle: VehicleConfig, wheel: str) -> tuple[float, float]:
 
 def contact_points_base(vehicle: VehicleConfig, wheels: list[str]) -> np.ndarray:
     """(len(wheels), 2, 3) contact points in base_link: [wheel, side] with side 0 inner, 1 outer
-    (the same definition as the labels stage's, :func:`terrainrisk.vehicle.wheel_contact_points`)."""
+    (the same definition as the labels stage's, :func:`terrainrisk.core.vehicle.wheel_contact_points`)."""
     return wheel_contact_points(vehicle.wheelbase, vehicle.track, vehicle.tyre_width, wheels)
 
 

@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from terrainrisk.camera import CameraModel
-from terrainrisk.errors import ConfigError
-from terrainrisk.geometry import invert
-from terrainrisk.ontology import class_id
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.geometry import invert
+from terrainrisk.core.ontology import class_id
 from terrainrisk.sim.appearance import Appearance, sensor
 from terrainrisk.sim.world import World
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from terrainrisk.camera import CameraModel
-from terrainrisk.geometry import invert, transform_points
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.geometry import invert, transform_points
 from terrainrisk.sim.motion import Trajectory, contact_points_base
 from terrainrisk.sim.render import Vehicle
 from terrainrisk.sim.world import World

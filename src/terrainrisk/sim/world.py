@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 from scipy.ndimage import gaussian_filter, map_coordinates
 
-from terrainrisk.ontology import class_id
+from terrainrisk.core.ontology import class_id
 from terrainrisk.sim.config import SiteConfig
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 # sensor_msgs/PointField datatypes
 DATATYPES = {

@@ -28,8 +28,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.ontology import BY_ID, GROUPS
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.ontology import BY_ID, GROUPS
 
 log = logging.getLogger(__name__)
 

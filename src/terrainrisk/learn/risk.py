@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from terrainrisk.dataset import resize_rgb
-from terrainrisk.errors import InputError
-from terrainrisk.model import TerrainVAE, build_from_arch
+from terrainrisk.core.errors import InputError
+from terrainrisk.learn.dataset import resize_rgb
+from terrainrisk.learn.model import TerrainVAE, build_from_arch
 
 MODEL_FORMAT = "terrainrisk.vae"
 MODEL_FORMAT_VERSION = 1

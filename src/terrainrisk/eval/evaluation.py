@@ -2,7 +2,7 @@
 
 The model enters through a ``Scorer`` (images -> raw error maps, reconstructions, calibrated
 risk), so the evaluation itself is testable without a trained network; ``ModelScorer`` wires in
-``terrainrisk.risk``.
+``terrainrisk.learn.risk``.
 
 Per pixel, for each image:
 
@@ -45,8 +45,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from terrainrisk.errors import ConfigError, InputError
-from terrainrisk.roc import (
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.eval.roc import (
     Binning,
     RocSummary,
     ScoreHistogram,
@@ -55,7 +55,7 @@ from terrainrisk.roc import (
     share_at_or_above,
     summarize,
 )
-from terrainrisk.testsets import GROUND, UNKNOWN, VEGETATION, TestSet, read_sample
+from terrainrisk.eval.testsets import GROUND, UNKNOWN, VEGETATION, TestSet, read_sample
 
 log = logging.getLogger(__name__)
 
@@ -82,10 +82,10 @@ class Scorer(Protocol):
 
 
 class ModelScorer:
-    """A ``Scorer`` over a model file loaded by ``terrainrisk.risk.load_model``."""
+    """A ``Scorer`` over a model file loaded by ``terrainrisk.learn.risk.load_model``."""
 
     def __init__(self, loaded: Any, batch_size: int = 8) -> None:
-        from terrainrisk import risk  # torch only when a real model is evaluated
+        from terrainrisk.learn import risk  # torch only when a real model is evaluated
 
         self._risk, self.loaded, self.batch_size = risk, loaded, batch_size
         self.calibration = dict(loaded.calibration)

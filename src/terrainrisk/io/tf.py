@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from terrainrisk.errors import InputError
-from terrainrisk.geometry import from_pos_quat, invert
+from terrainrisk.core.errors import InputError
+from terrainrisk.core.geometry import from_pos_quat, invert
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 

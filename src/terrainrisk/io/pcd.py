@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 LIO_SAM_FIELDS = ("x", "y", "z", "intensity", "roll", "pitch", "yaw", "time")
 _TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",

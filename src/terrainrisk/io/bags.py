@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from terrainrisk.errors import ConfigError, InputError
+from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
@@ -585,7 +585,7 @@ def bag_config(params, bag_id: str) -> tuple[BagEntry, SensorsConfig, Any]:
     """
     from omegaconf import DictConfig, OmegaConf
 
-    from terrainrisk.config import select, to_schema
+    from terrainrisk.core.config import select, to_schema
 
     bags = OmegaConf.select(params, "dataset.bags")
     if not isinstance(bags, DictConfig):

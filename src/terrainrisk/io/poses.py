@@ -25,9 +25,9 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
-from terrainrisk.errors import InputError
-from terrainrisk.geometry import from_pos_quat, invert, make_transform, to_pos_quat
-from terrainrisk.pcd import LIO_SAM_FIELDS, read_pcd
+from terrainrisk.core.errors import InputError
+from terrainrisk.core.geometry import from_pos_quat, invert, make_transform, to_pos_quat
+from terrainrisk.io.pcd import LIO_SAM_FIELDS, read_pcd
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
-from terrainrisk.errors import ConfigError, InputError
+from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import pandas as pd
 
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ import torch
 import torchvision
 from torch import nn
 
-from terrainrisk.errors import ConfigError, InputError
+from terrainrisk.core.errors import ConfigError, InputError
 
 BACKBONES = {"resnet18": 512, "resnet50": 2048}
 UPSAMPLE_MODES = ("nearest", "bilinear", "transposed")

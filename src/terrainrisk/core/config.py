@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from terrainrisk.errors import ConfigError
+from terrainrisk.core.errors import ConfigError
 
 T = TypeVar("T")
 

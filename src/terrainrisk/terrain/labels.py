@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from terrainrisk.camera import CameraModel
-from terrainrisk.geometry import invert
-from terrainrisk.occlusion import occluded_points
+from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.geometry import invert
+from terrainrisk.terrain.occlusion import occluded_points
 
 FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
 SUPERSAMPLE = 4  # masks are filled at this many times the image resolution, then area-averaged

@@ -2,14 +2,14 @@
 
 Risk is the per-pixel reconstruction error mapped to [0, 1] with the model's **label-free**
 calibration (``calibration.scale`` from the validation set's driven pixels, see
-``terrainrisk.risk``), at the resolution of the image given. ``predictor.threshold`` is the
+``terrainrisk.learn.risk``), at the resolution of the image given. ``predictor.threshold`` is the
 calibration's label-free threshold: ``risk > threshold`` is the binary high-risk mask.
 
 Backends: ``eager`` (the torch model rebuilt from ``model.pt``), ``torchscript`` (``model.ts``)
 and ``onnx`` (``model.onnx`` through onnxruntime). The exported backends run no model code of
 ours: ``model.pt`` is read with torch's safe loader for its input size and calibration only, and
-neither ``terrainrisk.model`` nor ``terrainrisk.training`` is imported (so this module does not
-import ``terrainrisk.risk`` either; its format constants and risk mapping are repeated here and a
+neither ``terrainrisk.learn.model`` nor ``terrainrisk.learn.training`` is imported (so this module does not
+import ``terrainrisk.learn.risk`` either; its format constants and risk mapping are repeated here and a
 test keeps the two equal).
 
 Image size: every image is resized (area averaging) to the model's input size, and its risk map
@@ -29,12 +29,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 log = logging.getLogger(__name__)
 
 BACKENDS = ("eager", "torchscript", "onnx")
-# The same values as terrainrisk.risk (not imported: it imports the model code).
+# The same values as terrainrisk.learn.risk (not imported: it imports the model code).
 MODEL_FORMAT = "terrainrisk.vae"
 MODEL_FORMAT_VERSION = 1
 RISK_MAPPING = "1-exp(-raw/scale)"
@@ -94,7 +94,7 @@ def _read_header(path: Path) -> dict[str, Any]:
 
 
 def risk_from_error(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
-    """Raw error -> risk in [0, 1]: ``1 - exp(-raw / scale)`` (as terrainrisk.risk.calibrated_risk)."""
+    """Raw error -> risk in [0, 1]: ``1 - exp(-raw / scale)`` (as terrainrisk.learn.risk.calibrated_risk)."""
     scale = float(calibration["scale"])
     raw = np.asarray(raw, dtype=np.float64)
     return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
@@ -192,7 +192,7 @@ class RiskPredictor:
         if threads is not None and backend != "onnx":
             torch.set_num_threads(threads)
         if backend == "eager":
-            from terrainrisk.risk import load_model
+            from terrainrisk.learn.risk import load_model
 
             loaded = load_model(path, dev)
 

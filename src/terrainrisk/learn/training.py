@@ -35,10 +35,10 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, Subset
 from tqdm import tqdm
 
-from terrainrisk.atomic import atomic_path
-from terrainrisk.dataset import FramesDataset
-from terrainrisk.errors import ConfigError, TerrainRiskError
-from terrainrisk.model import ModelConfig, TerrainVAE, check_input_size, masked_vae_loss
+from terrainrisk.core.atomic import atomic_path
+from terrainrisk.core.errors import ConfigError, TerrainRiskError
+from terrainrisk.learn.dataset import FramesDataset
+from terrainrisk.learn.model import ModelConfig, TerrainVAE, check_input_size, masked_vae_loss
 
 log = logging.getLogger(__name__)
 

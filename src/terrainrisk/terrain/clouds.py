@@ -21,8 +21,8 @@ import open3d as o3d
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from terrainrisk.errors import InputError
-from terrainrisk.geometry import invert
+from terrainrisk.core.errors import InputError
+from terrainrisk.core.geometry import invert
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@
 Both take one input ``image``: float32 (N, 3, H, W), RGB in [0, 1] at the model's input size
 (normalisation is inside), N free. Both give two outputs: ``reconstruction`` float32 (N, 3, H, W)
 in [0, 1] and ``error`` float32 (N, H, W), the per-pixel squared error averaged over channels (the
-raw error of :func:`terrainrisk.risk.error_maps`; map it to risk with the calibration in model.pt).
+raw error of :func:`terrainrisk.learn.risk.error_maps`; map it to risk with the calibration in model.pt).
 Each export is checked against the eager model before it is kept.
 """
 
@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from terrainrisk.atomic import atomic_path
-from terrainrisk.errors import TerrainRiskError
-from terrainrisk.model import TerrainVAE
+from terrainrisk.core.atomic import atomic_path
+from terrainrisk.core.errors import TerrainRiskError
+from terrainrisk.learn.model import TerrainVAE
 
 log = logging.getLogger(__name__)
 

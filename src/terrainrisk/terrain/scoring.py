@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from terrainrisk.errors import InputError
-from terrainrisk.ontology import ids_in_group
+from terrainrisk.core.errors import InputError
+from terrainrisk.core.ontology import ids_in_group
 
 DUST_CLASS = 254  # the simulator's class value for spurious (dust) returns
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from terrainrisk.errors import ConfigError
+from terrainrisk.core.errors import ConfigError
 
 WHEELS = ("front_left", "front_right", "rear_left", "rear_right")
 

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import yaml
 
-from terrainrisk.errors import InputError
+from terrainrisk.core.errors import InputError
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
 

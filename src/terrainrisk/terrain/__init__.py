@@ -1,0 +1,1 @@
+"""Layer 3, terrain: LiDAR clouds, occlusion, self-supervised labels, scoring (imports core, io)."""
