@@ -1,5 +1,8 @@
 # The pipeline (see README "Pipeline"). Every stage is `python -m stages.<name>`, reads only its own
 # params sections from params.yaml (composed from conf/ by `make params` or `dvc exp run`).
+# Code deps are by construction: the stage's own file, stages/_cli.py, the package __init__ files and
+# every layer folder of src/terrainrisk/ that its import closure touches (tests/test_architecture.py
+# computes the closure and fails when a file of it is not covered).
 stages:
   simulate:
     # synthetic sites only: a training drive rendered into a ROS bag with its ground truth, and a
@@ -8,14 +11,13 @@ stages:
     do:
       cmd: python -m stages.simulate --site ${key} --bag data/raw/${key}_train.bag --truth data/truth/${key}_train --testset data/testsets/${key}
       deps:
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/simulate.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
         - src/terrainrisk/sim
-        - src/terrainrisk/io/pointcloud2.py
-        - src/terrainrisk/io/pcd.py
-        - src/terrainrisk/core/geometry.py
-        - src/terrainrisk/core/camera.py
-        - src/terrainrisk/core/ontology.py
-        - src/terrainrisk/core/vehicle.py
       params:
         - sites.${key}
         - simulate
@@ -32,12 +34,12 @@ stages:
       cmd: python -m stages.extract --bag-id ${key} --out data/extracted/${key}
       deps:
         - ${item.path}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/extract.py
-        - src/terrainrisk/io/bags.py
-        - src/terrainrisk/io/images.py
-        - src/terrainrisk/io/pointcloud2.py
-        - src/terrainrisk/io/tf.py
-        - src/terrainrisk/core/camera.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
       params:
         - dataset.bags.${key}
         - sensors
@@ -52,12 +54,12 @@ stages:
       deps:
         - ${item.path}
         - data/extracted/${key}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/poses.py
-        - src/terrainrisk/io/bags.py
-        - src/terrainrisk/io/poses.py
-        - src/terrainrisk/io/pcd.py
-        - src/terrainrisk/io/tf.py
-        - src/terrainrisk/core/geometry.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
       params:
         - dataset.bags.${key}
         - sensors
@@ -72,11 +74,13 @@ stages:
       deps:
         - data/extracted/${key}
         - data/poses/${key}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/clouds.py
-        - src/terrainrisk/terrain/clouds.py
-        - src/terrainrisk/io/poses.py
-        - src/terrainrisk/core/geometry.py
-        - src/terrainrisk/core/vehicle.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
+        - src/terrainrisk/terrain
       params:
         - dataset.bags.${key}
         - vehicle.body_box
@@ -92,13 +96,13 @@ stages:
         - data/extracted/${key}
         - data/poses/${key}
         - data/clouds/${key}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/labels.py
-        - src/terrainrisk/terrain/labels.py
-        - src/terrainrisk/core/vehicle.py
-        - src/terrainrisk/terrain/occlusion.py
-        - src/terrainrisk/core/camera.py
-        - src/terrainrisk/io/poses.py
-        - src/terrainrisk/core/geometry.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
+        - src/terrainrisk/terrain
       params:
         - dataset.bags.${key}
         - sensors.camera.hood_polygon
@@ -118,14 +122,15 @@ stages:
         - data/poses/${key}
         - data/clouds/${key}
         - data/labels/${item.site}/${key}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/score.py
         - stages/clouds.py
         - stages/labels.py
-        - src/terrainrisk/terrain/scoring.py
-        - src/terrainrisk/terrain/clouds.py
-        - src/terrainrisk/terrain/labels.py
-        - src/terrainrisk/core/vehicle.py
-        - src/terrainrisk/terrain/occlusion.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/io
+        - src/terrainrisk/terrain
       params:
         - dataset.bags.${key}
         - sensors.camera.hood_polygon
@@ -145,12 +150,12 @@ stages:
       cmd: python -m stages.train --site ${key} --labels data/labels/${key} --out models/${key}
       deps:
         - data/labels/${key}
+        - stages/__init__.py
+        - stages/_cli.py
         - stages/train.py
-        - src/terrainrisk/learn/model.py
-        - src/terrainrisk/learn/dataset.py
-        - src/terrainrisk/learn/training.py
-        - src/terrainrisk/learn/risk.py
-        - src/terrainrisk/learn/export.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/learn
       params:
         - model
         - train
@@ -175,11 +180,13 @@ stages:
     deps:
       - models/${item.model}/model.pt
       - data/testsets/${item.testset}
+      - stages/__init__.py
+      - stages/_cli.py
       - stages/evaluate.py
-      - src/terrainrisk/eval/evaluation.py
-      - src/terrainrisk/eval/roc.py
-      - src/terrainrisk/learn/risk.py
-      - src/terrainrisk/eval/testsets.py
+      - src/terrainrisk/__init__.py
+      - src/terrainrisk/core
+      - src/terrainrisk/learn
+      - src/terrainrisk/eval
     params:
       - dataset.testsets.${item.testset}
       - evaluate
@@ -200,8 +207,12 @@ stages:
     cmd: python -m stages.report --eval eval --out reports
     deps:
       - eval
+      - stages/__init__.py
+      - stages/_cli.py
       - stages/report.py
-      - src/terrainrisk/eval/report.py
+      - src/terrainrisk/__init__.py
+      - src/terrainrisk/core
+      - src/terrainrisk/eval
     params:
       - report
     outs:
