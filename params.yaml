@@ -557,14 +557,6 @@ clouds:
   min_range: 1.0
   max_range: 80.0
   remove_body: true
-  body_box_min:
-  - -0.6
-  - -0.85
-  - 0.0
-  body_box_max:
-  - 3.3
-  - 0.85
-  - 2.1
   dust:
     enabled: true
     max_range: 10.0

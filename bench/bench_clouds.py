@@ -97,12 +97,10 @@ def make_drive(
             "prepare_s": time.perf_counter() - t1, "manifest": manifest}  # fmt: skip
 
 
-def clouds_config(params) -> clouds_stage.CloudsConfig:
-    """The stage's typed config, with the vehicle's body box as its ``main`` sets it."""
+def clouds_config(params) -> tuple[clouds_stage.CloudsConfig, BodyBox]:
+    """The stage's typed config and the vehicle's body box, as its ``main`` loads them."""
     cfg = load_section(clouds_stage.CloudsConfig, "clouds", params)
-    box = load_section(BodyBox, "vehicle.body_box", params)
-    cfg.body_box_min, cfg.body_box_max = list(box.min), list(box.max)
-    return cfg
+    return cfg, load_section(BodyBox, "vehicle.body_box", params)
 
 
 class Timer:
@@ -139,7 +137,7 @@ class TimedCache(tc.ScanCache):
             return super()._process(lidar, i)
 
 
-def time_core(cfg, extracted: Path, poses_dir: Path) -> dict:
+def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
     """The loop of ``stages.clouds.run`` without writing, timed by phase."""
     tm = Timer()
     t_all = time.perf_counter()
@@ -156,7 +154,7 @@ def time_core(cfg, extracted: Path, poses_dir: Path) -> dict:
         }
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     T_base_cam = tfs["camera"]["T_base_frame"]
-    cache = TimedCache(scans, T_base_lidar, pose_i, cfg)
+    cache = TimedCache(scans, T_base_lidar, pose_i, cfg, box)
     cache.timer = tm
     stamps = np.sort(frames["stamp_ns"].to_numpy(np.int64))
     T_cam_all, cam_ok = pose_i.interpolate(stamps, return_valid=True)
@@ -226,7 +224,7 @@ def main() -> None:
         else [az_default, PAPER_AZIMUTH_DEG]
     )
     print(describe())
-    cfg0 = clouds_config(base)
+    cfg0, _ = clouds_config(base)
     print(f"clouds window -{cfg0.window_before_s} s .. +{cfg0.window_after_s} s, voxel {cfg0.voxel} m, "
           f"dust temporal_radius {cfg0.dust.temporal_radius} m, deskew {cfg0.deskew}; site {args.site}, "
           f"{seconds:.0f} s drive, core best of {repeats}; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '(unset)')}")  # fmt: skip
@@ -237,11 +235,11 @@ def main() -> None:
             d = make_drive(
                 work, args.site, seconds, [f"sensors.lidar_model.azimuth_resolution_deg={az}"]
             )
-            cfg = clouds_config(d["params"])
-            runs = [time_core(cfg, d["extracted"], d["poses"]) for _ in range(repeats)]
+            cfg, box = clouds_config(d["params"])
+            runs = [time_core(cfg, box, d["extracted"], d["poses"]) for _ in range(repeats)]
             r = min(runs, key=lambda x: x["total"])
             t0 = time.perf_counter()
-            clouds_stage.run(cfg, d["extracted"], d["poses"], work / "clouds")
+            clouds_stage.run(cfg, box, d["extracted"], d["poses"], work / "clouds")
             r["stage"] = time.perf_counter() - t0
             r["az"], r["sim_s"], r["prep_s"] = az, d["simulate_s"], d["prepare_s"]
             rows.append(r)

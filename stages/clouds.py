@@ -70,7 +70,18 @@ class CloudsConfig(CloudParams):
             )
 
 
-def run(cfg: CloudsConfig, extracted: Path, poses_dir: Path, out: Path) -> dict:
+def params_record(cfg: CloudsConfig, body_box: BodyBox) -> dict:
+    """The params as meta.json records them: the clouds section with the body box it used
+    (``body_box_min/max`` beside ``remove_body``)."""
+    out = {}
+    for key, value in asdict(cfg).items():
+        out[key] = value
+        if key == "remove_body":
+            out["body_box_min"], out["body_box_max"] = list(body_box.min), list(body_box.max)
+    return out
+
+
+def run(cfg: CloudsConfig, body_box: BodyBox, extracted: Path, poses_dir: Path, out: Path) -> dict:
     frames_path = extracted / "frames.parquet"
     if not frames_path.is_file():
         raise InputError(f"{frames_path} not found; run the extract stage first")
@@ -86,7 +97,7 @@ def run(cfg: CloudsConfig, extracted: Path, poses_dir: Path, out: Path) -> dict:
     scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     T_base_cam = tfs["camera"]["T_base_frame"]
-    cache = ScanCache(scans, T_base_lidar, poses, cfg)
+    cache = ScanCache(scans, T_base_lidar, poses, cfg, body_box)
 
     stamps = np.sort(frames["stamp_ns"].to_numpy(np.int64))
     T_cam_all, cam_ok = poses.interpolate(stamps, return_valid=True)
@@ -138,7 +149,7 @@ def run(cfg: CloudsConfig, extracted: Path, poses_dir: Path, out: Path) -> dict:
             "scans_total": total_scans,
             "scans_processed": cache.processed,
             "scans_without_pose": len(cache.skipped_no_pose),
-            "params": asdict(cfg),
+            "params": params_record(cfg, body_box),
         }
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     if cache.skipped_no_pose:
@@ -170,11 +181,10 @@ def main(argv: list[str] | None = None) -> None:
         )
     cfg = load_section(CloudsConfig, "clouds", params)
     box = load_section(BodyBox, "vehicle.body_box", params)
-    cfg.body_box_min, cfg.body_box_max = list(box.min), list(box.max)
     for path in (args.extracted, args.poses):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
-    run(cfg, args.extracted, args.poses, args.out)
+    run(cfg, box, args.extracted, args.poses, args.out)
 
 
 if __name__ == "__main__":

@@ -39,11 +39,11 @@ from terrainrisk.core.atomic import atomic_dir
 from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.config import read_params, select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.sensors import SensorsConfig
 from terrainrisk.io import pointcloud2
 from terrainrisk.io.bags import (
     BagEntry,
     ScanWriter,
-    SensorsConfig,
     bag_config,
     header_stamp_ns,
     odometry_positions,

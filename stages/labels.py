@@ -57,11 +57,11 @@ class LabelsConfig:
     """how far ahead the trajectory is projected (s); the paper's tau"""
     step_s: float = 0.1
     """spacing of the contact lines (s); the paper samples at 10 Hz"""
-    rho: float = 0.35
+    rho: float = 0.25
     """a contact point is occluded when (p_r - o_r) / p_r > rho"""
-    gate_deg: float = 0.5
+    gate_deg: float = 0.25
     """angular gate (deg): cloud points farther than this from a contact point's ray are ignored"""
-    gate_below_deg: float | None = None
+    gate_below_deg: float | None = 0.0
     """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
     not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
     occlusion_lift: float = 0.1

@@ -29,7 +29,8 @@ from stages._cli import parser, run_main
 from terrainrisk.core.atomic import atomic_dir
 from terrainrisk.core.config import apply_overrides, read_params, select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
-from terrainrisk.io.bags import BagEntry, SensorsConfig, bag_config, open_bag
+from terrainrisk.core.sensors import SensorsConfig
+from terrainrisk.io.bags import BagEntry, bag_config, open_bag
 from terrainrisk.io.poses import (
     NS,
     POSE_TYPES,
@@ -55,19 +56,19 @@ KINDS = ("odometry", "pose", "path", "tf", "lio_sam_pcd", "tum", "kitti")
 class PoseSourceConfig:
     kind: str = "odometry"
     """odometry | pose | path | tf | lio_sam_pcd | tum | kitti."""
-    topic: Any = None
+    topic: str | None = None
     """Bag topic (odometry/pose/path); null: sensors.odometry.topic."""
-    file: Any = None
+    file: str | None = None
     """Pose file (lio_sam_pcd, tum, kitti)."""
-    times_file: Any = None
+    times_file: str | None = None
     """kitti: the times file (one time in seconds a line)."""
     time_offset_s: float = 0.0
     """Seconds added to the times of a file source."""
-    pose_frame: Any = None
+    pose_frame: str | None = None
     """Frame whose pose the source gives; null: sensors.odometry.pose_frame (tf: the child frame)."""
-    parent_frame: Any = None
+    parent_frame: str | None = None
     """tf: chain parent; null: sensors.odom_frame."""
-    child_frame: Any = None
+    child_frame: str | None = None
     """tf: chain child; null: sensors.base_frame."""
     stamp: str = "header"
     """Bag sources: header (message stamps) or bag (recording time)."""

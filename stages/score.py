@@ -63,7 +63,7 @@ log = logging.getLogger("score")
 
 @dataclass
 class ScoreConfig:
-    true_pose_every: int = 1
+    true_pose_every: int = 2
     """re-label every n-th frame with the true poses (1 = all)"""
     registration_frames: int = 5
     """frames used for the registration figure"""
@@ -118,6 +118,7 @@ def registration_error(xyz: np.ndarray, cls: np.ndarray, lidar: np.ndarray) -> f
 def run(
     cfg: ScoreConfig,
     clouds_cfg: CloudsConfig,
+    body_box: BodyBox,
     labels_cfg: LabelsConfig,
     vehicle: VehicleGeometry,
     hood_polygon,
@@ -195,7 +196,7 @@ def run(
         max_gap_ns=int(clouds_cfg.max_pose_gap_s * 1e9),
     )
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
-    cache = ScanCache(scans, T_base_lidar, gt_poses, clouds_cfg)
+    cache = ScanCache(scans, T_base_lidar, gt_poses, clouds_cfg, body_box)
     offsets = horizon_offsets_ns(labels_cfg.horizon_s, labels_cfg.step_s)
     contacts = vehicle.contact_points()
     hood = polygon_mask(hood_polygon, camera.width, camera.height)
@@ -287,13 +288,13 @@ def main(argv: list[str] | None = None) -> None:
     cfg = load_section(ScoreConfig, "score", params)
     clouds_cfg = load_section(CloudsConfig, "clouds", params)
     box = load_section(BodyBox, "vehicle.body_box", params)
-    clouds_cfg.body_box_min, clouds_cfg.body_box_max = list(box.min), list(box.max)
     labels_cfg = load_section(LabelsConfig, "labels", params)
     vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
     hood = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
     run(
         cfg,
         clouds_cfg,
+        box,
         labels_cfg,
         vehicle,
         hood,

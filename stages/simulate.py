@@ -14,7 +14,9 @@ from omegaconf import DictConfig
 from stages._cli import parser, run_main
 from terrainrisk.core.config import apply_overrides, read_params, to_schema
 from terrainrisk.core.errors import ConfigError
-from terrainrisk.sim.config import SensorsConfig, SimulateConfig, SiteConfig, VehicleConfig
+from terrainrisk.core.sensors import SensorsConfig
+from terrainrisk.core.vehicle import VehicleConfig
+from terrainrisk.sim.config import SimulateConfig, SiteConfig
 from terrainrisk.sim.drive import Simulation
 
 
@@ -32,8 +34,10 @@ def load(
             raise ConfigError(f"params section '{key}' is missing")
     site_cfg = to_schema(params.sites[site], SiteConfig, f"sites.{site}")
     site_cfg.validate(f"sites.{site}")
-    return (site_cfg, to_schema(params.simulate, SimulateConfig, "simulate"),
-            to_schema(params.sensors, SensorsConfig, "sensors"), to_schema(params.vehicle, VehicleConfig, "vehicle"))  # fmt: skip
+    sensors = to_schema(params.sensors, SensorsConfig, "sensors")
+    sensors.validate_renderable()
+    return (site_cfg, to_schema(params.simulate, SimulateConfig, "simulate"), sensors,
+            to_schema(params.vehicle, VehicleConfig, "vehicle"))  # fmt: skip
 
 
 def run(params: DictConfig, site: str, bag: Path, truth: Path, testset: Path) -> dict:

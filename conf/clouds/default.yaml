@@ -6,9 +6,7 @@ deskew: true              # motion-compensate points with their `time` field
 deskew_slices: 16
 min_range: 1.0            # range crop (m from the sensor)
 max_range: 80.0
-remove_body: true         # drop returns inside vehicle.body_box
-body_box_min: [-0.6, -0.85, 0.0]   # replaced by vehicle.body_box at run time
-body_box_max: [3.3, 0.85, 2.1]
+remove_body: true         # drop returns inside vehicle.body_box (conf/vehicle/)
 dust:                     # dust and outlier removal per scan, on near points only
   enabled: true
   max_range: 10.0         # only points nearer than this to the sensor are tested (m)

@@ -72,30 +72,45 @@ class VehicleGeometry:
 
 @dataclass
 class BodyBox:
-    min: list[float]
+    min: list[float] = field(default_factory=lambda: [-0.6, -0.85, 0.0])
     """box corner (m, base_link)"""
-    max: list[float]
-    """opposite corner"""
+    max: list[float] = field(default_factory=lambda: [3.3, 0.85, 2.1])
+    """opposite corner (m, base_link)"""
 
 
 @dataclass
 class VehicleConfig:
-    """Schema of the ``vehicle`` params section (conf/vehicle/) as the pipeline's stages read it."""
+    """Schema of the ``vehicle`` params section (conf/vehicle/), read by labels, clouds, score and
+    the simulator. Defaults are those of conf/vehicle/rzr.yaml (a test keeps them equal)."""
 
-    name: str = ""
+    name: str = "polaris_rzr_s4_1000"
     """vehicle name"""
-    wheelbase: float = 0.0
+    wheelbase: float = 2.67
     """rear to front axle (m)"""
-    track: float = 0.0
+    track: float = 1.52
     """between the tyres' centre lines (m)"""
-    tyre_width: float = 0.0
+    tyre_width: float = 0.25
     """tyre width (m): the two contact points of a wheel are this far apart"""
-    tyre_radius: float = 0.0
+    tyre_radius: float = 0.34
     """tyre radius (m)"""
-    body_box: BodyBox = field(default_factory=lambda: BodyBox([0.0] * 3, [0.0] * 3))
-    """the vehicle body in base_link"""
-    projected_wheels: list[str] = field(default_factory=list)
+    body_box: BodyBox = field(default_factory=BodyBox)
+    """the vehicle body in base_link: the clouds stage removes LiDAR returns inside it, the
+    simulator casts the vehicle's shadow with it"""
+    projected_wheels: list[str] = field(default_factory=lambda: ["front_left", "front_right"])
     """wheels whose contact lines are projected"""
+
+    def validate(self) -> None:
+        if self.wheelbase <= 0:
+            raise ConfigError(f"params 'vehicle.wheelbase' must be > 0, got {self.wheelbase}")
+        if not self.track > self.tyre_width > 0:
+            raise ConfigError(
+                f"params 'vehicle.track' must exceed tyre_width > 0, got {self.track}, {self.tyre_width}"
+            )
+        bad = [w for w in self.projected_wheels if w not in WHEELS]
+        if bad:
+            raise ConfigError(
+                f"params 'vehicle.projected_wheels': unknown {bad}; known: {', '.join(WHEELS)}"
+            )
 
     def geometry(self) -> VehicleGeometry:
         g = VehicleGeometry(

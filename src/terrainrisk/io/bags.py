@@ -15,13 +15,14 @@ from __future__ import annotations
 import contextlib
 import logging
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.sensors import SensorsConfig
 
 log = logging.getLogger(__name__)
 
@@ -492,80 +493,22 @@ def ros1_typestore():
     return store
 
 
-# --- configuration shared by the stages that open a bag (extract, poses) -------------------------
-
-
-@dataclass
-class CameraSensor:
-    image_topic: str = "/camera/image_raw/compressed"
-    """sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image topic."""
-    info_topic: Any = None
-    """sensor_msgs/CameraInfo topic; null when ``calibration`` is given instead."""
-    frame: str = "camera_optical"
-    """Camera optical frame in the TF tree (z forward, x right, y down)."""
-    calibration: Any = None
-    """Optional calibration instead of CameraInfo: a camera.yaml path or an inline mapping
-    (width, height, K, D, distortion_model)."""
-    mount: Any = None
-    """Mount rendered by the simulator (not read by extract: the bag's /tf_static is)."""
-    model: Any = None
-    """Camera model rendered by the simulator (not read by extract: CameraInfo is)."""
-    hood_polygon: Any = None
-    """Vehicle pixels excluded from masks (read by labels)."""
-
-
-@dataclass
-class LidarSensor:
-    topic: str = "/velodyne_points"
-    """sensor_msgs/PointCloud2 topic."""
-    frame: str = "velodyne"
-    """LiDAR frame in the TF tree."""
-    mount: Any = None
-    """Mount rendered by the simulator (not read by extract)."""
-
-
-@dataclass
-class OdometrySensor:
-    topic: Any = "/lio_sam/mapping/odometry"
-    """nav_msgs/Odometry topic of the odometry (LIO-SAM's mapping odometry)."""
-    frame_id: Any = "odom"
-    """Header frame of the odometry messages (as written by the simulator)."""
-    child_frame_id: Any = None
-    """Child frame id of the messages (as written; LIO-SAM uses odom_mapping)."""
-    pose_frame: Any = None
-    """The frame whose pose the odometry gives (LIO-SAM: its LiDAR frame); null = base_frame."""
-
-
-@dataclass
-class SensorsConfig:
-    base_frame: str = "base_link"
-    """Vehicle body frame (REP-105)."""
-    odom_frame: str = "odom"
-    """Odometry frame (REP-105)."""
-    tf_static_topic: Any = "/tf_static"
-    """Static transforms topic (tf2_msgs/TFMessage)."""
-    tf_topic: Any = "/tf"
-    """Dynamic transforms topic (read for TF-chain poses, or for mounts with extract.tf_dynamic)."""
-    camera: CameraSensor = field(default_factory=CameraSensor)
-    """The camera whose images are extracted."""
-    lidars: dict[str, LidarSensor] = field(default_factory=dict)
-    """LiDARs by id."""
-    lidar_model: Any = None
-    """LiDAR model rendered by the simulator (not read by extract)."""
-    odometry: OdometrySensor = field(default_factory=OdometrySensor)
-    """The odometry topic and the frame it gives the pose of."""
+# --- the bag entries of `dataset.bags` (read by the stages that open a bag: extract, poses) ------
 
 
 @dataclass
 class BagEntry:
-    path: Any = None
+    """Schema of one entry of ``dataset.bags`` (conf/dataset/)."""
+
+    # a string or a list of strings: OmegaConf has no union of the two, hence Any (validate checks)
+    path: Any
     """A ROS1 .bag, a ROS2 bag folder (or .mcap/.db3), or a list of split ROS1 .bag files."""
-    site: str = ""
+    site: str
     """Training site the drive belongs to."""
-    overrides: Any = None
-    """Overrides of the `sensors` section for this bag."""
-    poses: Any = None
-    """Overrides of the `poses` section for this bag."""
+    overrides: dict[str, Any] | None = None
+    """Overrides of the `sensors` section for this bag (any of its keys)."""
+    poses: dict[str, Any] | None = None
+    """Overrides of the `poses` section for this bag (any of its keys)."""
 
     def validate(self) -> None:
         ok = isinstance(self.path, str) or (

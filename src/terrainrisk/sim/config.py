@@ -1,17 +1,16 @@
-"""Typed params sections read by the simulator: ``sites.<site>``, ``simulate``, ``sensors``, ``vehicle``.
+"""Typed params sections of the simulator: ``sites.<site>`` and ``simulate``.
 
 Each dataclass documents its keys; ``validate`` rejects impossible values with a ConfigError that
-names the key. ``sensors`` and ``vehicle`` mirror ``conf/sensors/rzr.yaml`` and ``conf/vehicle/rzr.yaml``.
+names the key. The simulator reads ``sensors`` and ``vehicle`` through their one schema
+(``terrainrisk.core.sensors``, ``terrainrisk.core.vehicle``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.ontology import BY_NAME
-from terrainrisk.core.vehicle import WHEELS
 
 TERRAIN_CLASSES = ("trail", "gravel", "sand", "hardpack")
 OBJECT_CLASSES = ("bush", "tree", "grass", "rock", "log")
@@ -24,288 +23,131 @@ def _need(cond: bool, key: str, msg: str) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# sensors / vehicle (shared sections; the simulator renders what they describe)
-# --------------------------------------------------------------------------------------------
-@dataclass
-class Mount:
-    xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    """translation (m) of the sensor frame in base_link"""
-    rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    """roll, pitch, yaw (rad), R = Rz(yaw) Ry(pitch) Rx(roll)"""
-
-
-@dataclass
-class CameraModelConfig:
-    width: int = 480
-    """image width (px)"""
-    height: int = 297
-    """image height (px)"""
-    hfov_deg: float = 80.0
-    """horizontal field of view (deg) of the undistorted pinhole"""
-    D: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
-    """plumb_bob distortion k1 k2 p1 p2 k3"""
-
-
-@dataclass
-class CameraConfig:
-    image_topic: str = "/camera/front/image_raw/compressed"
-    """topic of the images (CompressedImage, or Image when simulate.image_format is raw)"""
-    info_topic: str = "/camera/front/camera_info"
-    """topic of the CameraInfo"""
-    frame: str = "camera_front_optical"
-    """frame_id of the camera's optical frame"""
-    mount: Mount = field(default_factory=Mount)
-    """camera *body* frame (x fwd, z up) in base_link; the optical frame is derived"""
-    model: CameraModelConfig = field(default_factory=CameraModelConfig)
-    """pinhole + radial-tangential model"""
-    hood_polygon: list[Any] = field(default_factory=list)
-    """the hood's pixels: polygon in normalised image coordinates (x right, y down)"""
-
-
-@dataclass
-class LidarConfig:
-    topic: str = ""
-    """PointCloud2 topic"""
-    frame: str = ""
-    """frame_id of the clouds"""
-    mount: Mount = field(default_factory=Mount)
-    """LiDAR frame in base_link"""
-
-
-@dataclass
-class LidarModelConfig:
-    rate_hz: float = 10.0
-    """spin rate (scans per second)"""
-    azimuth_resolution_deg: float = 0.8
-    """azimuth step between firings (deg)"""
-    max_range: float = 100.0
-    """farthest return (m)"""
-    min_range: float = 0.5
-    """nearest return (m)"""
-
-
-@dataclass
-class OdometryTopicConfig:
-    topic: str = "/lio_sam/mapping/odometry"
-    """nav_msgs/Odometry topic"""
-    frame_id: str = "odom"
-    """header frame_id"""
-    child_frame_id: str = "odom_mapping"
-    """child_frame_id as LIO-SAM writes it"""
-    pose_frame: str = "velodyne_front"
-    """the LiDAR frame whose pose the odometry gives"""
-
-
-@dataclass
-class SensorsConfig:
-    base_frame: str = "base_link"
-    """vehicle frame"""
-    odom_frame: str = "odom"
-    """odometry frame"""
-    tf_static_topic: str = "/tf_static"
-    """static transforms topic"""
-    tf_topic: str = "/tf"
-    """dynamic transforms topic (not written by the simulator)"""
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    """the front camera"""
-    lidars: dict[str, LidarConfig] = field(default_factory=dict)
-    """id -> LiDAR"""
-    lidar_model: LidarModelConfig = field(default_factory=LidarModelConfig)
-    """VLP-32C model shared by all LiDARs"""
-    odometry: OdometryTopicConfig = field(default_factory=OdometryTopicConfig)
-    """LIO-SAM odometry topic"""
-
-    def validate(self) -> None:
-        m = self.camera.model
-        _need(
-            m.width > 0 and m.height > 0,
-            "sensors.camera.model",
-            f"size {m.width}x{m.height} must be positive",
-        )
-        _need(
-            0 < m.hfov_deg < 170,
-            "sensors.camera.model.hfov_deg",
-            f"{m.hfov_deg} must be in (0, 170)",
-        )
-        _need(len(self.lidars) > 0, "sensors.lidars", "at least one LiDAR is needed")
-        frames = [li.frame for li in self.lidars.values()]
-        _need(
-            self.odometry.pose_frame in frames,
-            "sensors.odometry.pose_frame",
-            f"'{self.odometry.pose_frame}' is not a LiDAR frame; known: {', '.join(frames)}",
-        )
-        lm = self.lidar_model
-        _need(lm.rate_hz > 0, "sensors.lidar_model.rate_hz", "must be > 0")
-        _need(
-            0 < lm.azimuth_resolution_deg <= 10,
-            "sensors.lidar_model.azimuth_resolution_deg",
-            "must be in (0, 10]",
-        )
-        _need(
-            0 <= lm.min_range < lm.max_range,
-            "sensors.lidar_model.min_range",
-            "must be >= 0 and < max_range",
-        )
-
-
-@dataclass
-class BodyBox:
-    min: list[float] = field(default_factory=lambda: [-0.6, -0.85, 0.0])
-    """box corner (m, base_link)"""
-    max: list[float] = field(default_factory=lambda: [3.3, 0.85, 2.1])
-    """opposite corner (m, base_link)"""
-
-
-@dataclass
-class VehicleConfig:
-    name: str = "polaris_rzr_s4_1000"
-    """vehicle model"""
-    wheelbase: float = 2.67
-    """rear to front axle (m)"""
-    track: float = 1.52
-    """between the tyres' centre lines (m)"""
-    tyre_width: float = 0.25
-    """m"""
-    tyre_radius: float = 0.34
-    """m"""
-    body_box: BodyBox = field(default_factory=BodyBox)
-    """the body as a box in base_link (casts the vehicle's shadow)"""
-    projected_wheels: list[str] = field(default_factory=lambda: ["front_left", "front_right"])
-    """wheels whose contact lines are projected"""
-
-    def validate(self) -> None:
-        _need(self.wheelbase > 0, "vehicle.wheelbase", "must be > 0")
-        _need(self.track > self.tyre_width > 0, "vehicle.track", "must exceed tyre_width > 0")
-        bad = [w for w in self.projected_wheels if w not in WHEELS]
-        _need(not bad, "vehicle.projected_wheels", f"unknown {bad}; known: {', '.join(WHEELS)}")
-
-
-# --------------------------------------------------------------------------------------------
-# sites.<site>
+# sites.<site>: no defaults, every site preset (conf/site/) spells every key
 # --------------------------------------------------------------------------------------------
 @dataclass
 class WorldConfig:
-    length_m: float = 0.0
+    length_m: float
     """world extent along the trail (m); 0 = just long enough for drive, horizon and test region"""
-    width_m: float = 160.0
+    width_m: float
     """world extent across the trail (m)"""
-    resolution_m: float = 0.5
+    resolution_m: float
     """heightfield grid spacing (m)"""
-    start_margin_m: float = 40.0
+    start_margin_m: float
     """world behind the start of the drive (m)"""
-    texture_resolution_m: float = 0.1
+    texture_resolution_m: float
     """cell size (m) of the world-coordinate surface class / albedo rasters"""
 
 
 @dataclass
 class TerrainConfig:
-    wavelengths_m: list[float] = field(default_factory=lambda: [150.0, 50.0, 15.0, 4.0, 1.5])
+    wavelengths_m: list[float]
     """noise octaves: wavelength (m) of each"""
-    amplitudes_m: list[float] = field(default_factory=lambda: [6.0, 2.0, 0.4, 0.08, 0.02])
+    amplitudes_m: list[float]
     """noise octaves: height amplitude (m) of each"""
-    washes: int = 3
+    washes: int
     """number of dry washes / ditches crossing the world"""
-    wash_depth_m: float = 1.0
+    wash_depth_m: float
     """depth of the washes (m)"""
-    trail_flatten_m: float = 5.0
+    trail_flatten_m: float
     """half-width (m) of the smoothed band along the trail"""
-    trail_depth_m: float = 0.12
+    trail_depth_m: float
     """the trail lies this much below its surroundings (m)"""
-    rim_height_m: float = 12.0
+    rim_height_m: float
     """hills raised along the world's side edges (hide the world's end)"""
-    materials: dict[str, float] = field(default_factory=lambda: {"gravel": 1.0})
+    materials: dict[str, float]
     """off-trail surface class -> weight (trail, gravel, sand, hardpack)"""
-    material_scale_m: float = 20.0
+    material_scale_m: float
     """size of off-trail material patches (m)"""
 
 
 @dataclass
 class TrailConfig:
-    material: str = "trail"
+    material: str
     """surface class of the trail"""
-    width_m: float = 3.4
+    width_m: float
     """trail width (m)"""
-    curve_amplitude_m: float = 14.0
+    curve_amplitude_m: float
     """lateral meander amplitude (m)"""
-    curve_wavelength_m: float = 110.0
+    curve_wavelength_m: float
     """typical meander wavelength (m)"""
-    edge_noise_m: float = 0.35
+    edge_noise_m: float
     """raggedness of the trail's edge (m)"""
-    track_darkening: float = 0.15
+    track_darkening: float
     """relative darkening of the tyre tracks"""
 
 
 @dataclass
 class ObjectConfig:
-    density: float = 0.0
+    density: float
     """instances per 100 m2 where the density map is 1 (off the trail)"""
-    trail_density: float = 0.0
+    trail_density: float
     """instances per 100 m2 on and beside the trail (within 1 m of its edge)"""
-    size_m: list[float] = field(default_factory=lambda: [0.5, 1.5])
+    size_m: list[float]
     """min, max size (m): bush/rock diameter, tree/grass height, log length"""
-    clearance_m: float = 3.0
+    clearance_m: float
     """smallest distance (m) of off-trail instances from the trail centre line"""
-    patchiness: float = 0.5
+    patchiness: float
     """0 = uniform, 1 = strongly clustered density map"""
 
 
 @dataclass
 class MaterialConfig:
-    color: list[float] = field(default_factory=lambda: [128.0, 128.0, 128.0])
+    color: list[float]
     """base albedo RGB (0..255)"""
-    variation: float = 0.15
+    variation: float
     """relative brightness variation of the texture / between instances"""
-    grain_m: float = 0.5
+    grain_m: float
     """size of the texture's finest detail (m)"""
-    reflectivity: float = 0.3
+    reflectivity: float
     """LiDAR intensity factor (0..1)"""
 
 
 @dataclass
 class SunConfig:
-    azimuth_deg: float = 200.0
+    azimuth_deg: float
     """direction of the sun in the world frame, counter-clockwise from +x (deg)"""
-    elevation_deg: float = 40.0
+    elevation_deg: float
     """sun elevation (deg)"""
-    intensity: float = 1.0
+    intensity: float
     """direct light"""
-    ambient: float = 0.35
+    ambient: float
     """sky ambient light"""
-    sky_zenith: list[float] = field(default_factory=lambda: [70.0, 120.0, 200.0])
+    sky_zenith: list[float]
     """sky colour overhead (RGB)"""
-    sky_horizon: list[float] = field(default_factory=lambda: [190.0, 210.0, 230.0])
+    sky_horizon: list[float]
     """sky colour at the horizon (RGB)"""
 
 
 @dataclass
 class LookConfig:
-    noise_sigma: float = 2.5
+    noise_sigma: float
     """sensor noise (grey levels, std)"""
-    exposure_variation: float = 0.08
+    exposure_variation: float
     """slow relative exposure variation"""
-    gain: float = 1.0
+    gain: float
     """overall exposure"""
 
 
 @dataclass
 class SiteConfig:
-    seed: int = 0
+    seed: int
     """seed of the world, the drive and the sensors"""
-    world: WorldConfig = field(default_factory=WorldConfig)
+    world: WorldConfig
     """extent and resolution"""
-    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    terrain: TerrainConfig
     """heightfield and off-trail surfaces"""
-    trail: TrailConfig = field(default_factory=TrailConfig)
+    trail: TrailConfig
     """the trail the vehicle drives"""
-    objects: dict[str, ObjectConfig] = field(default_factory=dict)
+    objects: dict[str, ObjectConfig]
     """class (bush, tree, grass, rock, log) -> placement"""
-    palette: dict[str, MaterialConfig] = field(default_factory=dict)
+    palette: dict[str, MaterialConfig]
     """class -> appearance (every surface and object class used)"""
-    sun: SunConfig = field(default_factory=SunConfig)
+    sun: SunConfig
     """lighting"""
-    look: LookConfig = field(default_factory=LookConfig)
+    look: LookConfig
     """camera response"""
-    test_region_m: float = 120.0
+    test_region_m: float
     """length of trail beyond the drive (and its horizon) kept for the test set (m)"""
 
     def validate(self, name: str | None = None) -> None:

@@ -35,10 +35,12 @@ from terrainrisk.core.geometry import (
     transform_points,
 )
 from terrainrisk.core.ontology import class_id, ids_in_group, to_classes_yaml
+from terrainrisk.core.sensors import SensorsConfig
+from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.io.pcd import write_lio_sam_transformations
 from terrainrisk.sim.appearance import Appearance
 from terrainrisk.sim.bagwrite import BagWriter
-from terrainrisk.sim.config import SensorsConfig, SimulateConfig, SiteConfig, VehicleConfig
+from terrainrisk.sim.config import SimulateConfig, SiteConfig
 from terrainrisk.sim.contact_sheet import make_sheet
 from terrainrisk.sim.lidar import DUST, LidarSim
 from terrainrisk.sim.motion import (

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from terrainrisk.core.ontology import class_id
-from terrainrisk.sim.config import LidarModelConfig, LidarSimConfig
+from terrainrisk.core.sensors import LidarModelConfig
+from terrainrisk.sim.config import LidarSimConfig
 from terrainrisk.sim.motion import Trajectory
 from terrainrisk.sim.render import Vehicle
 from terrainrisk.sim.world import World

@@ -10,8 +10,8 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation, Slerp
 
 from terrainrisk.core.geometry import make_transform, to_pos_quat
-from terrainrisk.core.vehicle import WHEELS, wheel_centre, wheel_contact_points
-from terrainrisk.sim.config import SimulateConfig, VehicleConfig
+from terrainrisk.core.vehicle import WHEELS, VehicleConfig, wheel_centre, wheel_contact_points
+from terrainrisk.sim.config import SimulateConfig
 from terrainrisk.sim.world import World
 
 

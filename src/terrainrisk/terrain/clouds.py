@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from terrainrisk.core.errors import InputError
 from terrainrisk.core.geometry import invert
+from terrainrisk.core.vehicle import BodyBox
 
 log = logging.getLogger(__name__)
 
@@ -242,10 +243,9 @@ class CloudParams:
     max_range: float = 80.0
     """range crop, maximum (m)"""
     remove_body: bool = True
-    """drop returns inside the vehicle's body box (base_link)"""
-    body_box_min: list[float] = field(default_factory=lambda: [-0.6, -0.85, 0.0])
-    body_box_max: list[float] = field(default_factory=lambda: [3.3, 0.85, 2.1])
+    """drop returns inside the vehicle's body box (``vehicle.body_box``, base_link)"""
     dust: DustFilter = field(default_factory=DustFilter)
+    """dust and outlier removal per scan"""
     voxel: float = 0.15
     """voxel size (m) of the merged frame cloud; 0 keeps every point"""
     ground_cell: float = 0.25
@@ -284,8 +284,10 @@ class ScanCache:
         T_base_lidar: dict[str, np.ndarray],
         poses,
         params: CloudParams,
+        body_box: BodyBox | None = None,
     ):
         self.scans = scans
+        self.body_box = body_box if body_box is not None else BodyBox()
         self.T_base_lidar = T_base_lidar
         self.poses = poses
         self.p = params
@@ -328,7 +330,7 @@ class ScanCache:
         T_bl = self.T_base_lidar[lidar]
         xyz_base = xyz @ T_bl[:3, :3].T + T_bl[:3, 3]
         if self.p.remove_body:
-            keep &= outside_box_mask(xyz_base, self.p.body_box_min, self.p.body_box_max)
+            keep &= outside_box_mask(xyz_base, self.body_box.min, self.body_box.max)
         counts["body"] = int(keep.sum())
         # poses at the points' times (deskew) or at the scan stamp
         times = sc.point_times_ns(i) if self.p.deskew else None
