@@ -42,14 +42,14 @@ import pandas as pd  # noqa: E402
 from _machine import describe  # noqa: E402
 
 import terrainrisk.terrain.clouds as tc  # noqa: E402
-from stages import clouds as clouds_stage  # noqa: E402
-from stages import extract, poses, simulate  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
-from terrainrisk.core.config import apply_overrides, load_section, read_params, select, to_schema  # noqa: E402
+from terrainrisk.core.config import apply_overrides, load_section, read_params, select  # noqa: E402
 from terrainrisk.core.vehicle import BodyBox  # noqa: E402
-from terrainrisk.io.bags import bag_config  # noqa: E402
+from terrainrisk.io import extraction, pose_import  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.io.tf import load_transforms  # noqa: E402
+from terrainrisk.sim.drive import simulate_site  # noqa: E402
+from terrainrisk.terrain.cloud_build import CloudsConfig, build_clouds  # noqa: E402
 
 PAPER_AZIMUTH_DEG = 0.2  # VLP-32C at 600 rpm (10 Hz)
 
@@ -86,21 +86,21 @@ def make_drive(
         ],
     )
     t0 = time.perf_counter()
-    simulate.run(params, site, paths["bag"], paths["truth"], paths["testset"])
+    simulate_site(params, site, paths["bag"], paths["truth"], paths["testset"])
     t1 = time.perf_counter()
-    entry, sensors, _ = bag_config(params, bag_id)
-    ecfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
-    manifest = extract.run(ecfg, entry, sensors, paths["extracted"], bag_id)
-    pcfg, entry, sensors = poses.load_config(params, bag_id)
-    poses.run(pcfg, entry, sensors, paths["extracted"], paths["poses"], bag_id)
+    ecfg, entry, sensors = extraction.load_config(params, bag_id)
+    manifest = extraction.extract_bag(ecfg, entry, sensors, paths["extracted"], bag_id)
+    pcfg, entry, sensors = pose_import.load_config(params, bag_id)
+    pose_import.import_poses(pcfg, entry, sensors, paths["extracted"], paths["poses"], bag_id)
     return {**paths, "params": params, "bag_id": bag_id, "simulate_s": t1 - t0,
             "prepare_s": time.perf_counter() - t1, "manifest": manifest}  # fmt: skip
 
 
-def clouds_config(params) -> tuple[clouds_stage.CloudsConfig, BodyBox]:
-    """The stage's typed config and the vehicle's body box, as its ``main`` loads them."""
-    cfg = load_section(clouds_stage.CloudsConfig, "clouds", params)
-    return cfg, load_section(BodyBox, "vehicle.body_box", params)
+def clouds_config(params) -> tuple[CloudsConfig, BodyBox]:
+    """The stage's typed config and the vehicle's body box, as the stage loads them."""
+    return load_section(CloudsConfig, "clouds", params), load_section(
+        BodyBox, "vehicle.body_box", params
+    )
 
 
 class Timer:
@@ -239,7 +239,7 @@ def main() -> None:
             runs = [time_core(cfg, box, d["extracted"], d["poses"]) for _ in range(repeats)]
             r = min(runs, key=lambda x: x["total"])
             t0 = time.perf_counter()
-            clouds_stage.run(cfg, box, d["extracted"], d["poses"], work / "clouds")
+            build_clouds(cfg, box, d["extracted"], d["poses"], work / "clouds")
             r["stage"] = time.perf_counter() - t0
             r["az"], r["sim_s"], r["prep_s"] = az, d["simulate_s"], d["prepare_s"]
             rows.append(r)

@@ -26,9 +26,9 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]  # stages/ and the tiny-bag writ
 from omegaconf import OmegaConf  # noqa: E402
 from tinybags import DriveSpec, params_for, write_drive  # noqa: E402
 
-from stages import extract  # noqa: E402
-from terrainrisk.core.config import read_params, select, to_schema  # noqa: E402
-from terrainrisk.io.bags import bag_config, open_bag  # noqa: E402
+from terrainrisk.core.config import read_params  # noqa: E402
+from terrainrisk.io.bags import open_bag  # noqa: E402
+from terrainrisk.io.extraction import extract_bag, load_config  # noqa: E402
 
 
 def bare_read(bag_path, sensors) -> tuple[float, int, int]:
@@ -48,15 +48,14 @@ def bare_read(bag_path, sensors) -> tuple[float, int, int]:
 
 def bench_one(bag_path: Path, work: Path, repeats: int) -> None:
     params = read_params(params_for(str(bag_path), work))
-    entry, sensors, _ = bag_config(params, "tiny")
-    cfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
+    cfg, entry, sensors = load_config(params, "tiny")
     size = bag_path.stat().st_size / 1e6
     best_bare, best_stage = float("inf"), float("inf")
     for r in range(repeats):
         sec, nbytes, frames = bare_read(bag_path, sensors)
         best_bare = min(best_bare, sec)
         t0 = time.perf_counter()
-        m = extract.run(cfg, entry, sensors, work / f"out{r}", "tiny")
+        m = extract_bag(cfg, entry, sensors, work / f"out{r}", "tiny")
         best_stage = min(best_stage, time.perf_counter() - t0)
         shutil.rmtree(work / f"out{r}")
     mb = nbytes / 1e6

@@ -18,7 +18,7 @@ from _machine import describe  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
 from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert  # noqa: E402
 from terrainrisk.core.vehicle import VehicleGeometry  # noqa: E402
-from terrainrisk.terrain.labels import label_frame  # noqa: E402
+from terrainrisk.terrain.labels import LabelOptions, label_frame  # noqa: E402
 
 
 def scene(n=200_000, seed=0):
@@ -52,14 +52,12 @@ def main() -> None:
     for w, h in ((480, 297), (960, 594)):
         cam = CameraModel.from_hfov(w, h, 80.0)
         for method in ("range_image", "kdtree"):
-            label_frame(
-                cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method
-            )
+            opts = LabelOptions(rho=0.35, gate_deg=0.5, gate_below_deg=None, occlusion_lift=0.0,
+                                method=method)  # fmt: skip
+            label_frame(cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, opts)
             n, t0 = 0, time.perf_counter()
             while time.perf_counter() - t0 < 3.0:
-                label_frame(
-                    cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, 0.35, 0.5, method
-                )
+                label_frame(cam, invert(T_base_cam), fut[0], fut, contacts, cloud, None, opts)
                 n += 1
             dt = (time.perf_counter() - t0) / n
             print(

@@ -38,7 +38,6 @@ from _machine import describe  # noqa: E402
 from bench_clouds import clouds_config, make_drive  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from stages.labels import LabelsConfig  # noqa: E402
 from terrainrisk.core.camera import CameraModel, polygon_mask  # noqa: E402
 from terrainrisk.core.config import load_section, select  # noqa: E402
 from terrainrisk.core.geometry import invert  # noqa: E402
@@ -46,18 +45,18 @@ from terrainrisk.core.vehicle import VehicleConfig  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.io.tf import load_transforms  # noqa: E402
 from terrainrisk.terrain.clouds import (  # noqa: E402
-    OBSTACLE,
     LidarScans,
     ScanCache,
     build_frame_cloud,
     camera_view_crop,
 )
-from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns  # noqa: E402
+from terrainrisk.terrain.labelling import LabelsConfig  # noqa: E402
+from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns, label_frame  # noqa: E402
 from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 
 
 def frames_to_label(
-    d: dict, clouds_cfg, labels_cfg, use_true_poses: bool
+    d: dict, clouds_cfg, body_box, labels_cfg, use_true_poses: bool
 ) -> tuple[list[dict], CameraModel, np.ndarray]:
     """Per extracted frame with a truth frame: future poses, its cloud (odom) and the true mask.
 
@@ -82,7 +81,11 @@ def frames_to_label(
     else:
         poses = PoseInterpolator.from_parquet(d["poses"] / "poses.parquet", max_gap_ns=gap)
     cache = ScanCache(
-        scans, {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}, poses, clouds_cfg
+        scans,
+        {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids},
+        poses,
+        clouds_cfg,
+        body_box,
     )
     tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
     stamps = np.sort(pd.read_parquet(ext / "frames.parquet")["stamp_ns"].to_numpy(np.int64))
@@ -106,7 +109,7 @@ def frames_to_label(
             ),
             camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg),
         )
-        cloud = fc.xyz if labels_cfg.occluders == "all" else fc.xyz[fc.cls == OBSTACLE]
+        cloud = labels_cfg.occluding(fc.xyz, fc.cls)
         truth_mask = cv2.imread(str(truth / tframes.loc[stamp, "trajectory_file"]), cv2.IMREAD_UNCHANGED) > 0  # fmt: skip
         out.append({"stamp": int(stamp), "T_fut": T_fut, "cloud": cloud, "truth_mask": truth_mask})
     return out, camera, invert(T_base_cam)
@@ -117,7 +120,8 @@ def sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate
     swept = dataclasses.replace(cfg, rho=rho, gate_deg=gate)
     t0 = time.perf_counter()
     for f in frames:
-        lab = swept.label(camera, T_cam_base, f["T_fut"], contacts, f["cloud"], hood)
+        T_fut = f["T_fut"]
+        lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, f["cloud"], hood, swept)
         counts.append(mask_scores(lab.mask > 0, f["truth_mask"]))
         k, w, s = np.meshgrid(
             np.arange(len(f["T_fut"])), np.arange(len(wheels)), np.arange(2), indexing="ij"
@@ -174,7 +178,7 @@ def main() -> None:
         t0 = time.perf_counter()
         d = make_drive(Path(tmp), args.site, seconds, camera=None)
         params = d["params"]
-        clouds_cfg = clouds_config(params)
+        clouds_cfg, body_box = clouds_config(params)
         cfg = load_section(LabelsConfig, "labels", params)
         vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
         hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
@@ -189,7 +193,9 @@ def main() -> None:
             if args.below
             else [cfg.gate_below_deg]
         )
-        frames, camera, T_cam_base = frames_to_label(d, clouds_cfg, cfg, args.poses == "true")
+        frames, camera, T_cam_base = frames_to_label(
+            d, clouds_cfg, body_box, cfg, args.poses == "true"
+        )
         hood = polygon_mask(hood_poly, camera.width, camera.height)
         tcontacts = pd.read_parquet(d["truth"] / "contacts.parquet")
         print(f"site {args.site}, {seconds:.0f} s drive, camera {camera.width}x{camera.height}, "

@@ -69,15 +69,15 @@ def _rate(fn, n: int) -> tuple[float, float]:
 def worker(site_name: str, frames: int, scans: int) -> dict:
     import numpy as np
 
-    from stages.simulate import load
     from terrainrisk.core.camera import CameraModel
     from terrainrisk.core.config import read_params
+    from terrainrisk.sim.config import load_config
     from terrainrisk.sim.drive import Simulation
     from terrainrisk.sim.lidar import LidarSim
     from terrainrisk.sim.render import CameraRenderer, Vehicle
 
     params = read_params(ROOT / "params.yaml")
-    site, sim_cfg, sensors, vehicle = load(params, site_name)
+    site, sim_cfg, sensors, vehicle = load_config(params, site_name)
     rss0 = _rss_mib()
     t0 = time.perf_counter()
     sim = Simulation(site_name, site, sim_cfg, sensors, vehicle)

@@ -7,6 +7,9 @@ import logging
 import sys
 from collections.abc import Callable
 
+from omegaconf import DictConfig
+
+from terrainrisk.core.config import apply_overrides, read_params
 from terrainrisk.core.errors import TerrainRiskError
 
 
@@ -20,6 +23,11 @@ def parser(description: str) -> argparse.ArgumentParser:
         "overrides", nargs="*", help="optional key=value overrides of params, e.g. labels.rho=0.3"
     )
     return p
+
+
+def load_params(args: argparse.Namespace) -> DictConfig:
+    """The params file of ``--params`` with the command line's ``key=value`` overrides applied."""
+    return apply_overrides(read_params(args.params), args.overrides)
 
 
 def run_main(fn: Callable[[list[str] | None], None], argv: list[str] | None = None) -> int:

@@ -2,377 +2,22 @@
 
     python -m stages.extract --bag-id <id> --out data/extracted/<id> [key=value ...]
 
-Reads ``dataset.bags.<id>``, ``sensors`` (with the bag's ``overrides``) and ``extract``. Writes,
-atomically, into ``--out``:
-
-- ``frames.parquet``: the selected camera frames, columns ``stamp_ns`` (int64 header stamp),
-  ``file`` (``images/<stamp_ns>.jpg`` for JPEG sources, byte-for-byte, ``.png`` otherwise),
-  ``bytes``, ``width``, ``height``, ``encoding`` (the source's format/encoding), ``bag_time_ns``
-  (recording time), ``index`` (the frame's position among all frames of the topic).
-- ``images/``: the image files.
-- ``camera.yaml``: ``CameraModel.save`` format, from CameraInfo or ``sensors.camera.calibration``.
-- ``transforms.yaml``: extrinsics in base_link (see ``terrainrisk.io.tf``).
-- ``scans/<lidar_id>.npz``: every scan of each LiDAR (see ``terrainrisk.io.bags.ScanSet``).
-- ``manifest.json``: the bag's identity, per-topic counts/types/time ranges, what was written.
+Reads ``dataset.bags.<id>``, ``sensors`` (with the bag's ``overrides``) and ``extract``; writes
+``frames.parquet``, ``images/``, ``camera.yaml``, ``transforms.yaml``, ``scans/<lidar>.npz`` and
+``manifest.json`` atomically into ``--out`` (see ``terrainrisk.io.extraction``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import shutil
 import sys
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-import pandas as pd
-from omegaconf import OmegaConf
-from tqdm import tqdm
-
-from stages._cli import parser, run_main
-from terrainrisk.core.atomic import atomic_dir
-from terrainrisk.core.camera import CameraModel
-from terrainrisk.core.config import read_params, select, to_schema
-from terrainrisk.core.errors import ConfigError, InputError
-from terrainrisk.core.sensors import SensorsConfig
-from terrainrisk.io import pointcloud2
-from terrainrisk.io.bags import (
-    BagEntry,
-    ScanWriter,
-    bag_config,
-    header_stamp_ns,
-    odometry_positions,
-    open_bag,
-)
-from terrainrisk.io.images import IMAGE_TYPES, FrameSelector, encode_image
-from terrainrisk.io.tf import save_transforms, tree_from_bag
+from stages._cli import load_params, parser, run_main
+from terrainrisk.io.extraction import extract_bag, load_config
 
 log = logging.getLogger("extract")
-
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-
-
-@dataclass
-class SelectConfig:
-    mode: str = "time"
-    """Which camera frames to keep: every (every n-th), time (min_interval_s apart) or distance."""
-    every: int = 1
-    """mode every: keep every n-th frame."""
-    min_interval_s: float = 0.2
-    """mode time: least time between kept frames (0.2 s keeps 5 of the simulator's 10 Hz)."""
-    min_distance_m: float = 1.0
-    """mode distance: least distance travelled between kept frames (from sensors.odometry.topic)."""
-    tolerance: float = 0.1
-    """Fraction of the interval/distance forgiven, so that stamp jitter does not skip frames."""
-    odometry_span: bool = True
-    """Keep only frames inside the time span of sensors.odometry.topic (when the bag has it):
-    LIO-SAM starts after the camera, and frames without poses cannot be labelled."""
-
-    def validate(self) -> None:
-        if self.mode not in FrameSelector.MODES:
-            raise ConfigError(
-                f"params 'extract.select.mode' is '{self.mode}'; expected one of {', '.join(FrameSelector.MODES)}"
-            )
-        if (
-            self.every < 1
-            or self.min_interval_s < 0
-            or self.min_distance_m < 0
-            or not 0 <= self.tolerance < 1
-        ):
-            raise ConfigError(
-                "params 'extract.select': every >= 1, min_interval_s >= 0, min_distance_m >= 0, 0 <= tolerance < 1"
-            )
-
-
-@dataclass
-class ExtractConfig:
-    select: SelectConfig = field(default_factory=SelectConfig)
-    """Camera frame selection."""
-    default_typestore: str = "ros2_humble"
-    """rosbags typestore for ROS2 bags that carry no message definitions."""
-    tf_dynamic: bool = False
-    """Also take sensor mounts from /tf (first sample of each edge) when /tf_static lacks them."""
-    workers: int = 2
-    """Threads that encode and write images."""
-    png_compression: int = 1
-    """zlib level (0-9) of PNGs written from raw images (lossless at any level)."""
-
-    def validate(self) -> None:
-        self.select.validate()
-        if self.workers < 1 or not 0 <= self.png_compression <= 9:
-            raise ConfigError("params 'extract': workers must be >= 1 and png_compression 0..9")
-
-
-def _calibration(sensors: SensorsConfig) -> CameraModel | None:
-    cal = sensors.camera.calibration
-    if cal is None:
-        return None
-    if isinstance(cal, str):
-        return CameraModel.load(cal)
-    if isinstance(cal, dict):
-        d = dict(cal)
-        d.setdefault("frame_id", sensors.camera.frame)
-        return CameraModel.from_dict(d, "sensors.camera.calibration")
-    raise ConfigError(
-        f"params 'sensors.camera.calibration' must be a path or a mapping; got {type(cal).__name__}"
-    )
-
-
-def _transforms(tree, sensors: SensorsConfig) -> dict[str, Any]:
-    base = sensors.base_frame
-    out: dict[str, Any] = {"base_frame": base}
-    out["camera"] = {
-        "frame": sensors.camera.frame,
-        "T_base_frame": tree.lookup_static(base, sensors.camera.frame),
-    }
-    out["lidars"] = {
-        lid: {"frame": ls.frame, "T_base_frame": tree.lookup_static(base, ls.frame)}
-        for lid, ls in sensors.lidars.items()
-    }
-    pf = sensors.odometry.pose_frame or base
-    out["pose_frame"] = {
-        "frame": pf,
-        "T_base_frame": tree.lookup_static(base, pf) if pf != base else np.eye(4),
-    }
-    out["static_frames"] = {f: tree.lookup_static(base, f) for f in tree.reachable_static(base)}
-    return out
-
-
-def run(
-    cfg: ExtractConfig, entry: BagEntry, sensors: SensorsConfig, out: Path, bag_id: str = "bag"
-) -> dict:
-    """Extract one bag into ``out`` (written atomically). Returns the manifest."""
-    t_start = time.perf_counter()
-    source = f"dataset.bags.{bag_id}.path"
-    with open_bag(entry.path, cfg.default_typestore, source) as bag:
-        ident = bag.identity()
-        log.info("opened %s: %s, %d messages", bag.name, ident["storage"], ident["message_count"])
-        if ident["message_count"] == 0:
-            raise InputError(
-                f"bag {bag.name} holds no messages; expected camera, LiDAR and TF topics"
-            )
-        cam = sensors.camera
-        img_conns = bag.require_topic(cam.image_topic, IMAGE_TYPES, "camera image topic")
-        calib = _calibration(sensors)
-        info_conns = []
-        if calib is None:
-            if not cam.info_topic:
-                raise ConfigError(
-                    "sensors.camera: neither info_topic nor calibration is set; one is needed for camera.yaml"
-                )
-            info_conns = bag.require_topic(cam.info_topic, [CAMERA_INFO], "camera info topic")
-        lidar_conns = {
-            lid: bag.require_topic(ls.topic, [POINTCLOUD2], f"LiDAR '{lid}' topic")
-            for lid, ls in sensors.lidars.items()
-        }
-        tree = tree_from_bag(
-            bag, sensors.tf_static_topic, sensors.tf_topic if cfg.tf_dynamic else None
-        )
-        if cfg.tf_dynamic:
-            tree.dynamic_as_static()
-        transforms = _transforms(tree, sensors)
-
-        sel = cfg.select
-        track = (None, None)
-        odo = sensors.odometry.topic
-        if sel.mode == "distance" and not odo:
-            raise ConfigError(
-                "extract.select.mode is distance but sensors.odometry.topic is not set"
-            )
-        if sel.mode == "distance" or (sel.odometry_span and odo and bag.has_topic(odo)):
-            track = odometry_positions(bag, odo)
-            if not len(track[0]):
-                raise InputError(f"bag {bag.name}: odometry topic '{odo}' has no messages")
-        span = None
-        if sel.odometry_span and track[0] is not None:
-            span = (int(track[0][0]), int(track[0][-1]))
-        selector = FrameSelector(
-            sel.mode,
-            sel.every,
-            sel.min_interval_s,
-            sel.min_distance_m,
-            *track,
-            tolerance=sel.tolerance,
-        )
-
-        with atomic_dir(out) as tmp:
-            (tmp / "images").mkdir()
-            (tmp / "scans").mkdir()
-            result = _main_pass(
-                cfg, bag, tmp, selector, span, img_conns, info_conns, lidar_conns, cam
-            )
-            rows, camera_info_model, scan_summary, topic_stats, n_frames, n_outside = result
-            camera = calib if calib is not None else camera_info_model
-            if camera is None:
-                raise InputError(
-                    f"bag {bag.name}: camera info topic '{cam.info_topic}' has no messages"
-                )
-            if not rows:
-                raise InputError(
-                    f"bag {bag.name}: no camera frames selected from '{cam.image_topic}' ({n_frames} frames, "
-                    f"{n_outside} outside the odometry span {span})"
-                )
-            frames = (
-                pd.DataFrame(rows).sort_values("stamp_ns", kind="stable").reset_index(drop=True)
-            )
-            if camera.frame_id and camera.frame_id.lstrip("/") != cam.frame:
-                log.warning(
-                    "CameraInfo frame_id '%s' differs from sensors.camera.frame '%s'; using the latter",
-                    camera.frame_id,
-                    cam.frame,
-                )
-            camera.frame_id = cam.frame
-            sizes = frames[["width", "height"]].drop_duplicates()
-            if len(sizes) > 1 or (int(sizes.iloc[0, 0]), int(sizes.iloc[0, 1])) != (
-                camera.width,
-                camera.height,
-            ):
-                log.warning(
-                    "image sizes %s differ from the calibration's %dx%d",
-                    sizes.values.tolist(),
-                    camera.width,
-                    camera.height,
-                )
-            frames.to_parquet(tmp / "frames.parquet", index=False)
-            camera.save(tmp / "camera.yaml")
-            save_transforms(tmp / "transforms.yaml", transforms)
-            manifest = {
-                "bag_id": bag_id,
-                "bag": ident,
-                "topics": {
-                    t: {"type": typ, "count": n, **topic_stats.get(t, {})}
-                    for t, (typ, n) in bag.topics().items()
-                },
-                "frames": {
-                    "topic": cam.image_topic,
-                    "available": n_frames,
-                    "outside_odometry_span": n_outside,
-                    "odometry_span_ns": list(span) if span else None,
-                    "selected": len(frames),
-                    "selection": OmegaConf.to_container(OmegaConf.structured(sel)),
-                    "stamp_range_ns": [int(frames.stamp_ns.iloc[0]), int(frames.stamp_ns.iloc[-1])],
-                    "bytes": int(frames["bytes"].sum()),
-                },
-                "camera": {
-                    "source": "calibration" if calib is not None else cam.info_topic,
-                    "width": camera.width,
-                    "height": camera.height,
-                },
-                "scans": scan_summary,
-                "tf_frames": tree.frames,
-                "written": [
-                    "frames.parquet",
-                    "images/",
-                    "camera.yaml",
-                    "transforms.yaml",
-                    "manifest.json",
-                ]
-                + [f"scans/{lid}.npz" for lid in scan_summary],
-            }
-            # no wall-clock figures in outputs: the same bag and params give the same bytes
-            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-    log.info(
-        "wrote %s: %d of %d frames, %s scans, in %.1f s",
-        out,
-        len(frames),
-        n_frames,
-        {k: v["scans"] for k, v in scan_summary.items()},
-        time.perf_counter() - t_start,
-    )
-    return manifest
-
-
-def _main_pass(cfg, bag, tmp: Path, selector, span, img_conns, info_conns, lidar_conns, cam):
-    """One pass over image, info and LiDAR messages.
-
-    Images are encoded and written, and clouds decoded, by a thread pool (numpy, OpenCV and file
-    writes release the GIL); decoded scans are streamed to disk in message order per LiDAR.
-    """
-    img_ids = {id(c) for c in img_conns}
-    info_ids = {id(c) for c in info_conns}
-    lidar_of = {id(c): lid for lid, cs in lidar_conns.items() for c in cs}
-    conns = [*img_conns, *info_conns, *(c for cs in lidar_conns.values() for c in cs)]
-    total = sum(int(c.msgcount) for c in conns)
-    writers = {
-        lid: ScanWriter(tmp / "scans" / f"{lid}.npz", f"LiDAR '{lid}' topic {cs[0].topic}")
-        for lid, cs in lidar_conns.items()
-    }
-    queued: dict[str, deque] = {lid: deque() for lid in lidar_conns}
-    stats: dict[str, dict] = {}
-    rows: list[dict] = []
-    pending: deque = deque()
-    seen_stamps: set[int] = set()
-    camera_model, n_frames, dup, outside = None, 0, 0, 0
-    limit = 4 * cfg.workers  # bound the memory held by queued messages
-
-    def write(msg, msgtype, stamp, t, index):
-        enc = encode_image(msg, msgtype, cam.image_topic, cfg.png_compression)
-        rel = f"images/{stamp}.{enc.ext}"
-        (tmp / rel).write_bytes(enc.data)
-        return {"stamp_ns": stamp, "file": rel, "bytes": len(enc.data), "width": enc.width, "height": enc.height,
-                "encoding": enc.encoding, "bag_time_ns": t, "index": index}  # fmt: skip
-
-    def decode(msg, source):
-        fields, dropped = pointcloud2.decode(msg, source)
-        return header_stamp_ns(msg), fields, dropped
-
-    def drain(lid, keep):
-        q = queued[lid]
-        while q and (len(q) > keep or q[0].done()):
-            writers[lid].add(*q.popleft().result())
-
-    try:
-        with ThreadPoolExecutor(cfg.workers) as pool:
-            for conn, t, msg in tqdm(
-                bag.messages(conns), total=total, desc="extract", unit="msg", mininterval=1.0
-            ):
-                st = stats.setdefault(conn.topic, {"first_ns": t, "last_ns": t})
-                st["last_ns"] = t
-                cid = id(conn)
-                if cid in img_ids:
-                    stamp = header_stamp_ns(msg)
-                    n_frames += 1
-                    if stamp in seen_stamps:
-                        dup += 1
-                        continue
-                    if span is not None and not span[0] <= stamp <= span[1]:
-                        outside += 1
-                        continue
-                    if selector.offer(stamp):
-                        seen_stamps.add(stamp)
-                        pending.append(
-                            pool.submit(write, msg, conn.msgtype, stamp, t, n_frames - 1)
-                        )
-                        while pending and (len(pending) > limit or pending[0].done()):
-                            rows.append(pending.popleft().result())
-                elif cid in info_ids:
-                    if camera_model is None:
-                        camera_model = CameraModel.from_camera_info(msg)
-                else:
-                    lid = lidar_of[cid]
-                    queued[lid].append(pool.submit(decode, msg, writers[lid].source))
-                    drain(lid, limit)
-            rows.extend(f.result() for f in pending)
-            for lid in queued:
-                drain(lid, 0)
-        if dup:
-            log.warning("%d camera frame(s) with a repeated header stamp skipped", dup)
-        for w in writers.values():
-            if not len(w):
-                raise InputError(f"bag {bag.name}: {w.source} has no messages")
-        summary = {lid: {"file": f"scans/{lid}.npz", **w.close()} for lid, w in writers.items()}
-    finally:
-        for w in writers.values():
-            shutil.rmtree(w.parts, ignore_errors=True)
-    if outside:
-        log.info("%d camera frame(s) outside the odometry's time span %s skipped", outside, span)
-    return rows, camera_model, summary, stats, n_frames, outside
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -382,14 +27,18 @@ def main(argv: list[str] | None = None) -> None:
         "--out", required=True, type=Path, help="output folder, e.g. data/extracted/<id>"
     )
     args = p.parse_args(argv)
-    params = read_params(args.params)
-    if args.overrides:
-        from terrainrisk.core.config import apply_overrides
-
-        params = apply_overrides(params, args.overrides)
-    entry, sensors, _ = bag_config(params, args.bag_id)
-    cfg = to_schema(select(params, "extract"), ExtractConfig, "extract")
-    run(cfg, entry, sensors, args.out, args.bag_id)
+    cfg, entry, sensors = load_config(load_params(args), args.bag_id)
+    t_start = time.perf_counter()
+    manifest = extract_bag(cfg, entry, sensors, args.out, args.bag_id)
+    frames = manifest["frames"]
+    log.info(
+        "wrote %s: %d of %d frames, %s scans, in %.1f s",
+        args.out,
+        frames["selected"],
+        frames["available"],
+        {k: v["scans"] for k, v in manifest["scans"].items()},
+        time.perf_counter() - t_start,
+    )
 
 
 if __name__ == "__main__":

@@ -2,284 +2,21 @@
 
 python -m stages.labels --bag-id ID --extracted data/extracted/ID --poses data/poses/ID --clouds data/clouds/ID --out data/labels/SITE/ID
 
-Outputs (``--out``), a training set for the site's model:
-    ``images/<stamp_ns>.<ext>`` (the camera images, bytes copied), ``masks/<stamp_ns>.png``
-    (uint8 0/255, image size, hood excluded), ``overlays/<stamp_ns>.jpg`` (for people),
-    ``frames.parquet`` (one row per frame: ``stamp_ns, image_file, mask_file, overlay_file,
-    mask_share, usable, flags, horizon_s, points_projected, points_in_view, points_occluded,
-    cloud_points``), ``contacts.parquet`` (one row per contact point: ``stamp_ns, k, wheel, side,
-    u, v, z_cam, in_view, occluded, evidence``; side 0 = the tyre's inner edge, 1 = outer) and
-    ``meta.json``.
-Flags: ``no_pose`` (the frame's time is not covered: skipped), ``horizon_short`` (the poses end
-before t + horizon: what is covered is used), ``no_cloud`` (no frame cloud), ``empty_mask``.
+Reads ``labels``, ``vehicle`` and ``sensors.camera.hood_polygon``; writes ``images/``, ``masks/``,
+``overlays/``, ``frames.parquet``, ``contacts.parquet`` and ``meta.json`` into ``--out`` (see
+``terrainrisk.terrain.labelling``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import shutil
 import sys
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
-import numpy as np
-import pandas as pd
-from omegaconf import OmegaConf
-from tqdm import tqdm
-
-from stages._cli import parser, run_main
-from terrainrisk.core.atomic import atomic_dir
-from terrainrisk.core.camera import CameraModel, polygon_mask
-from terrainrisk.core.config import apply_overrides, load_section, read_params, select
-from terrainrisk.core.errors import ConfigError, InputError
-from terrainrisk.core.geometry import invert
-from terrainrisk.core.vehicle import VehicleConfig, VehicleGeometry
-from terrainrisk.io.poses import PoseInterpolator
-from terrainrisk.io.tf import load_transforms
-from terrainrisk.terrain.clouds import OBSTACLE, load_frame_cloud
-from terrainrisk.terrain.labels import (
-    FrameLabel,
-    future_poses,
-    horizon_offsets_ns,
-    label_frame,
-    overlay,
-)
-from terrainrisk.terrain.occlusion import METHODS
+from stages._cli import load_params, parser, run_main
+from terrainrisk.terrain.labelling import label_drive, load_config
 
 log = logging.getLogger("labels")
-
-
-@dataclass
-class LabelsConfig:
-    horizon_s: float = 4.0
-    """how far ahead the trajectory is projected (s); the paper's tau"""
-    step_s: float = 0.1
-    """spacing of the contact lines (s); the paper samples at 10 Hz"""
-    rho: float = 0.25
-    """a contact point is occluded when (p_r - o_r) / p_r > rho"""
-    gate_deg: float = 0.25
-    """angular gate (deg): cloud points farther than this from a contact point's ray are ignored"""
-    gate_below_deg: float | None = 0.0
-    """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
-    not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
-    occlusion_lift: float = 0.1
-    """the occlusion test looks at each contact point raised by this much (m): visible when the
-    tyre just above it is, so a rut or a stone a few cm high does not cut the trajectory"""
-    method: str = "range_image"
-    """occlusion search: range_image (fast) or kdtree (exact)"""
-    cell_deg: float = 0.25
-    """cell of the spherical range image (deg)"""
-    occluders: str = "all"
-    """which cloud points may occlude: all, or obstacles (ground then never hides the trail)"""
-    near_plane: float = 0.5
-    """quadrilaterals are clipped at this depth in front of the camera (m)"""
-    without_cloud: str = "skip"
-    """a frame without a cloud: skip it, or project without occlusion filtering (project)"""
-    min_horizon_s: float = 1.0
-    """frames whose covered horizon is shorter are flagged unusable"""
-    min_mask_share: float = 0.002
-    """masks covering less of the image than this are flagged empty_mask (unusable)"""
-    max_pose_gap_s: float = 0.5
-    """poses further apart than this are a gap; the horizon stops there"""
-    overlays: bool = True
-    """write an overlay JPEG per frame"""
-
-    def label(self, camera, T_cam_base, T_fut, contacts, cloud, hood) -> FrameLabel:
-        """``label_frame`` of the frame at ``T_fut[0]`` with these params (one place for them all)."""
-        return label_frame(
-            camera,
-            T_cam_base,
-            T_fut[0],
-            T_fut,
-            contacts,
-            cloud,
-            hood,
-            self.rho,
-            self.gate_deg,
-            self.method,
-            self.cell_deg,
-            self.near_plane,
-            self.gate_below_deg,
-            self.occlusion_lift,
-        )
-
-    def validate(self) -> None:
-        if self.step_s <= 0 or self.horizon_s < self.step_s:
-            raise ConfigError(
-                f"params 'labels.horizon_s/step_s' must satisfy 0 < step <= horizon, got {self.horizon_s}, {self.step_s}"
-            )
-        if not 0 < self.rho < 1:
-            raise ConfigError(f"params 'labels.rho' must lie in (0, 1), got {self.rho}")
-        if self.method not in METHODS:
-            raise ConfigError(
-                f"params 'labels.method' is '{self.method}'; expected one of {', '.join(METHODS)}"
-            )
-        if self.occluders not in ("all", "obstacles"):
-            raise ConfigError(
-                f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles"
-            )
-        if self.without_cloud not in ("skip", "project"):
-            raise ConfigError(
-                f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project"
-            )
-
-
-def run(
-    cfg: LabelsConfig,
-    vehicle: VehicleGeometry,
-    hood_polygon,
-    extracted: Path,
-    poses_dir: Path,
-    clouds_dir: Path,
-    out: Path,
-) -> dict:
-    frames_path = extracted / "frames.parquet"
-    if not frames_path.is_file():
-        raise InputError(f"{frames_path} not found; run the extract stage first")
-    frames = pd.read_parquet(frames_path).sort_values("stamp_ns")
-    camera = CameraModel.load(extracted / "camera.yaml")
-    T_cam_base = invert(load_transforms(extracted / "transforms.yaml")["camera"]["T_base_frame"])
-    poses = PoseInterpolator.from_parquet(
-        poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
-    )
-    contacts = vehicle.contact_points()
-    hood = polygon_mask(hood_polygon, camera.width, camera.height)
-    offsets = horizon_offsets_ns(cfg.horizon_s, cfg.step_s)
-    wheel_names = np.array(vehicle.projected_wheels)
-
-    rows, contact_rows = [], []
-    with atomic_dir(out) as tmp:
-        for sub in ("images", "masks", "overlays"):
-            (tmp / sub).mkdir()
-        for fr in tqdm(
-            frames.itertuples(index=False), total=len(frames), desc="labels", unit="frame"
-        ):
-            stamp = int(fr.stamp_ns)
-            row = {
-                "stamp_ns": stamp,
-                "image_file": "",
-                "mask_file": "",
-                "overlay_file": "",
-                "mask_share": 0.0,
-                "usable": False,
-                "flags": "",
-                "horizon_s": 0.0,
-                "points_projected": 0,
-                "points_in_view": 0,
-                "points_occluded": 0,
-                "cloud_points": 0,
-            }
-            flags = []
-            T_fut = future_poses(poses, stamp, offsets)
-            covered = len(T_fut)
-            if covered == 0:
-                rows.append({**row, "flags": "no_pose"})
-                continue
-            if covered < len(offsets):
-                flags.append("horizon_short")
-            cloud_file = clouds_dir / "frames" / f"{stamp}.npz"
-            cloud = None
-            if cloud_file.is_file():
-                c = load_frame_cloud(cloud_file)
-                cloud = c["xyz"] if cfg.occluders == "all" else c["xyz"][c["cls"] == OBSTACLE]
-                row["cloud_points"] = int(len(c["xyz"]))
-            if cloud is None or row["cloud_points"] == 0:
-                flags.append("no_cloud")
-                if cfg.without_cloud == "skip":
-                    rows.append({**row, "flags": ",".join(flags)})
-                    continue
-            lab = cfg.label(camera, T_cam_base, T_fut, contacts, cloud, hood)
-            share = float((lab.mask > 0).mean())
-            horizon = (covered - 1) * cfg.step_s
-            if share < cfg.min_mask_share:
-                flags.append("empty_mask")
-            ext = Path(fr.file).suffix
-            image_file = f"images/{stamp}{ext}"
-            shutil.copyfile(extracted / fr.file, tmp / image_file)
-            mask_file = f"masks/{stamp}.png"
-            cv2.imwrite(str(tmp / mask_file), lab.mask)
-            overlay_file = ""
-            if cfg.overlays:
-                bgr = cv2.imread(str(extracted / fr.file), cv2.IMREAD_COLOR)
-                if bgr is None:
-                    raise InputError(f"{extracted / fr.file}: not a readable image")
-                ov = overlay(bgr[:, :, ::-1].copy(), lab)
-                overlay_file = f"overlays/{stamp}.jpg"
-                cv2.imwrite(str(tmp / overlay_file), ov[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
-            rows.append(
-                {
-                    **row,
-                    "image_file": image_file,
-                    "mask_file": mask_file,
-                    "overlay_file": overlay_file,
-                    "mask_share": share,
-                    "horizon_s": horizon,
-                    # frames without a cloud only get here when configured to project without one
-                    "usable": "empty_mask" not in flags and horizon >= cfg.min_horizon_s,
-                    "flags": ",".join(flags),
-                    "points_projected": int(lab.in_view.size),
-                    "points_in_view": int(lab.in_view.sum()),
-                    "points_occluded": int((lab.occluded & lab.in_view).sum()),
-                }
-            )
-            k, w, s = np.meshgrid(
-                np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij"
-            )
-            contact_rows.append(
-                pd.DataFrame(
-                    {
-                        "stamp_ns": np.full(k.size, stamp, np.int64),
-                        "k": k.ravel().astype(np.int16),
-                        "wheel": wheel_names[w.ravel()],
-                        "side": s.ravel().astype(np.int8),
-                        "u": lab.uv[..., 0].ravel(),
-                        "v": lab.uv[..., 1].ravel(),
-                        "z_cam": lab.p_cam[..., 2].ravel(),
-                        "in_view": lab.in_view.ravel(),
-                        "occluded": lab.occluded.ravel(),
-                        "evidence": lab.evidence.ravel(),
-                    }
-                )
-            )
-        table = pd.DataFrame(rows)
-        table.to_parquet(tmp / "frames.parquet", index=False)
-        cols = [
-            "stamp_ns",
-            "k",
-            "wheel",
-            "side",
-            "u",
-            "v",
-            "z_cam",
-            "in_view",
-            "occluded",
-            "evidence",
-        ]
-        contacts_df = (
-            pd.concat(contact_rows, ignore_index=True)
-            if contact_rows
-            else pd.DataFrame(columns=cols)
-        )
-        contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
-        counts = {
-            f: int(table["flags"].str.contains(f).sum())
-            for f in ("no_pose", "horizon_short", "no_cloud", "empty_mask")
-        }
-        meta = {
-            "frames": len(table),
-            "usable": int(table["usable"].sum()),
-            "flags": counts,
-            "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean())
-            if table["usable"].any()
-            else 0.0,
-            "params": asdict(cfg),
-            "wheels": list(wheel_names),
-        }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
-    log.info("wrote %d masks (%d usable) to %s; flags %s", len(table), meta["usable"], out, counts)
-    return meta
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -290,18 +27,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--clouds", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
-    params = apply_overrides(read_params(args.params), args.overrides)
-    if args.bag_id not in select(params, "dataset.bags"):
-        raise ConfigError(
-            f"bag id '{args.bag_id}' is not configured; known: {', '.join(select(params, 'dataset.bags'))}"
-        )
-    cfg = load_section(LabelsConfig, "labels", params)
-    vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
-    hood = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
-    for path in (args.extracted, args.poses, args.clouds):
-        if not path.is_dir():
-            raise InputError(f"input folder {path} not found")
-    run(cfg, vehicle, hood, args.extracted, args.poses, args.clouds, args.out)
+    cfg, vehicle, hood = load_config(load_params(args), args.bag_id)
+    meta = label_drive(cfg, vehicle, hood, args.extracted, args.poses, args.clouds, args.out)
+    log.info("wrote %d masks (%d usable) to %s; flags %s", meta["frames"], meta["usable"],
+             args.out, meta["flags"])  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -25,10 +25,6 @@ LAYERS = ["core", "io", "terrain", "learn", "eval"]
 # sim renders synthetic drives: above io, beside terrain; it may import only core and io.
 SIM_MAY_IMPORT = {"core", "io", "sim"}
 
-# Phase 1 only: stages.score still imports the config schemas of stages.labels and stages.clouds.
-# Phase 2 of issue 14 (thin stages, schemas in the library) removes this pair; then delete it.
-KNOWN_STAGE_IMPORTS = {("stages.score", "stages.labels"), ("stages.score", "stages.clouds")}
-
 
 def module_file(name: str) -> Path | None:
     """The source file of a project module or package, or None for anything else."""
@@ -195,16 +191,15 @@ def test_stages_do_not_import_each_other() -> None:
         for dst in sorted(imports_of(path)):
             if not dst.startswith("stages.") or dst == "stages._cli" or dst == src:
                 continue
-            if (src, dst) not in KNOWN_STAGE_IMPORTS:
-                bad.append(f"{src} imports {dst}")
+            bad.append(f"{src} imports {dst}")
     assert not bad, "stages import each other (only stages._cli is shared):\n" + "\n".join(bad)
 
 
-def test_known_stage_imports_are_still_needed() -> None:
-    """An exception that no longer happens must be removed from KNOWN_STAGE_IMPORTS."""
-    stale = [
-        pair
-        for pair in sorted(KNOWN_STAGE_IMPORTS)
-        if pair[1] not in imports_of(module_file(pair[0]))
+def test_benches_use_the_library_not_the_stages() -> None:
+    bad = [
+        f"{p.relative_to(ROOT).as_posix()} imports {dst}"
+        for p in sorted((ROOT / "bench").glob("*.py"))
+        for dst in sorted(imports_of(p))
+        if dst == "stages" or dst.startswith("stages.")
     ]
-    assert not stale, f"remove these from KNOWN_STAGE_IMPORTS: {stale}"
+    assert not bad, "benches import stages (call the library instead):\n" + "\n".join(bad)

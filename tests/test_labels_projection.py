@@ -10,7 +10,10 @@ from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert
 from terrainrisk.core.vehicle import VehicleGeometry
-from terrainrisk.terrain.labels import clip_polygon_near, fill_polygons, label_frame
+from terrainrisk.terrain.labels import LabelOptions, clip_polygon_near, fill_polygons, label_frame
+
+# the paper's rho and a round 0.5 deg gate, no lift
+OPTS = LabelOptions(rho=0.35, gate_deg=0.5, gate_below_deg=None, occlusion_lift=0.0)
 
 
 def _vehicle(**kw):
@@ -39,9 +42,7 @@ def test_straight_drive_projects_to_expected_pixels():
     T_base_cam = body_to_optical(from_xyz_rpy([1.2, 0, 1.75], [0, 0, 0]))  # level camera
     veh = _vehicle()
     fut = _straight_drive()
-    lab = label_frame(
-        cam, invert(T_base_cam), fut[0], fut, veh.contact_points(), None, None, 0.35, 0.5
-    )
+    lab = label_frame(cam, invert(T_base_cam), fut[0], fut, veh.contact_points(), None, None, OPTS)
     # contact point of the left tyre's outer side (side 1) at time k: base (2.67 + 0.8 k, 0.885, 0)
     # in the level camera: X = -0.885, Y = 1.75, Z = 2.67 + 0.8 k - 1.2
     k = np.arange(41)

@@ -13,6 +13,7 @@ from tinybags import NS, T0, DriveSpec, T_base, params_for, truth_pose, write_dr
 from stages import extract, poses
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.geometry import from_pos_quat, to_pos_quat
+from terrainrisk.io import pose_import
 from terrainrisk.io.pcd import write_lio_sam_transformations
 from terrainrisk.io.poses import (
     PoseInterpolator,
@@ -349,8 +350,8 @@ def test_bag_sources_of_base_link(drive, overrides, tmp_path):
     tmp, _, params = drive
     bag2 = tmp_path / "p2"
     st = _ros2_pose_bag(bag2)
-    out = poses.run(
-        *poses.load_config(_with_bag(params, bag2, overrides), "tiny"),
+    out = pose_import.import_poses(
+        *pose_import.load_config(_with_bag(params, bag2, overrides), "tiny"),
         tmp / "ext",
         tmp_path / "out",
         "tiny",

@@ -17,10 +17,9 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 from simtiny import tiny_params
 
-from stages import extract, poses, simulate
-from terrainrisk.core.config import select, to_schema
-from terrainrisk.io.bags import bag_config
+from terrainrisk.io import extraction, pose_import
 from terrainrisk.io.poses import PoseInterpolator, load_poses
+from terrainrisk.sim.drive import simulate_site
 
 EXACT = [
     "simulate.odometry.drift_m_per_100m=0.0",
@@ -32,12 +31,13 @@ EXACT = [
 
 def _run(tmp_path, extra):
     params = tiny_params(*extra, f"dataset.bags.arroyo_train.path={tmp_path / 'a.bag'}")
-    simulate.run(params, "arroyo", tmp_path / "a.bag", tmp_path / "truth", tmp_path / "test")
-    entry, sensors, _ = bag_config(params, "arroyo_train")
-    ecfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
-    manifest = extract.run(ecfg, entry, sensors, tmp_path / "ext", "arroyo_train")
-    pcfg, entry, sensors = poses.load_config(params, "arroyo_train")
-    report = poses.run(pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "arroyo_train")
+    simulate_site(params, "arroyo", tmp_path / "a.bag", tmp_path / "truth", tmp_path / "test")
+    ecfg, entry, sensors = extraction.load_config(params, "arroyo_train")
+    manifest = extraction.extract_bag(ecfg, entry, sensors, tmp_path / "ext", "arroyo_train")
+    pcfg, entry, sensors = pose_import.load_config(params, "arroyo_train")
+    report = pose_import.import_poses(
+        pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "arroyo_train"
+    )
     gt = pd.read_parquet(tmp_path / "truth" / "poses_gt.parquet")
     truth = PoseInterpolator(
         gt.stamp_ns.to_numpy(np.int64),
@@ -85,11 +85,11 @@ def test_drifting_odometry_stays_within_the_configured_drift(tmp_path):
 
 def test_mojave_preset_extracts_and_imports(tmp_path):
     params = tiny_params(f"dataset.bags.mojave_train.path={tmp_path / 'm.bag'}", site="mojave")
-    simulate.run(params, "mojave", tmp_path / "m.bag", tmp_path / "truth", tmp_path / "test")
-    entry, sensors, _ = bag_config(params, "mojave_train")
-    ecfg = to_schema(select(params, "extract"), extract.ExtractConfig, "extract")
-    extract.run(ecfg, entry, sensors, tmp_path / "ext", "mojave_train")
-    pcfg, entry, sensors = poses.load_config(params, "mojave_train")
-    assert poses.run(pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "mojave_train")[
-        "frames_covered"
-    ]
+    simulate_site(params, "mojave", tmp_path / "m.bag", tmp_path / "truth", tmp_path / "test")
+    ecfg, entry, sensors = extraction.load_config(params, "mojave_train")
+    extraction.extract_bag(ecfg, entry, sensors, tmp_path / "ext", "mojave_train")
+    pcfg, entry, sensors = pose_import.load_config(params, "mojave_train")
+    report = pose_import.import_poses(
+        pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "mojave_train"
+    )
+    assert report["frames_covered"]

@@ -13,16 +13,16 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from stages.clouds import CloudsConfig
-from stages.extract import ExtractConfig
-from stages.labels import LabelsConfig
-from stages.poses import PosesConfig
-from stages.score import ScoreConfig
 from terrainrisk.core.config import read_params, to_schema
 from terrainrisk.core.sensors import LidarSensor, SensorsConfig
 from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.io.bags import BagEntry
+from terrainrisk.io.extraction import ExtractConfig
+from terrainrisk.io.pose_import import PosesConfig
 from terrainrisk.sim.config import SimulateConfig, SiteConfig
+from terrainrisk.terrain.cloud_build import CloudsConfig
+from terrainrisk.terrain.labelling import LabelsConfig
+from terrainrisk.terrain.truth_score import ScoreConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = read_params(ROOT / "params.yaml")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages.score import registration_error
 from terrainrisk.terrain.clouds import GROUND
+from terrainrisk.terrain.truth_score import registration_error
 
 
 def _rings(rng, n_rings, offset, z):

@@ -15,13 +15,13 @@ from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation, Slerp
 from simtiny import tiny_params
 
-from stages.simulate import load, run
 from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.geometry import from_pos_quat, invert, transform_points
 from terrainrisk.core.ontology import ids_in_group, to_classes_yaml
 from terrainrisk.io.pcd import LIO_SAM_FIELDS, read_pcd
 from terrainrisk.io.pointcloud2 import decode
-from terrainrisk.sim.drive import Simulation
+from terrainrisk.sim.config import load_config
+from terrainrisk.sim.drive import Simulation, simulate_site
 from terrainrisk.sim.lidar import DUST
 
 NS = 1_000_000_000
@@ -29,7 +29,7 @@ NS = 1_000_000_000
 
 def _simulate(root: Path, *extra: str) -> tuple[Path, Path, Path]:
     bag, truth, test = root / "raw" / "arroyo_train.bag", root / "truth", root / "test"
-    run(tiny_params(*extra), "arroyo", bag, truth, test)
+    simulate_site(tiny_params(*extra), "arroyo", bag, truth, test)
     return bag, truth, test
 
 
@@ -135,7 +135,9 @@ def test_tf_static_has_camera_and_lidars(bag_messages):
 
 def test_lidar_points_lie_on_rendered_surfaces(outputs, bag_messages):
     bag, truth, _ = outputs
-    sim = Simulation("arroyo", *load(tiny_params(), "arroyo"))  # same seed and config: same world
+    sim = Simulation(
+        "arroyo", *load_config(tiny_params(), "arroyo")
+    )  # same seed and config: same world
     import open3d as o3d
 
     pose = _gt(truth)

@@ -7,9 +7,9 @@ import pytest
 from simtiny import ROOT, tiny_params
 
 from stages._cli import run_main
-from stages.simulate import load, main
+from stages.simulate import main
 from terrainrisk.core.errors import ConfigError
-from terrainrisk.sim.config import SimulateConfig
+from terrainrisk.sim.config import SimulateConfig, load_config
 from terrainrisk.sim.drive import Simulation
 from terrainrisk.sim.motion import drifted
 
@@ -32,7 +32,7 @@ from terrainrisk.sim.motion import drifted
 )
 def test_bad_config_names_key(override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        Simulation("arroyo", *load(tiny_params(override), "arroyo"))
+        Simulation("arroyo", *load_config(tiny_params(override), "arroyo"))
 
 
 def test_unknown_site_lists_known(tmp_path, capsys):

@@ -20,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from omegaconf import DictConfig, OmegaConf
 
+from terrainrisk.core.config import select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.sensors import SensorsConfig
 
@@ -520,16 +522,12 @@ class BagEntry:
             )
 
 
-def bag_config(params, bag_id: str) -> tuple[BagEntry, SensorsConfig, Any]:
-    """The bag entry ``dataset.bags.<id>``, its sensors (overrides merged) and the raw params.
+def bag_entry(params, bag_id: str) -> BagEntry:
+    """The bag entry ``dataset.bags.<id>``.
 
     Raises:
-        ConfigError: the id is not configured (lists the configured ids) or a section is malformed.
+        ConfigError: the id is not configured (lists the configured ids) or the entry is malformed.
     """
-    from omegaconf import DictConfig, OmegaConf
-
-    from terrainrisk.core.config import select, to_schema
-
     bags = OmegaConf.select(params, "dataset.bags")
     if not isinstance(bags, DictConfig):
         raise ConfigError("params key 'dataset.bags' not found or not a mapping of bag ids")
@@ -537,7 +535,16 @@ def bag_config(params, bag_id: str) -> tuple[BagEntry, SensorsConfig, Any]:
         raise ConfigError(
             f"bag id '{bag_id}' is not configured; dataset.bags has: {', '.join(map(str, bags)) or '(none)'}"
         )
-    entry = to_schema(bags[bag_id], BagEntry, f"dataset.bags.{bag_id}")
+    return to_schema(bags[bag_id], BagEntry, f"dataset.bags.{bag_id}")
+
+
+def bag_config(params, bag_id: str) -> tuple[BagEntry, SensorsConfig, Any]:
+    """The bag entry ``dataset.bags.<id>``, its sensors (overrides merged) and the raw params.
+
+    Raises:
+        ConfigError: the id is not configured (lists the configured ids) or a section is malformed.
+    """
+    entry = bag_entry(params, bag_id)
     sensors = select(params, "sensors")
     if entry.overrides:
         sensors = OmegaConf.merge(sensors, entry.overrides)

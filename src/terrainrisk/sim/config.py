@@ -9,8 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from omegaconf import DictConfig
+
+from terrainrisk.core.config import to_schema
 from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.ontology import BY_NAME
+from terrainrisk.core.sensors import SensorsConfig
+from terrainrisk.core.vehicle import VehicleConfig
 
 TERRAIN_CLASSES = ("trail", "gravel", "sand", "hardpack")
 OBJECT_CLASSES = ("bush", "tree", "grass", "rock", "log")
@@ -323,3 +328,23 @@ class SimulateConfig:
         _need(li.dust_clumps_per_scan >= 0, "simulate.lidar.dust_clumps_per_scan", "must be >= 0")
         _need(self.testset.frames >= 1, "simulate.testset.frames", "must be >= 1")
         _need(self.contact_sheet_frames >= 1, "simulate.contact_sheet_frames", "must be >= 1")
+
+
+def load_config(
+    params: DictConfig, site: str
+) -> tuple[SiteConfig, SimulateConfig, SensorsConfig, VehicleConfig]:
+    """The typed sections the simulator reads: ``sites.<site>``, ``simulate``, ``sensors``, ``vehicle``."""
+    sites = params.get("sites") or {}
+    if site not in sites:
+        raise ConfigError(
+            f"unknown site '{site}'; known sites (params 'sites'): {', '.join(sites) or '(none)'}"
+        )
+    for key in ("simulate", "sensors", "vehicle"):
+        if key not in params:
+            raise ConfigError(f"params section '{key}' is missing")
+    site_cfg = to_schema(params.sites[site], SiteConfig, f"sites.{site}")
+    site_cfg.validate(f"sites.{site}")
+    sensors = to_schema(params.sensors, SensorsConfig, "sensors")
+    sensors.validate_renderable()
+    return (site_cfg, to_schema(params.simulate, SimulateConfig, "simulate"), sensors,
+            to_schema(params.vehicle, VehicleConfig, "vehicle"))  # fmt: skip

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import yaml
+from omegaconf import DictConfig
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
@@ -40,7 +41,7 @@ from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.io.pcd import write_lio_sam_transformations
 from terrainrisk.sim.appearance import Appearance
 from terrainrisk.sim.bagwrite import BagWriter
-from terrainrisk.sim.config import SimulateConfig, SiteConfig
+from terrainrisk.sim.config import SimulateConfig, SiteConfig, load_config
 from terrainrisk.sim.contact_sheet import make_sheet
 from terrainrisk.sim.lidar import DUST, LidarSim
 from terrainrisk.sim.motion import (
@@ -395,3 +396,8 @@ class Simulation:
         pd.DataFrame(rows).to_parquet(out / "index.parquet", index=False)
         (out / "classes.yaml").write_text(yaml.safe_dump(to_classes_yaml(), sort_keys=False))
         return n
+
+
+def simulate_site(params: DictConfig, site: str, bag: Path, truth: Path, testset: Path) -> dict:
+    """Simulate ``site`` and write the bag, the truth folder and the test set (all or nothing)."""
+    return Simulation(site, *load_config(params, site)).run(Path(bag), Path(truth), Path(testset))

@@ -16,11 +16,62 @@ import cv2
 import numpy as np
 
 from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.geometry import invert
-from terrainrisk.terrain.occlusion import occluded_points
+from terrainrisk.terrain.clouds import OBSTACLE
+from terrainrisk.terrain.occlusion import METHODS, occluded_points
 
 FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
 SUPERSAMPLE = 4  # masks are filled at this many times the image resolution, then area-averaged
+
+
+@dataclass
+class LabelOptions:
+    """How one frame is labelled; the fields are the ``labels`` params keys of the same name
+    (``LabelsConfig`` extends them with the stage's own keys)."""
+
+    horizon_s: float = 4.0
+    """how far ahead the trajectory is projected (s); the paper's tau"""
+    step_s: float = 0.1
+    """spacing of the contact lines (s); the paper samples at 10 Hz"""
+    rho: float = 0.25
+    """a contact point is occluded when (p_r - o_r) / p_r > rho"""
+    gate_deg: float = 0.25
+    """angular gate (deg): cloud points farther than this from a contact point's ray are ignored"""
+    gate_below_deg: float | None = 0.0
+    """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
+    not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
+    occlusion_lift: float = 0.1
+    """the occlusion test looks at each contact point raised by this much (m): visible when the
+    tyre just above it is, so a rut or a stone a few cm high does not cut the trajectory"""
+    method: str = "range_image"
+    """occlusion search: range_image (fast) or kdtree (exact)"""
+    cell_deg: float = 0.25
+    """cell of the spherical range image (deg)"""
+    occluders: str = "all"
+    """which cloud points may occlude: all, or obstacles (ground then never hides the trail)"""
+    near_plane: float = 0.5
+    """quadrilaterals are clipped at this depth in front of the camera (m)"""
+
+    def validate(self) -> None:
+        if self.step_s <= 0 or self.horizon_s < self.step_s:
+            raise ConfigError(
+                f"params 'labels.horizon_s/step_s' must satisfy 0 < step <= horizon, got {self.horizon_s}, {self.step_s}"
+            )
+        if not 0 < self.rho < 1:
+            raise ConfigError(f"params 'labels.rho' must lie in (0, 1), got {self.rho}")
+        if self.method not in METHODS:
+            raise ConfigError(
+                f"params 'labels.method' is '{self.method}'; expected one of {', '.join(METHODS)}"
+            )
+        if self.occluders not in ("all", "obstacles"):
+            raise ConfigError(
+                f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles"
+            )
+
+    def occluding(self, xyz: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """The points of a frame cloud that may hide a contact point (``occluders``)."""
+        return xyz if self.occluders == "all" else xyz[cls == OBSTACLE]
 
 
 def horizon_offsets_ns(horizon_s: float, step_s: float) -> np.ndarray:
@@ -130,20 +181,16 @@ def label_frame(
     contacts_base: np.ndarray,
     cloud_odom: np.ndarray | None,
     hood_mask: np.ndarray | None,
-    rho: float,
-    gate_deg: float,
-    method: str = "range_image",
-    cell_deg: float = 0.25,
-    near: float = 0.5,
-    below_deg: float | None = None,
-    lift: float = 0.0,
+    opts: LabelOptions,
 ) -> FrameLabel:
     """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O).
 
-    The occlusion test looks at each contact point raised by ``lift`` (m, up in base_link at its
-    time): a contact point counts as visible when the tyre just above it is, so a rut or a stone
-    a few centimetres high does not cut the trajectory.
+    ``cloud_odom`` holds the points that may occlude (``opts.occluding``). The occlusion test looks
+    at each contact point raised by ``opts.occlusion_lift`` (m, up in base_link at its time): a
+    contact point counts as visible when the tyre just above it is, so a rut or a stone a few
+    centimetres high does not cut the trajectory.
     """
+    near, lift = opts.near_plane, opts.occlusion_lift
     p_cam = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, contacts_base)
     shape = p_cam.shape[:-1]
     flat = p_cam.reshape(-1, 3)
@@ -165,7 +212,15 @@ def label_frame(
             raised = np.asarray(contacts_base, float) + [0.0, 0.0, lift]
             query = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, raised)
             query = query.reshape(-1, 3)
-        occ, ev = occluded_points(cloud_cam, query, rho, gate_deg, method, cell_deg, below_deg)
+        occ, ev = occluded_points(
+            cloud_cam,
+            query,
+            opts.rho,
+            opts.gate_deg,
+            opts.method,
+            opts.cell_deg,
+            opts.gate_below_deg,
+        )
     else:
         occ = np.zeros(len(flat), bool)
         ev = np.zeros(len(flat), bool)

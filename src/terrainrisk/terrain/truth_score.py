@@ -1,0 +1,291 @@
+"""The ``score`` stage's run: quality of clouds and labels against the simulator's truth.
+
+``score_drive`` writes ``metrics.json`` (a DVC metric) with three groups:
+    ``clouds``: dust removed / true points lost, obstacle precision / recall, registration
+    (median distance between ground points of different LiDARs) with the pipeline's poses and
+    with true poses;
+    ``labels``: mask IoU / precision and occluded-flag precision / recall of the stage's output
+    (LIO-SAM poses);
+    ``labels_true_poses``: the same, re-labelled here with the simulator's true poses (and clouds
+    rebuilt with them), so the cost of odometry drift shows.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from terrainrisk.core.atomic import atomic_dir
+from terrainrisk.core.camera import CameraModel, polygon_mask
+from terrainrisk.core.config import load_section
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.core.geometry import invert
+from terrainrisk.core.vehicle import BodyBox, VehicleGeometry
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.io.tf import load_transforms
+from terrainrisk.terrain import cloud_build, labelling
+from terrainrisk.terrain.cloud_build import CloudsConfig
+from terrainrisk.terrain.clouds import (
+    GROUND,
+    OBSTACLE,
+    LidarScans,
+    ScanCache,
+    build_frame_cloud,
+    camera_view_crop,
+    load_frame_cloud,
+)
+from terrainrisk.terrain.labelling import LabelsConfig
+from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns, label_frame
+from terrainrisk.terrain.scoring import (
+    check_aligned,
+    dust_scores,
+    load_lidar_truth,
+    mask_scores,
+    obstacle_scores,
+    occlusion_scores,
+    summarise_masks,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ScoreConfig:
+    true_pose_every: int = 2
+    """re-label every n-th frame with the true poses (1 = all)"""
+    registration_frames: int = 5
+    """frames used for the registration figure"""
+
+    def validate(self) -> None:
+        if self.true_pose_every < 1 or self.registration_frames < 0:
+            raise ConfigError(
+                "params 'score.true_pose_every' must be >= 1 and 'score.registration_frames' >= 0"
+            )
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise InputError(f"mask {path} is missing or unreadable")
+    return m > 0
+
+
+def registration_error(xyz: np.ndarray, cls: np.ndarray, lidar: np.ndarray) -> float | None:
+    """Median point-to-plane distance from ground points of one LiDAR to the ground of another.
+
+    The plane is fitted to the 8 nearest ground points of the other LiDAR (within 0.5 m): the
+    distance along its normal is what a misregistration shows; a point-to-point distance would
+    measure the rings' spacing instead.
+    """
+    rng = np.random.default_rng(0)
+    dists = []
+    ids = np.unique(lidar)
+    for a in ids:
+        for b in ids:
+            if a >= b:
+                continue
+            pa = xyz[(lidar == a) & (cls == GROUND)].astype(np.float64)
+            pb = xyz[(lidar == b) & (cls == GROUND)].astype(np.float64)
+            if len(pa) <= 50 or len(pb) <= 50:
+                continue
+            if len(pa) > 20000:
+                pa = pa[rng.choice(len(pa), 20000, replace=False)]
+            d, idx = cKDTree(pb).query(pa, k=8, distance_upper_bound=0.5)
+            full = np.isfinite(d).all(1)
+            if not full.any():
+                continue
+            nb = pb[idx[full]]  # (n, 8, 3)
+            centre = nb.mean(1)
+            centred = nb - centre[:, None]
+            cov = np.einsum("nki,nkj->nij", centred, centred)
+            normal = np.linalg.eigh(cov)[1][:, :, 0]  # eigenvector of the smallest eigenvalue
+            dists.append(np.abs(np.einsum("ni,ni->n", pa[full] - centre, normal)))
+    return float(np.median(np.concatenate(dists))) if dists else None
+
+
+@dataclass
+class ScoreSetup:
+    """What ``score_drive`` reads of the params: the ``score`` section and, to rebuild clouds and
+    labels with the true poses, the clouds, labels and vehicle sections."""
+
+    score: ScoreConfig
+    clouds: CloudsConfig
+    body_box: BodyBox
+    labels: LabelsConfig
+    vehicle: VehicleGeometry
+    hood_polygon: list[list[float]]
+
+
+def score_drive(
+    setup: ScoreSetup,
+    truth: Path,
+    extracted: Path,
+    poses_dir: Path,
+    clouds_dir: Path,
+    labels_dir: Path,
+    out: Path,
+) -> dict:
+    """Score the clouds and labels of one synthetic drive against its truth; writes
+    ``out/metrics.json`` (atomically) and returns it."""
+    cfg, clouds_cfg, body_box, labels_cfg = setup.score, setup.clouds, setup.body_box, setup.labels
+    vehicle, hood_polygon = setup.vehicle, setup.hood_polygon
+    for path in (truth, extracted, poses_dir, clouds_dir, labels_dir):
+        if not path.is_dir():
+            raise InputError(f"input folder {path} not found")
+    tfs = load_transforms(extracted / "transforms.yaml")
+    camera = CameraModel.load(extracted / "camera.yaml")
+    T_base_cam = tfs["camera"]["T_base_frame"]
+    meta = json.loads((clouds_dir / "meta.json").read_text())
+    lidar_ids = meta["lidars"]
+    scan_stats = pd.read_parquet(clouds_dir / "scans.parquet")
+    metrics: dict = {"clouds": {}, "labels": {}, "labels_true_poses": {}}
+
+    # --- clouds: dust and obstacle class --------------------------------------------------
+    truth_cls_by_lidar, dust_parts = {}, []
+    scans = {}
+    for lid in lidar_ids:
+        sc = LidarScans.load(extracted / "scans" / f"{lid}.npz", lid)
+        scans[lid] = sc
+        tr = load_lidar_truth(truth, lid)
+        check_aligned(tr, sc.stamp_ns, sc.offsets, lid)
+        truth_cls_by_lidar[lid] = tr["cls"]
+        with np.load(clouds_dir / "kept" / f"{lid}.npz") as z:
+            n = int(z["n"])
+            pre = np.unpackbits(z["pre_dust"], count=n).astype(bool)
+            kept = np.unpackbits(z["kept"], count=n).astype(bool)
+        processed = np.zeros(n, bool)
+        for i in scan_stats.loc[(scan_stats["lidar"] == lid) & scan_stats["pose_ok"], "scan"]:
+            processed[sc.offsets[i] : sc.offsets[i + 1]] = True
+        dust_parts.append((tr["dust"].astype(bool), pre, kept, processed))
+    metrics["clouds"].update(
+        dust_scores(*(np.concatenate([p[i] for p in dust_parts]) for i in range(4)))
+    )
+    summary = pd.read_parquet(clouds_dir / "summary.parquet")
+    pred, tcls = [], []
+    for f in summary["file"]:
+        c = load_frame_cloud(clouds_dir / f)
+        for li, lid in enumerate(lidar_ids):
+            sel = c["lidar"] == li
+            pred.append(c["cls"][sel] == OBSTACLE)
+            tcls.append(truth_cls_by_lidar[lid][c["src"][sel]])
+    metrics["clouds"].update(obstacle_scores(np.concatenate(pred), np.concatenate(tcls)))
+
+    # --- labels of the stage (LIO-SAM poses) ---------------------------------------------
+    tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
+    lframes = pd.read_parquet(labels_dir / "frames.parquet")
+    lframes = lframes[lframes["usable"] & lframes["stamp_ns"].isin(tframes.index)]
+    counts = [
+        mask_scores(
+            _read_mask(labels_dir / r.mask_file),
+            _read_mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]),
+        )
+        for r in lframes.itertuples()
+    ]
+    tcontacts = pd.read_parquet(truth / "contacts.parquet")
+    metrics["labels"] = {
+        **summarise_masks(counts),
+        **occlusion_scores(pd.read_parquet(labels_dir / "contacts.parquet"), tcontacts),
+    }
+
+    # --- the same with true poses --------------------------------------------------------
+    gt = pd.read_parquet(truth / "poses_gt.parquet")
+    gt_poses = PoseInterpolator(
+        gt["stamp_ns"].to_numpy(np.int64),
+        gt[["px", "py", "pz"]].to_numpy(),
+        gt[["qx", "qy", "qz", "qw"]].to_numpy(),
+        max_gap_ns=int(clouds_cfg.max_pose_gap_s * 1e9),
+    )
+    T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
+    cache = ScanCache(scans, T_base_lidar, gt_poses, clouds_cfg, body_box)
+    offsets = horizon_offsets_ns(labels_cfg.horizon_s, labels_cfg.step_s)
+    contacts = vehicle.contact_points()
+    hood = polygon_mask(hood_polygon, camera.width, camera.height)
+    T_cam_base = invert(T_base_cam)
+    counts, contact_rows, reg_true = [], [], []
+    stamps = lframes["stamp_ns"].to_numpy(np.int64)[:: cfg.true_pose_every]
+    reg_every = (
+        max(1, len(stamps) // max(1, cfg.registration_frames)) if cfg.registration_frames else 0
+    )
+    for j, stamp in enumerate(tqdm(stamps, desc="score (true poses)", unit="frame")):
+        T_fut = future_poses(gt_poses, int(stamp), offsets)
+        if len(T_fut) == 0:
+            continue
+        cache.evict_before(int(stamp) - int(clouds_cfg.window_before_s * 1e9))
+        T_odom_cam = T_fut[0] @ T_base_cam
+        fc = build_frame_cloud(
+            cache,
+            int(stamp),
+            lidar_ids,
+            camera_view_crop(
+                T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.segment_margin_deg
+            ),
+            camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg),
+        )
+        if reg_every and j % reg_every == 0:
+            reg_true.append(registration_error(fc.xyz, fc.cls, fc.lidar))
+        occ_cloud = labels_cfg.occluding(fc.xyz, fc.cls)
+        lab = label_frame(
+            camera, T_cam_base, T_fut[0], T_fut, contacts, occ_cloud, hood, labels_cfg
+        )
+        counts.append(
+            mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))
+        )
+        k, w, s = np.meshgrid(
+            np.arange(len(T_fut)),
+            np.arange(len(vehicle.projected_wheels)),
+            np.arange(2),
+            indexing="ij",
+        )
+        contact_rows.append(
+            pd.DataFrame(
+                {
+                    "stamp_ns": stamp,
+                    "k": k.ravel(),
+                    "wheel": np.array(vehicle.projected_wheels)[w.ravel()],
+                    "side": s.ravel(),
+                    "in_view": lab.in_view.ravel(),
+                    "occluded": lab.occluded.ravel(),
+                }
+            )
+        )
+    if contact_rows:
+        metrics["labels_true_poses"] = {
+            **summarise_masks(counts),
+            **occlusion_scores(pd.concat(contact_rows, ignore_index=True), tcontacts),
+        }
+    # registration with the pipeline's own clouds (LIO-SAM poses) on the same frames
+    reg_pipe = []
+    if reg_every:
+        for stamp in stamps[::reg_every]:
+            f = clouds_dir / "frames" / f"{stamp}.npz"
+            if f.is_file():
+                c = load_frame_cloud(f)
+                reg_pipe.append(registration_error(c["xyz"], c["cls"], c["lidar"]))
+
+    def clean(v: list) -> float | None:
+        known = [x for x in v if x is not None]
+        return float(np.median(known)) if known else None
+
+    metrics["clouds"]["registration_median_m_true_poses"] = clean(reg_true)
+    metrics["clouds"]["registration_median_m_pipeline_poses"] = clean(reg_pipe)
+    metrics["params"] = asdict(cfg)
+    with atomic_dir(out) as tmp:
+        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def load_config(params: DictConfig, bag_id: str) -> ScoreSetup:
+    """The sections ``score_drive`` reads (``bag_id`` must be configured)."""
+    clouds, body_box = cloud_build.load_config(params, bag_id)
+    labels, vehicle, hood = labelling.load_config(params, bag_id)
+    score = load_section(ScoreConfig, "score", params)
+    return ScoreSetup(score, clouds, body_box, labels, vehicle, hood)
