@@ -44,11 +44,10 @@ from terrainrisk.core.geometry import invert  # noqa: E402
 from terrainrisk.core.vehicle import VehicleConfig  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.io.tf import load_transforms  # noqa: E402
+from terrainrisk.terrain.cloud_build import camera_frame_cloud  # noqa: E402
 from terrainrisk.terrain.clouds import (  # noqa: E402
     LidarScans,
     ScanCache,
-    build_frame_cloud,
-    camera_view_crop,
 )
 from terrainrisk.terrain.labelling import LabelsConfig  # noqa: E402
 from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns, label_frame  # noqa: E402
@@ -98,17 +97,8 @@ def frames_to_label(
         T_fut = future_poses(poses, int(stamp), offsets)
         if len(T_fut) < min_k:
             continue
-        cache.evict_before(int(stamp) - int(clouds_cfg.window_before_s * 1e9))
         T_odom_cam = T_fut[0] @ T_base_cam
-        fc = build_frame_cloud(
-            cache,
-            int(stamp),
-            lidar_ids,
-            camera_view_crop(
-                T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.segment_margin_deg
-            ),
-            camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg),
-        )
+        fc = camera_frame_cloud(cache, int(stamp), lidar_ids, camera, T_odom_cam, clouds_cfg)
         cloud = labels_cfg.occluding(fc.xyz, fc.cls)
         truth_mask = cv2.imread(str(truth / tframes.loc[stamp, "trajectory_file"]), cv2.IMREAD_UNCHANGED) > 0  # fmt: skip
         out.append({"stamp": int(stamp), "T_fut": T_fut, "cloud": cloud, "truth_mask": truth_mask})

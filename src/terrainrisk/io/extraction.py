@@ -139,11 +139,114 @@ def _transforms(tree, sensors: SensorsConfig) -> dict[str, Any]:
     return out
 
 
+@dataclass
+class _Topics:
+    """The bag's connections the extraction reads, checked against the configured topics."""
+
+    images: list
+    infos: list
+    lidars: dict[str, list]
+
+    def all(self) -> list:
+        return [*self.images, *self.infos, *(c for cs in self.lidars.values() for c in cs)]
+
+
+def _topics(bag, sensors: SensorsConfig) -> tuple[_Topics, CameraModel | None]:
+    """The connections, and the configured calibration (None: CameraInfo gives it)."""
+    cam = sensors.camera
+    images = bag.require_topic(cam.image_topic, IMAGE_TYPES, "camera image topic")
+    calib = _calibration(sensors)
+    infos = []
+    if calib is None:
+        if not cam.info_topic:
+            raise ConfigError(
+                "sensors.camera: neither info_topic nor calibration is set; one is needed for camera.yaml"
+            )
+        infos = bag.require_topic(cam.info_topic, [CAMERA_INFO], "camera info topic")
+    lidars = {
+        lid: bag.require_topic(ls.topic, [POINTCLOUD2], f"LiDAR '{lid}' topic")
+        for lid, ls in sensors.lidars.items()
+    }
+    return _Topics(images, infos, lidars), calib
+
+
+def _selector(sel: SelectConfig, odo: str | None, bag) -> tuple[FrameSelector, tuple | None]:
+    """The camera frame selector and the odometry's time span (None: frames are not limited)."""
+    track = (None, None)
+    if sel.mode == "distance" and not odo:
+        raise ConfigError("extract.select.mode is distance but sensors.odometry.topic is not set")
+    if sel.mode == "distance" or (sel.odometry_span and odo and bag.has_topic(odo)):
+        track = odometry_positions(bag, odo)
+        if not len(track[0]):
+            raise InputError(f"bag {bag.name}: odometry topic '{odo}' has no messages")
+    span = None
+    if sel.odometry_span and track[0] is not None:
+        span = (int(track[0][0]), int(track[0][-1]))
+    selector = FrameSelector(
+        sel.mode, sel.every, sel.min_interval_s, sel.min_distance_m, *track, tolerance=sel.tolerance
+    )
+    return selector, span
+
+
+def _check_camera(camera: CameraModel, frames: pd.DataFrame, frame: str) -> None:
+    """Warn where CameraInfo disagrees with the config or the images; the config's frame wins."""
+    if camera.frame_id and camera.frame_id.lstrip("/") != frame:
+        log.warning(
+            "CameraInfo frame_id '%s' differs from sensors.camera.frame '%s'; using the latter",
+            camera.frame_id,
+            frame,
+        )
+    camera.frame_id = frame
+    sizes = frames[["width", "height"]].drop_duplicates()
+    if len(sizes) > 1 or (int(sizes.iloc[0, 0]), int(sizes.iloc[0, 1])) != (
+        camera.width,
+        camera.height,
+    ):
+        log.warning(
+            "image sizes %s differ from the calibration's %dx%d",
+            sizes.values.tolist(),
+            camera.width,
+            camera.height,
+        )
+
+
+def _manifest(bag_id, ident, bag, sel, cam, passed, span, frames, calib, camera, tree) -> dict:
+    """manifest.json: no wall-clock figures, so the same bag and params give the same bytes."""
+    return {
+        "bag_id": bag_id,
+        "bag": ident,
+        "topics": {
+            t: {"type": typ, "count": n, **passed.topic_stats.get(t, {})}
+            for t, (typ, n) in bag.topics().items()
+        },
+        "frames": {
+            "topic": cam.image_topic,
+            "available": passed.n_frames,
+            "outside_odometry_span": passed.n_outside,
+            "odometry_span_ns": list(span) if span else None,
+            "selected": len(frames),
+            "selection": OmegaConf.to_container(OmegaConf.structured(sel)),
+            "stamp_range_ns": [int(frames.stamp_ns.iloc[0]), int(frames.stamp_ns.iloc[-1])],
+            "bytes": int(frames["bytes"].sum()),
+        },
+        "camera": {
+            "source": "calibration" if calib is not None else cam.info_topic,
+            "width": camera.width,
+            "height": camera.height,
+        },
+        "scans": passed.scans,
+        "tf_frames": tree.frames,
+        "written": ["frames.parquet", "images/", "camera.yaml", "transforms.yaml", "manifest.json"]
+        + [f"scans/{lid}.npz" for lid in passed.scans],
+    }
+
+
 def extract_bag(
     cfg: ExtractConfig, entry: BagEntry, sensors: SensorsConfig, out: Path, bag_id: str = "bag"
 ) -> dict:
     """Extract one bag into ``out`` (written atomically). Returns the manifest."""
     source = f"dataset.bags.{bag_id}.path"
+    cam = sensors.camera
     with open_bag(entry.path, cfg.default_typestore, source) as bag:
         ident = bag.identity()
         log.info("opened %s: %s, %d messages", bag.name, ident["storage"], ident["message_count"])
@@ -151,214 +254,162 @@ def extract_bag(
             raise InputError(
                 f"bag {bag.name} holds no messages; expected camera, LiDAR and TF topics"
             )
-        cam = sensors.camera
-        img_conns = bag.require_topic(cam.image_topic, IMAGE_TYPES, "camera image topic")
-        calib = _calibration(sensors)
-        info_conns = []
-        if calib is None:
-            if not cam.info_topic:
-                raise ConfigError(
-                    "sensors.camera: neither info_topic nor calibration is set; one is needed for camera.yaml"
-                )
-            info_conns = bag.require_topic(cam.info_topic, [CAMERA_INFO], "camera info topic")
-        lidar_conns = {
-            lid: bag.require_topic(ls.topic, [POINTCLOUD2], f"LiDAR '{lid}' topic")
-            for lid, ls in sensors.lidars.items()
-        }
+        topics, calib = _topics(bag, sensors)
         tree = tree_from_bag(
             bag, sensors.tf_static_topic, sensors.tf_topic if cfg.tf_dynamic else None
         )
         if cfg.tf_dynamic:
             tree.dynamic_as_static()
         transforms = _transforms(tree, sensors)
-
-        sel = cfg.select
-        track = (None, None)
-        odo = sensors.odometry.topic
-        if sel.mode == "distance" and not odo:
-            raise ConfigError(
-                "extract.select.mode is distance but sensors.odometry.topic is not set"
-            )
-        if sel.mode == "distance" or (sel.odometry_span and odo and bag.has_topic(odo)):
-            track = odometry_positions(bag, odo)
-            if not len(track[0]):
-                raise InputError(f"bag {bag.name}: odometry topic '{odo}' has no messages")
-        span = None
-        if sel.odometry_span and track[0] is not None:
-            span = (int(track[0][0]), int(track[0][-1]))
-        selector = FrameSelector(
-            sel.mode,
-            sel.every,
-            sel.min_interval_s,
-            sel.min_distance_m,
-            *track,
-            tolerance=sel.tolerance,
-        )
+        selector, span = _selector(cfg.select, sensors.odometry.topic, bag)
 
         with atomic_dir(out) as tmp:
             (tmp / "images").mkdir()
             (tmp / "scans").mkdir()
-            result = _main_pass(
-                cfg, bag, tmp, selector, span, img_conns, info_conns, lidar_conns, cam
-            )
-            rows, camera_info_model, scan_summary, topic_stats, n_frames, n_outside = result
-            camera = calib if calib is not None else camera_info_model
+            passed = _MainPass(cfg, bag, tmp, selector, span, topics, cam.image_topic).run()
+            camera = calib if calib is not None else passed.camera
             if camera is None:
                 raise InputError(
                     f"bag {bag.name}: camera info topic '{cam.info_topic}' has no messages"
                 )
-            if not rows:
+            if not passed.rows:
                 raise InputError(
-                    f"bag {bag.name}: no camera frames selected from '{cam.image_topic}' ({n_frames} frames, "
-                    f"{n_outside} outside the odometry span {span})"
+                    f"bag {bag.name}: no camera frames selected from '{cam.image_topic}' ({passed.n_frames} frames, "
+                    f"{passed.n_outside} outside the odometry span {span})"
                 )
             frames = (
-                pd.DataFrame(rows).sort_values("stamp_ns", kind="stable").reset_index(drop=True)
+                pd.DataFrame(passed.rows)
+                .sort_values("stamp_ns", kind="stable")
+                .reset_index(drop=True)
             )
-            if camera.frame_id and camera.frame_id.lstrip("/") != cam.frame:
-                log.warning(
-                    "CameraInfo frame_id '%s' differs from sensors.camera.frame '%s'; using the latter",
-                    camera.frame_id,
-                    cam.frame,
-                )
-            camera.frame_id = cam.frame
-            sizes = frames[["width", "height"]].drop_duplicates()
-            if len(sizes) > 1 or (int(sizes.iloc[0, 0]), int(sizes.iloc[0, 1])) != (
-                camera.width,
-                camera.height,
-            ):
-                log.warning(
-                    "image sizes %s differ from the calibration's %dx%d",
-                    sizes.values.tolist(),
-                    camera.width,
-                    camera.height,
-                )
+            _check_camera(camera, frames, cam.frame)
             frames.to_parquet(tmp / "frames.parquet", index=False)
             camera.save(tmp / "camera.yaml")
             save_transforms(tmp / "transforms.yaml", transforms)
-            manifest = {
-                "bag_id": bag_id,
-                "bag": ident,
-                "topics": {
-                    t: {"type": typ, "count": n, **topic_stats.get(t, {})}
-                    for t, (typ, n) in bag.topics().items()
-                },
-                "frames": {
-                    "topic": cam.image_topic,
-                    "available": n_frames,
-                    "outside_odometry_span": n_outside,
-                    "odometry_span_ns": list(span) if span else None,
-                    "selected": len(frames),
-                    "selection": OmegaConf.to_container(OmegaConf.structured(sel)),
-                    "stamp_range_ns": [int(frames.stamp_ns.iloc[0]), int(frames.stamp_ns.iloc[-1])],
-                    "bytes": int(frames["bytes"].sum()),
-                },
-                "camera": {
-                    "source": "calibration" if calib is not None else cam.info_topic,
-                    "width": camera.width,
-                    "height": camera.height,
-                },
-                "scans": scan_summary,
-                "tf_frames": tree.frames,
-                "written": [
-                    "frames.parquet",
-                    "images/",
-                    "camera.yaml",
-                    "transforms.yaml",
-                    "manifest.json",
-                ]
-                + [f"scans/{lid}.npz" for lid in scan_summary],
-            }
-            # no wall-clock figures in outputs: the same bag and params give the same bytes
+            manifest = _manifest(
+                bag_id, ident, bag, cfg.select, cam, passed, span, frames, calib, camera, tree
+            )
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest
 
 
-def _main_pass(cfg, bag, tmp: Path, selector, span, img_conns, info_conns, lidar_conns, cam):
+@dataclass
+class _Passed:
+    """What the pass over the messages found and wrote."""
+
+    rows: list[dict]
+    """one per written image (frames.parquet's rows, in completion order)"""
+    camera: CameraModel | None
+    """from the first CameraInfo"""
+    scans: dict[str, dict]
+    """per LiDAR: its scans file and what ScanWriter.close reports"""
+    topic_stats: dict[str, dict]
+    """per topic: first and last record time"""
+    n_frames: int
+    """camera frames in the bag"""
+    n_outside: int
+    """of those, outside the odometry's time span"""
+
+
+class _MainPass:
     """One pass over image, info and LiDAR messages.
 
     Images are encoded and written, and clouds decoded, by a thread pool (numpy, OpenCV and file
     writes release the GIL); decoded scans are streamed to disk in message order per LiDAR.
     """
-    img_ids = {id(c) for c in img_conns}
-    info_ids = {id(c) for c in info_conns}
-    lidar_of = {id(c): lid for lid, cs in lidar_conns.items() for c in cs}
-    conns = [*img_conns, *info_conns, *(c for cs in lidar_conns.values() for c in cs)]
-    total = sum(int(c.msgcount) for c in conns)
-    writers = {
-        lid: ScanWriter(tmp / "scans" / f"{lid}.npz", f"LiDAR '{lid}' topic {cs[0].topic}")
-        for lid, cs in lidar_conns.items()
-    }
-    queued: dict[str, deque] = {lid: deque() for lid in lidar_conns}
-    stats: dict[str, dict] = {}
-    rows: list[dict] = []
-    pending: deque = deque()
-    seen_stamps: set[int] = set()
-    camera_model, n_frames, dup, outside = None, 0, 0, 0
-    limit = 4 * cfg.workers  # bound the memory held by queued messages
 
-    def write(msg, msgtype, stamp, t, index):
-        enc = encode_image(msg, msgtype, cam.image_topic, cfg.png_compression)
+    def __init__(self, cfg, bag, tmp: Path, selector, span, topics: _Topics, image_topic: str):
+        self.cfg, self.bag, self.tmp, self.selector, self.span = cfg, bag, tmp, selector, span
+        self.topics, self.image_topic = topics, image_topic
+        self.img_ids = {id(c) for c in topics.images}
+        self.info_ids = {id(c) for c in topics.infos}
+        self.lidar_of = {id(c): lid for lid, cs in topics.lidars.items() for c in cs}
+        self.writers = {
+            lid: ScanWriter(tmp / "scans" / f"{lid}.npz", f"LiDAR '{lid}' topic {cs[0].topic}")
+            for lid, cs in topics.lidars.items()
+        }
+        self.queued: dict[str, deque] = {lid: deque() for lid in topics.lidars}
+        self.stats: dict[str, dict] = {}
+        self.rows: list[dict] = []
+        self.pending: deque = deque()
+        self.seen_stamps: set[int] = set()
+        self.camera_model, self.n_frames, self.dup, self.outside = None, 0, 0, 0
+        self.limit = 4 * cfg.workers  # bound the memory held by queued messages
+
+    def _write(self, msg, msgtype, stamp, t, index):
+        enc = encode_image(msg, msgtype, self.image_topic, self.cfg.png_compression)
         rel = f"images/{stamp}.{enc.ext}"
-        (tmp / rel).write_bytes(enc.data)
+        (self.tmp / rel).write_bytes(enc.data)
         return {"stamp_ns": stamp, "file": rel, "bytes": len(enc.data), "width": enc.width, "height": enc.height,
                 "encoding": enc.encoding, "bag_time_ns": t, "index": index}  # fmt: skip
 
-    def decode(msg, source):
+    @staticmethod
+    def _decode(msg, source):
         fields, dropped = pointcloud2.decode(msg, source)
         return header_stamp_ns(msg), fields, dropped
 
-    def drain(lid, keep):
-        q = queued[lid]
+    def _drain(self, lid, keep):
+        q = self.queued[lid]
         while q and (len(q) > keep or q[0].done()):
-            writers[lid].add(*q.popleft().result())
+            self.writers[lid].add(*q.popleft().result())
 
-    try:
-        with ThreadPoolExecutor(cfg.workers) as pool:
-            for conn, t, msg in tqdm(
-                bag.messages(conns), total=total, desc="extract", unit="msg", mininterval=1.0
-            ):
-                st = stats.setdefault(conn.topic, {"first_ns": t, "last_ns": t})
-                st["last_ns"] = t
-                cid = id(conn)
-                if cid in img_ids:
-                    stamp = header_stamp_ns(msg)
-                    n_frames += 1
-                    if stamp in seen_stamps:
-                        dup += 1
-                        continue
-                    if span is not None and not span[0] <= stamp <= span[1]:
-                        outside += 1
-                        continue
-                    if selector.offer(stamp):
-                        seen_stamps.add(stamp)
-                        pending.append(
-                            pool.submit(write, msg, conn.msgtype, stamp, t, n_frames - 1)
-                        )
-                        while pending and (len(pending) > limit or pending[0].done()):
-                            rows.append(pending.popleft().result())
-                elif cid in info_ids:
-                    if camera_model is None:
-                        camera_model = CameraModel.from_camera_info(msg)
-                else:
-                    lid = lidar_of[cid]
-                    queued[lid].append(pool.submit(decode, msg, writers[lid].source))
-                    drain(lid, limit)
-            rows.extend(f.result() for f in pending)
-            for lid in queued:
-                drain(lid, 0)
-        if dup:
-            log.warning("%d camera frame(s) with a repeated header stamp skipped", dup)
-        for w in writers.values():
-            if not len(w):
-                raise InputError(f"bag {bag.name}: {w.source} has no messages")
-        summary = {lid: {"file": f"scans/{lid}.npz", **w.close()} for lid, w in writers.items()}
-    finally:
-        for w in writers.values():
-            shutil.rmtree(w.parts, ignore_errors=True)
-    if outside:
-        log.info("%d camera frame(s) outside the odometry's time span %s skipped", outside, span)
-    return rows, camera_model, summary, stats, n_frames, outside
+    def _on_image(self, pool, conn, t, msg) -> None:
+        stamp = header_stamp_ns(msg)
+        self.n_frames += 1
+        if stamp in self.seen_stamps:
+            self.dup += 1
+            return
+        if self.span is not None and not self.span[0] <= stamp <= self.span[1]:
+            self.outside += 1
+            return
+        if self.selector.offer(stamp):
+            self.seen_stamps.add(stamp)
+            args = (msg, conn.msgtype, stamp, t, self.n_frames - 1)
+            self.pending.append(pool.submit(self._write, *args))
+            while self.pending and (len(self.pending) > self.limit or self.pending[0].done()):
+                self.rows.append(self.pending.popleft().result())
+
+    def _messages(self, pool) -> None:
+        conns = self.topics.all()
+        total = sum(int(c.msgcount) for c in conns)
+        for conn, t, msg in tqdm(
+            self.bag.messages(conns), total=total, desc="extract", unit="msg", mininterval=1.0
+        ):
+            st = self.stats.setdefault(conn.topic, {"first_ns": t, "last_ns": t})
+            st["last_ns"] = t
+            cid = id(conn)
+            if cid in self.img_ids:
+                self._on_image(pool, conn, t, msg)
+            elif cid in self.info_ids:
+                if self.camera_model is None:
+                    self.camera_model = CameraModel.from_camera_info(msg)
+            else:
+                lid = self.lidar_of[cid]
+                self.queued[lid].append(pool.submit(self._decode, msg, self.writers[lid].source))
+                self._drain(lid, self.limit)
+        self.rows.extend(f.result() for f in self.pending)
+        for lid in self.queued:
+            self._drain(lid, 0)
+
+    def run(self) -> _Passed:
+        try:
+            with ThreadPoolExecutor(self.cfg.workers) as pool:
+                self._messages(pool)
+            if self.dup:
+                log.warning("%d camera frame(s) with a repeated header stamp skipped", self.dup)
+            for w in self.writers.values():
+                if not len(w):
+                    raise InputError(f"bag {self.bag.name}: {w.source} has no messages")
+            scans = {
+                lid: {"file": f"scans/{lid}.npz", **w.close()} for lid, w in self.writers.items()
+            }
+        finally:
+            for w in self.writers.values():
+                shutil.rmtree(w.parts, ignore_errors=True)
+        if self.outside:
+            log.info("%d camera frame(s) outside the odometry's time span %s skipped",
+                     self.outside, self.span)  # fmt: skip
+        return _Passed(self.rows, self.camera_model, scans, self.stats, self.n_frames, self.outside)
 
 
 def load_config(params: DictConfig, bag_id: str) -> tuple[ExtractConfig, BagEntry, SensorsConfig]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -59,6 +59,32 @@ from terrainrisk.sim.world import World
 log = logging.getLogger(__name__)
 NS = 1_000_000_000
 GROUND = set(ids_in_group("ground"))
+
+
+@dataclass
+class _Schedule:
+    """When each message of the drive is recorded, and the odometry it carries."""
+
+    cam_t: np.ndarray
+    """image header stamps (ns)"""
+    lid_t: dict[str, np.ndarray]
+    """scan stamps (ns) per LiDAR"""
+    odo_t: np.ndarray
+    """odometry stamps (ns)"""
+    T_odom: np.ndarray
+    """(N, 4, 4) drifted pose of the pose LiDAR at ``odo_t`` (what LIO-SAM would publish)"""
+    events: list[tuple[int, int, str, int, str]]
+    """(record time, order, kind tf|cam|lidar|odom, index, lidar id), sorted"""
+
+
+@dataclass
+class _Truth:
+    """What the drive's messages leave for the truth folder."""
+
+    lidar: dict[str, dict[str, list]]
+    frames: list[dict] = field(default_factory=list)
+    contacts: list[dict] = field(default_factory=list)
+    sheet: dict[int, dict] = field(default_factory=dict)
 
 
 class Simulation:
@@ -172,10 +198,9 @@ class Simulation:
             summary["testset_frames"] = self._write_testset(test_tmp)
         return summary
 
-    def _write_drive(self, bag_path: Path, out: Path) -> dict:
-        sim, sensors, seed = self.sim, self.sensors, self.seed
-        for d in ("labels", "trajectory", "shadow", "lidar", "lio_sam"):
-            (out / d).mkdir()
+    def _schedule(self) -> _Schedule:
+        """Every message's record time: the static TF, images, scans of each LiDAR, odometry."""
+        sim, seed = self.sim, self.seed
         cam_t = self.camera_stamps()
         lidar_ids = list(self.lidars)
         lid_t = {k: self.lidar_stamps(i) for i, k in enumerate(lidar_ids)}
@@ -185,7 +210,7 @@ class Simulation:
         T_est_l = drifted(
             T_true_l, self.traj.distance_at(odo_t), sim, np.random.default_rng([seed, 5])
         )
-        period = 1.0 / sensors.lidar_model.rate_hz
+        period = 1.0 / self.sensors.lidar_model.rate_hz
         events = [(self.start_ns, 0, "tf", 0, "")]
         events += [
             (int(t + sim.camera_latency_s * NS), 1, "cam", i, "") for i, t in enumerate(cam_t)
@@ -197,89 +222,102 @@ class Simulation:
             (int(t + sim.odometry.latency_s * NS), 9, "odom", i, "") for i, t in enumerate(odo_t)
         ]
         events.sort()
-        nsheet = min(sim.contact_sheet_frames, len(cam_t))
+        return _Schedule(cam_t, lid_t, odo_t, T_est_l, events)
+
+    def _add_topics(self, bw: BagWriter) -> None:
+        sensors = self.sensors
+        bw.add(sensors.tf_static_topic, "tf2_msgs/msg/TFMessage", latched=True)
+        image_type = (
+            "sensor_msgs/msg/CompressedImage"
+            if self.sim.image_format == "jpeg"
+            else "sensor_msgs/msg/Image"
+        )
+        bw.add(sensors.camera.image_topic, image_type)
+        bw.add(sensors.camera.info_topic, "sensor_msgs/msg/CameraInfo")
+        for k in self.lidars:
+            bw.add(sensors.lidars[k].topic, "sensor_msgs/msg/PointCloud2")
+        bw.add(sensors.odometry.topic, "nav_msgs/msg/Odometry")
+
+    def _write_static_tf(self, bw: BagWriter, rec: int) -> None:
+        sensors = self.sensors
+        children = {sensors.camera.frame: self.T_base_cam}
+        children.update({sensors.lidars[k].frame: T for k, T in self.T_base_lidar.items()})
+        topic = sensors.tf_static_topic
+        bw.write(topic, rec, bw.tf_message(topic, self.start_ns, sensors.base_frame, children))
+
+    def _write_scan(self, bw: BagWriter, rec: int, lid: str, i: int, sched, truth) -> None:
+        """Scan ``i`` of LiDAR ``lid`` into the bag, its per-point truth into ``truth``."""
+        t = int(sched.lid_t[lid][i])
+        rng = np.random.default_rng([self.seed, 20 + list(self.lidars).index(lid), i])
+        scan = self.lidars[lid].scan(self.traj, t, rng)
+        fields = {f: scan[f] for f in ("x", "y", "z", "intensity", "ring", "time")}
+        topic = self.sensors.lidars[lid].topic
+        bw.write(topic, rec, bw.pointcloud(topic, t, self.sensors.lidars[lid].frame, fields))
+        lt = truth.lidar[lid]
+        lt["stamp_ns"].append(t)
+        lt["cls"].append(scan["_cls"])
+        lt["dust"].append(scan["_dust"])
+        for j, kp in truth.sheet.items():
+            if abs(int(sched.cam_t[j]) - t) < int(0.06 * NS):
+                kp.setdefault("world", []).append(scan["_world"])
+
+    def _write_odometry(self, bw: BagWriter, rec: int, i: int, sched) -> None:
+        o = self.sensors.odometry
+        msg = bw.odometry(
+            o.topic, int(sched.odo_t[i]), o.frame_id, o.child_frame_id, sched.T_odom[i]
+        )
+        bw.write(o.topic, rec, msg)
+
+    def _write_drive(self, bag_path: Path, out: Path) -> dict:
+        """The drive's bag at ``bag_path`` and its truth into ``out``; returns the truth's meta."""
+        for d in ("labels", "trajectory", "shadow", "lidar", "lio_sam"):
+            (out / d).mkdir()
+        sched = self._schedule()
+        cam_t = sched.cam_t
+        nsheet = min(self.sim.contact_sheet_frames, len(cam_t))
         sheet_idx = set(
             np.linspace(0.1 * len(cam_t), 0.8 * len(cam_t), nsheet).astype(int).tolist()
         )
-        sheet: dict[int, dict] = {}
-        frames, contacts = [], []
-        lidar_truth = {k: {"stamp_ns": [], "cls": [], "dust": []} for k in lidar_ids}
-        recent_scans: list[tuple[int, np.ndarray]] = []
-        cam_topic, info_topic = sensors.camera.image_topic, sensors.camera.info_topic
-        with BagWriter(bag_path, sim.bag_format) as bw:
-            bw.add(sensors.tf_static_topic, "tf2_msgs/msg/TFMessage", latched=True)
-            bw.add(
-                cam_topic,
-                "sensor_msgs/msg/CompressedImage"
-                if sim.image_format == "jpeg"
-                else "sensor_msgs/msg/Image",
-            )
-            bw.add(info_topic, "sensor_msgs/msg/CameraInfo")
-            for k in lidar_ids:
-                bw.add(sensors.lidars[k].topic, "sensor_msgs/msg/PointCloud2")
-            bw.add(sensors.odometry.topic, "nav_msgs/msg/Odometry")
+        truth = _Truth(lidar={k: {"stamp_ns": [], "cls": [], "dust": []} for k in self.lidars})
+        with BagWriter(bag_path, self.sim.bag_format) as bw:
+            self._add_topics(bw)
             for rec, _, kind, i, lid in tqdm(
-                events, desc=f"simulate {self.name}", unit="msg", mininterval=2.0
+                sched.events, desc=f"simulate {self.name}", unit="msg", mininterval=2.0
             ):
                 if kind == "tf":
-                    children = {sensors.camera.frame: self.T_base_cam}
-                    children.update(
-                        {sensors.lidars[k].frame: T for k, T in self.T_base_lidar.items()}
-                    )
-                    bw.write(
-                        sensors.tf_static_topic,
-                        rec,
-                        bw.tf_message(
-                            sensors.tf_static_topic, self.start_ns, sensors.base_frame, children
-                        ),
-                    )
+                    self._write_static_tf(bw, rec)
                 elif kind == "cam":
-                    t = int(cam_t[i])
-                    row, rows, keep = self._camera_frame(
-                        bw, out, t, rec, i, np.random.default_rng([seed, 10, i])
-                    )
-                    frames.append(row)
-                    contacts.append(rows)
+                    rng = np.random.default_rng([self.seed, 10, i])
+                    row, rows, keep = self._camera_frame(bw, out, int(cam_t[i]), rec, i, rng)
+                    truth.frames.append(row)
+                    truth.contacts.append(rows)
                     if i in sheet_idx:
-                        sheet[i] = keep
+                        truth.sheet[i] = keep
                 elif kind == "lidar":
-                    t = int(lid_t[lid][i])
-                    scan = self.lidars[lid].scan(
-                        self.traj, t, np.random.default_rng([seed, 20 + lidar_ids.index(lid), i])
-                    )
-                    fields = {f: scan[f] for f in ("x", "y", "z", "intensity", "ring", "time")}
-                    topic = sensors.lidars[lid].topic
-                    bw.write(topic, rec, bw.pointcloud(topic, t, sensors.lidars[lid].frame, fields))
-                    lt = lidar_truth[lid]
-                    lt["stamp_ns"].append(t)
-                    lt["cls"].append(scan["_cls"])
-                    lt["dust"].append(scan["_dust"])
-                    recent_scans.append((t, scan["_world"][~scan["_dust"]]))
-                    recent_scans = [s for s in recent_scans if s[0] > t - int(0.3 * NS)]
-                    for j, kp in sheet.items():
-                        if abs(int(cam_t[j]) - t) < int(0.06 * NS):
-                            kp.setdefault("world", []).append(scan["_world"])
+                    self._write_scan(bw, rec, lid, i, sched, truth)
                 else:
-                    topic = sensors.odometry.topic
-                    o = sensors.odometry
-                    bw.write(
-                        topic,
-                        rec,
-                        bw.odometry(topic, int(odo_t[i]), o.frame_id, o.child_frame_id, T_est_l[i]),
-                    )
+                    self._write_odometry(bw, rec, i, sched)
             counts = dict(bw.counts)
-        no_ground = [f for f in frames if not f.pop("_ground")]
-        if len(no_ground) == len(frames):
+        no_ground = [f for f in truth.frames if not f.pop("_ground")]
+        if len(no_ground) == len(truth.frames):
             raise ConfigError(
                 "params 'sensors.camera.mount': no frame of the drive shows any ground; the camera sees none"
             )
-        # tables
-        pd.DataFrame(frames).to_parquet(out / "frames.parquet", index=False)
-        pd.concat([pd.DataFrame(c) for c in contacts], ignore_index=True).to_parquet(
+        self._write_truth(out, truth, sched)
+        meta = self._truth_meta(counts, len(cam_t), len(no_ground))
+        (out / "meta.json").write_text(json.dumps(meta, indent=2, default=float))
+        log.info("wrote %s: %s", bag_path.name, counts)
+        return meta
+
+    def _write_truth(self, out: Path, truth: _Truth, sched: _Schedule) -> None:
+        """Frames, contacts, true poses (parquet and TUM), per-point LiDAR truth, LIO-SAM's
+        transformations.pcd and the contact sheet."""
+        pd.DataFrame(truth.frames).to_parquet(out / "frames.parquet", index=False)
+        pd.concat([pd.DataFrame(c) for c in truth.contacts], ignore_index=True).to_parquet(
             out / "contacts.parquet", index=False
         )
         gt_t = self.start_ns + np.round(
-            np.arange(0, (self.traj.t_ns[-1] - self.start_ns) / NS, 1 / sim.gt_rate_hz) * NS
+            np.arange(0, (self.traj.t_ns[-1] - self.start_ns) / NS, 1 / self.sim.gt_rate_hz) * NS
         ).astype(np.int64)
         pos, quat = to_pos_quat(self.traj.pose_at(gt_t))
         gt = pd.DataFrame({"stamp_ns": gt_t, "px": pos[:, 0], "py": pos[:, 1], "pz": pos[:, 2],
@@ -287,18 +325,23 @@ class Simulation:
         gt.to_parquet(out / "poses_gt.parquet", index=False)
         tum = np.column_stack([gt_t / 1e9, pos, quat])
         np.savetxt(out / "poses_gt.tum", tum, fmt=["%.9f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
-        for k, lt in lidar_truth.items():
+        for k, lt in truth.lidar.items():
             sizes = [len(c) for c in lt["cls"]]
             np.savez_compressed(out / "lidar" / f"{k}.npz", stamp_ns=np.array(lt["stamp_ns"], np.int64),
                                 offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
                                 cls=np.concatenate(lt["cls"]) if sizes else np.zeros(0, np.uint8),
                                 dust=np.concatenate(lt["dust"]) if sizes else np.zeros(0, bool))  # fmt: skip
-        keys = key_frames(T_est_l)
-        kp, kq = to_pos_quat(T_est_l[keys])
+        keys = key_frames(sched.T_odom)
+        kp, kq = to_pos_quat(sched.T_odom[keys])
         rpy = Rotation.from_quat(kq).as_euler("xyz")
-        write_lio_sam_transformations(out / "lio_sam" / "transformations.pcd", kp, rpy, odo_t[keys])
-        self._write_sheet(out / "contact_sheet.png", sheet)
-        meta = {
+        write_lio_sam_transformations(
+            out / "lio_sam" / "transformations.pcd", kp, rpy, sched.odo_t[keys]
+        )
+        self._write_sheet(out / "contact_sheet.png", truth.sheet)
+
+    def _truth_meta(self, counts: dict, camera_frames: int, without_ground: int) -> dict:
+        sim, sensors = self.sim, self.sensors
+        return {
             "site": self.name, "seed": self.seed, "start_time_ns": self.start_ns, "end_time_ns": self.end_ns,
             "duration_s": sim.duration_s, "bag_format": sim.bag_format, "topics": counts,
             "frames": {"odom": "world frame: z up, origin at base_link's start (x=0 on the trail, terrain z=0)",
@@ -306,16 +349,13 @@ class Simulation:
             "drift": asdict(sim.odometry), "lidar": asdict(sim.lidar), "dust_class_id": DUST,
             "contacts_side": {"0": "inner (toward the centre line)", "1": "outer"},
             "truth_horizon_s": sim.truth_horizon_s, "truth_step_s": sim.truth_step_s,
-            "camera_frames": len(cam_t), "frames_without_ground": len(no_ground),
+            "camera_frames": camera_frames, "frames_without_ground": without_ground,
             "distance_m": float(self.traj.distance_at(self.end_ns)),
             "world": {"x_range_m": list(self.x_range), "width_m": self.site.world.width_m,
                       "triangles": self.world.n_triangles,
                       "instances": {k: m.count for k, m in self.world.objects.items()}},
             "test_region_s_m": [self.test_s0, self.test_s1],
         }  # fmt: skip
-        (out / "meta.json").write_text(json.dumps(meta, indent=2, default=float))
-        log.info("wrote %s: %s", bag_path.name, counts)
-        return meta
 
     def _camera_frame(
         self, bw: BagWriter, out: Path, t: int, rec: int, i: int, rng

@@ -32,6 +32,7 @@ from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain.clouds import (
     CloudParams,
+    FrameCloud,
     LidarScans,
     ScanCache,
     build_frame_cloud,
@@ -82,6 +83,54 @@ def params_record(cfg: CloudsConfig, body_box: BodyBox) -> dict:
     return out
 
 
+def camera_frame_cloud(
+    cache: ScanCache,
+    stamp: int,
+    lidar_ids: list[str],
+    camera: CameraModel,
+    T_odom_cam: np.ndarray | None,
+    cfg: CloudsConfig,
+) -> FrameCloud:
+    """The cloud of the camera frame at ``stamp``: segmented over the camera's view widened by
+    ``segment_margin_deg``, kept within ``crop_margin_deg`` of it (uncropped without a camera pose,
+    ``T_odom_cam`` None, or with ``crop_to_camera`` off). Scans that left the window are evicted."""
+    cache.evict_before(stamp - int(cfg.window_before_s * 1e9))
+    pre = crop = None
+    if cfg.crop_to_camera and T_odom_cam is not None:
+        pre = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.segment_margin_deg)
+        crop = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.crop_margin_deg)
+    return build_frame_cloud(cache, stamp, lidar_ids, pre, crop)
+
+
+def open_scans(extracted: Path) -> tuple[dict, list[str], dict[str, LidarScans]]:
+    """The extracted bag's transforms, its LiDAR ids and every LiDAR's scans."""
+    tfs = load_transforms(extracted / "transforms.yaml")
+    lidar_ids = list(tfs["lidars"])
+    if not lidar_ids:
+        raise InputError(f"{extracted / 'transforms.yaml'} lists no LiDARs")
+    scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    return tfs, lidar_ids, scans
+
+
+def _write_kept(cache: ScanCache, scans: dict[str, LidarScans], folder: Path) -> None:
+    """``kept/<lidar>.npz``: per raw point of each LiDAR, kept after range and body filters
+    (``pre_dust``) and after dust removal too (``kept``), bit-packed."""
+    folder.mkdir()
+    for lid, sc in scans.items():
+        pre_dust = np.zeros(len(sc.fields["x"]), bool)
+        keep = np.zeros(len(sc.fields["x"]), bool)
+        for (l2, i), (pre, kept) in cache.keep_flags.items():
+            if l2 == lid:
+                pre_dust[sc.offsets[i] : sc.offsets[i + 1]] = pre
+                keep[sc.offsets[i] : sc.offsets[i + 1]] = kept
+        np.savez(
+            folder / f"{lid}.npz",
+            pre_dust=np.packbits(pre_dust),
+            kept=np.packbits(keep),
+            n=len(keep),
+        )
+
+
 def build_clouds(
     cfg: CloudsConfig, body_box: BodyBox, extracted: Path, poses_dir: Path, out: Path
 ) -> dict:
@@ -93,15 +142,11 @@ def build_clouds(
     if not frames_path.is_file():
         raise InputError(f"{frames_path} not found; run the extract stage first")
     frames = pd.read_parquet(frames_path)
-    tfs = load_transforms(extracted / "transforms.yaml")
     camera = CameraModel.load(extracted / "camera.yaml")
     poses = PoseInterpolator.from_parquet(
         poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
     )
-    lidar_ids = list(tfs["lidars"])
-    if not lidar_ids:
-        raise InputError(f"{extracted / 'transforms.yaml'} lists no LiDARs")
-    scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    tfs, lidar_ids, scans = open_scans(extracted)
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     T_base_cam = tfs["camera"]["T_base_frame"]
     cache = ScanCache(scans, T_base_lidar, poses, cfg, body_box)
@@ -117,13 +162,8 @@ def build_clouds(
             desc="clouds",
             unit="frame",
         ):
-            cache.evict_before(int(stamp) - int(cfg.window_before_s * 1e9))
-            pre = crop = None
-            if cfg.crop_to_camera and ok:
-                T_odom_cam = T_odom_base @ T_base_cam
-                pre = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.segment_margin_deg)
-                crop = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.crop_margin_deg)
-            fc = build_frame_cloud(cache, int(stamp), lidar_ids, pre, crop)
+            T_odom_cam = T_odom_base @ T_base_cam if ok else None
+            fc = camera_frame_cloud(cache, int(stamp), lidar_ids, camera, T_odom_cam, cfg)
             if not ok:
                 fc.summary["flags"] = ",".join(
                     f for f in (fc.summary["flags"], "no_camera_pose") if f
@@ -132,28 +172,13 @@ def build_clouds(
             rows.append({**fc.summary, "file": f"frames/{stamp}.npz"})
         summary = pd.DataFrame(rows)
         summary.to_parquet(tmp / "summary.parquet", index=False)
-        scan_stats = pd.DataFrame(cache.stats)
-        scan_stats.to_parquet(tmp / "scans.parquet", index=False)
-        (tmp / "kept").mkdir()
-        for lid, sc in scans.items():
-            pre_dust = np.zeros(len(sc.fields["x"]), bool)
-            keep = np.zeros(len(sc.fields["x"]), bool)
-            for (l2, i), (pre, kept) in cache.keep_flags.items():
-                if l2 == lid:
-                    pre_dust[sc.offsets[i] : sc.offsets[i + 1]] = pre
-                    keep[sc.offsets[i] : sc.offsets[i + 1]] = kept
-            np.savez(
-                tmp / "kept" / f"{lid}.npz",
-                pre_dust=np.packbits(pre_dust),
-                kept=np.packbits(keep),
-                n=len(keep),
-            )
-        total_scans = sum(len(s) for s in scans.values())
+        pd.DataFrame(cache.stats).to_parquet(tmp / "scans.parquet", index=False)
+        _write_kept(cache, scans, tmp / "kept")
         meta = {
             "lidars": lidar_ids,
             "frames": len(stamps),
             "frames_empty": int((summary["kept"] == 0).sum()) if len(summary) else 0,
-            "scans_total": total_scans,
+            "scans_total": sum(len(s) for s in scans.values()),
             "scans_processed": cache.processed,
             "scans_without_pose": len(cache.skipped_no_pose),
             "params": params_record(cfg, body_box),

@@ -72,16 +72,41 @@ class LabelsConfig(LabelOptions):
             )
 
 
-def label_drive(
-    cfg: LabelsConfig,
-    vehicle: VehicleGeometry,
-    hood_polygon: list[list[float]],
-    extracted: Path,
-    poses_dir: Path,
-    clouds_dir: Path,
-    out: Path,
-) -> dict:
-    """Label every extracted frame of a bag into ``out`` (atomically). Returns meta.json's content."""
+EMPTY_ROW = {
+    "stamp_ns": 0,
+    "image_file": "",
+    "mask_file": "",
+    "overlay_file": "",
+    "mask_share": 0.0,
+    "usable": False,
+    "flags": "",
+    "horizon_s": 0.0,
+    "points_projected": 0,
+    "points_in_view": 0,
+    "points_occluded": 0,
+    "cloud_points": 0,
+}
+"""A row of frames.parquet before the frame is labelled (the columns, in order)."""
+CONTACT_COLUMNS = ["stamp_ns", "k", "wheel", "side", "u", "v", "z_cam", "in_view", "occluded", "evidence"]  # fmt: skip
+FLAGS = ("no_pose", "horizon_short", "no_cloud", "empty_mask")
+
+
+@dataclass
+class _Drive:
+    """What labelling every frame of a drive shares: read once from the stage's inputs."""
+
+    extracted: Path
+    clouds_dir: Path
+    camera: CameraModel
+    T_cam_base: np.ndarray
+    poses: PoseInterpolator
+    contacts: np.ndarray
+    hood: np.ndarray
+    offsets: np.ndarray
+    wheel_names: np.ndarray
+
+
+def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, clouds_dir: Path):
     for path in (extracted, poses_dir, clouds_dir):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
@@ -94,11 +119,143 @@ def label_drive(
     poses = PoseInterpolator.from_parquet(
         poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
     )
-    contacts = vehicle.contact_points()
-    hood = polygon_mask(hood_polygon, camera.width, camera.height)
-    offsets = horizon_offsets_ns(cfg.horizon_s, cfg.step_s)
-    wheel_names = np.array(vehicle.projected_wheels)
+    drive = _Drive(
+        extracted,
+        clouds_dir,
+        camera,
+        T_cam_base,
+        poses,
+        vehicle.contact_points(),
+        polygon_mask(hood_polygon, camera.width, camera.height),
+        horizon_offsets_ns(cfg.horizon_s, cfg.step_s),
+        np.array(vehicle.projected_wheels),
+    )
+    return frames, drive
 
+
+def _occluders(cfg: LabelsConfig, drive: _Drive, stamp: int) -> tuple[np.ndarray | None, int]:
+    """The frame cloud's points that may occlude, and how many points the cloud has."""
+    cloud_file = drive.clouds_dir / "frames" / f"{stamp}.npz"
+    if not cloud_file.is_file():
+        return None, 0
+    c = load_frame_cloud(cloud_file)
+    return cfg.occluding(c["xyz"], c["cls"]), int(len(c["xyz"]))
+
+
+def _write_frame(cfg: LabelsConfig, drive: _Drive, image: str, stamp: int, lab, tmp: Path):
+    """The frame's image (copied), mask and overlay; returns their relative paths."""
+    image_file = f"images/{stamp}{Path(image).suffix}"
+    shutil.copyfile(drive.extracted / image, tmp / image_file)
+    mask_file = f"masks/{stamp}.png"
+    cv2.imwrite(str(tmp / mask_file), lab.mask)
+    overlay_file = ""
+    if cfg.overlays:
+        bgr = cv2.imread(str(drive.extracted / image), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"{drive.extracted / image}: not a readable image")
+        ov = overlay(bgr[:, :, ::-1].copy(), lab)
+        overlay_file = f"overlays/{stamp}.jpg"
+        cv2.imwrite(str(tmp / overlay_file), ov[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return image_file, mask_file, overlay_file
+
+
+def _contact_rows(stamp: int, lab, covered: int, wheel_names: np.ndarray) -> pd.DataFrame:
+    k, w, s = np.meshgrid(
+        np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij"
+    )
+    return pd.DataFrame(
+        {
+            "stamp_ns": np.full(k.size, stamp, np.int64),
+            "k": k.ravel().astype(np.int16),
+            "wheel": wheel_names[w.ravel()],
+            "side": s.ravel().astype(np.int8),
+            "u": lab.uv[..., 0].ravel(),
+            "v": lab.uv[..., 1].ravel(),
+            "z_cam": lab.p_cam[..., 2].ravel(),
+            "in_view": lab.in_view.ravel(),
+            "occluded": lab.occluded.ravel(),
+            "evidence": lab.evidence.ravel(),
+        }
+    )
+
+
+def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
+    """One frame: its row of frames.parquet and its contact points (None when not labelled)."""
+    stamp = int(fr.stamp_ns)
+    row = {**EMPTY_ROW, "stamp_ns": stamp}
+    flags = []
+    T_fut = future_poses(drive.poses, stamp, drive.offsets)
+    covered = len(T_fut)
+    if covered == 0:
+        return {**row, "flags": "no_pose"}, None
+    if covered < len(drive.offsets):
+        flags.append("horizon_short")
+    cloud, row["cloud_points"] = _occluders(cfg, drive, stamp)
+    if cloud is None or row["cloud_points"] == 0:
+        flags.append("no_cloud")
+        if cfg.without_cloud == "skip":
+            return {**row, "flags": ",".join(flags)}, None
+    lab = label_frame(
+        drive.camera, drive.T_cam_base, T_fut[0], T_fut, drive.contacts, cloud, drive.hood, cfg
+    )
+    share = float((lab.mask > 0).mean())
+    horizon = (covered - 1) * cfg.step_s
+    if share < cfg.min_mask_share:
+        flags.append("empty_mask")
+    image_file, mask_file, overlay_file = _write_frame(cfg, drive, fr.file, stamp, lab, tmp)
+    row = {
+        **row,
+        "image_file": image_file,
+        "mask_file": mask_file,
+        "overlay_file": overlay_file,
+        "mask_share": share,
+        "horizon_s": horizon,
+        # frames without a cloud only get here when configured to project without one
+        "usable": "empty_mask" not in flags and horizon >= cfg.min_horizon_s,
+        "flags": ",".join(flags),
+        "points_projected": int(lab.in_view.size),
+        "points_in_view": int(lab.in_view.sum()),
+        "points_occluded": int((lab.occluded & lab.in_view).sum()),
+    }
+    return row, _contact_rows(stamp, lab, covered, drive.wheel_names)
+
+
+def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path) -> dict:
+    """frames.parquet, contacts.parquet and meta.json; returns the meta."""
+    table = pd.DataFrame(rows)
+    table.to_parquet(tmp / "frames.parquet", index=False)
+    contacts_df = (
+        pd.concat(contact_rows, ignore_index=True)
+        if contact_rows
+        else pd.DataFrame(columns=CONTACT_COLUMNS)
+    )
+    contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
+    counts = {f: int(table["flags"].str.contains(f).sum()) for f in FLAGS}
+    meta = {
+        "frames": len(table),
+        "usable": int(table["usable"].sum()),
+        "flags": counts,
+        "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean())
+        if table["usable"].any()
+        else 0.0,
+        "params": asdict(cfg),
+        "wheels": list(wheel_names),
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
+    return meta
+
+
+def label_drive(
+    cfg: LabelsConfig,
+    vehicle: VehicleGeometry,
+    hood_polygon: list[list[float]],
+    extracted: Path,
+    poses_dir: Path,
+    clouds_dir: Path,
+    out: Path,
+) -> dict:
+    """Label every extracted frame of a bag into ``out`` (atomically). Returns meta.json's content."""
+    frames, drive = _open_drive(cfg, vehicle, hood_polygon, extracted, poses_dir, clouds_dir)
     rows, contact_rows = [], []
     with atomic_dir(out) as tmp:
         for sub in ("images", "masks", "overlays"):
@@ -106,129 +263,11 @@ def label_drive(
         for fr in tqdm(
             frames.itertuples(index=False), total=len(frames), desc="labels", unit="frame"
         ):
-            stamp = int(fr.stamp_ns)
-            row = {
-                "stamp_ns": stamp,
-                "image_file": "",
-                "mask_file": "",
-                "overlay_file": "",
-                "mask_share": 0.0,
-                "usable": False,
-                "flags": "",
-                "horizon_s": 0.0,
-                "points_projected": 0,
-                "points_in_view": 0,
-                "points_occluded": 0,
-                "cloud_points": 0,
-            }
-            flags = []
-            T_fut = future_poses(poses, stamp, offsets)
-            covered = len(T_fut)
-            if covered == 0:
-                rows.append({**row, "flags": "no_pose"})
-                continue
-            if covered < len(offsets):
-                flags.append("horizon_short")
-            cloud_file = clouds_dir / "frames" / f"{stamp}.npz"
-            cloud = None
-            if cloud_file.is_file():
-                c = load_frame_cloud(cloud_file)
-                cloud = cfg.occluding(c["xyz"], c["cls"])
-                row["cloud_points"] = int(len(c["xyz"]))
-            if cloud is None or row["cloud_points"] == 0:
-                flags.append("no_cloud")
-                if cfg.without_cloud == "skip":
-                    rows.append({**row, "flags": ",".join(flags)})
-                    continue
-            lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, cloud, hood, cfg)
-            share = float((lab.mask > 0).mean())
-            horizon = (covered - 1) * cfg.step_s
-            if share < cfg.min_mask_share:
-                flags.append("empty_mask")
-            ext = Path(fr.file).suffix
-            image_file = f"images/{stamp}{ext}"
-            shutil.copyfile(extracted / fr.file, tmp / image_file)
-            mask_file = f"masks/{stamp}.png"
-            cv2.imwrite(str(tmp / mask_file), lab.mask)
-            overlay_file = ""
-            if cfg.overlays:
-                bgr = cv2.imread(str(extracted / fr.file), cv2.IMREAD_COLOR)
-                if bgr is None:
-                    raise InputError(f"{extracted / fr.file}: not a readable image")
-                ov = overlay(bgr[:, :, ::-1].copy(), lab)
-                overlay_file = f"overlays/{stamp}.jpg"
-                cv2.imwrite(str(tmp / overlay_file), ov[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
-            rows.append(
-                {
-                    **row,
-                    "image_file": image_file,
-                    "mask_file": mask_file,
-                    "overlay_file": overlay_file,
-                    "mask_share": share,
-                    "horizon_s": horizon,
-                    # frames without a cloud only get here when configured to project without one
-                    "usable": "empty_mask" not in flags and horizon >= cfg.min_horizon_s,
-                    "flags": ",".join(flags),
-                    "points_projected": int(lab.in_view.size),
-                    "points_in_view": int(lab.in_view.sum()),
-                    "points_occluded": int((lab.occluded & lab.in_view).sum()),
-                }
-            )
-            k, w, s = np.meshgrid(
-                np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij"
-            )
-            contact_rows.append(
-                pd.DataFrame(
-                    {
-                        "stamp_ns": np.full(k.size, stamp, np.int64),
-                        "k": k.ravel().astype(np.int16),
-                        "wheel": wheel_names[w.ravel()],
-                        "side": s.ravel().astype(np.int8),
-                        "u": lab.uv[..., 0].ravel(),
-                        "v": lab.uv[..., 1].ravel(),
-                        "z_cam": lab.p_cam[..., 2].ravel(),
-                        "in_view": lab.in_view.ravel(),
-                        "occluded": lab.occluded.ravel(),
-                        "evidence": lab.evidence.ravel(),
-                    }
-                )
-            )
-        table = pd.DataFrame(rows)
-        table.to_parquet(tmp / "frames.parquet", index=False)
-        cols = [
-            "stamp_ns",
-            "k",
-            "wheel",
-            "side",
-            "u",
-            "v",
-            "z_cam",
-            "in_view",
-            "occluded",
-            "evidence",
-        ]
-        contacts_df = (
-            pd.concat(contact_rows, ignore_index=True)
-            if contact_rows
-            else pd.DataFrame(columns=cols)
-        )
-        contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
-        counts = {
-            f: int(table["flags"].str.contains(f).sum())
-            for f in ("no_pose", "horizon_short", "no_cloud", "empty_mask")
-        }
-        meta = {
-            "frames": len(table),
-            "usable": int(table["usable"].sum()),
-            "flags": counts,
-            "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean())
-            if table["usable"].any()
-            else 0.0,
-            "params": asdict(cfg),
-            "wheels": list(wheel_names),
-        }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
-    return meta
+            row, contacts = _label_one(cfg, drive, fr, tmp)
+            rows.append(row)
+            if contacts is not None:
+                contact_rows.append(contacts)
+        return _write_tables(cfg, rows, contact_rows, drive.wheel_names, tmp)
 
 
 def load_config(

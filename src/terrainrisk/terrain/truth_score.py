@@ -33,14 +33,12 @@ from terrainrisk.core.vehicle import BodyBox, VehicleGeometry
 from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain import cloud_build, labelling
-from terrainrisk.terrain.cloud_build import CloudsConfig
+from terrainrisk.terrain.cloud_build import CloudsConfig, camera_frame_cloud
 from terrainrisk.terrain.clouds import (
     GROUND,
     OBSTACLE,
     LidarScans,
     ScanCache,
-    build_frame_cloud,
-    camera_view_crop,
     load_frame_cloud,
 )
 from terrainrisk.terrain.labelling import LabelsConfig
@@ -125,6 +123,112 @@ class ScoreSetup:
     hood_polygon: list[list[float]]
 
 
+def _kept_flags(clouds_dir: Path, lid: str) -> tuple[np.ndarray, np.ndarray]:
+    with np.load(clouds_dir / "kept" / f"{lid}.npz") as z:
+        n = int(z["n"])
+        pre = np.unpackbits(z["pre_dust"], count=n).astype(bool)
+        kept = np.unpackbits(z["kept"], count=n).astype(bool)
+    return pre, kept
+
+
+def _cloud_scores(truth: Path, clouds_dir: Path, scans: dict[str, LidarScans]) -> dict:
+    """Dust removal and obstacle class of the stage's clouds against the per-point truth."""
+    scan_stats = pd.read_parquet(clouds_dir / "scans.parquet")
+    truth_cls_by_lidar, dust_parts = {}, []
+    for lid, sc in scans.items():
+        tr = load_lidar_truth(truth, lid)
+        check_aligned(tr, sc.stamp_ns, sc.offsets, lid)
+        truth_cls_by_lidar[lid] = tr["cls"]
+        pre, kept = _kept_flags(clouds_dir, lid)
+        processed = np.zeros(len(kept), bool)
+        for i in scan_stats.loc[(scan_stats["lidar"] == lid) & scan_stats["pose_ok"], "scan"]:
+            processed[sc.offsets[i] : sc.offsets[i + 1]] = True
+        dust_parts.append((tr["dust"].astype(bool), pre, kept, processed))
+    out = dust_scores(*(np.concatenate([p[i] for p in dust_parts]) for i in range(4)))
+    pred, tcls = [], []
+    for f in pd.read_parquet(clouds_dir / "summary.parquet")["file"]:
+        c = load_frame_cloud(clouds_dir / f)
+        for li, lid in enumerate(scans):
+            sel = c["lidar"] == li
+            pred.append(c["cls"][sel] == OBSTACLE)
+            tcls.append(truth_cls_by_lidar[lid][c["src"][sel]])
+    return {**out, **obstacle_scores(np.concatenate(pred), np.concatenate(tcls))}
+
+
+def _true_poses(truth: Path, max_gap_s: float) -> PoseInterpolator:
+    gt = pd.read_parquet(truth / "poses_gt.parquet")
+    return PoseInterpolator(
+        gt["stamp_ns"].to_numpy(np.int64),
+        gt[["px", "py", "pz"]].to_numpy(),
+        gt[["qx", "qy", "qz", "qw"]].to_numpy(),
+        max_gap_ns=int(max_gap_s * 1e9),
+    )
+
+
+def _contact_flags(stamp: int, lab, wheels: list[str]) -> pd.DataFrame:
+    k, w, s = np.meshgrid(
+        np.arange(lab.in_view.shape[0]), np.arange(len(wheels)), np.arange(2), indexing="ij"
+    )
+    return pd.DataFrame(
+        {
+            "stamp_ns": stamp,
+            "k": k.ravel(),
+            "wheel": np.array(wheels)[w.ravel()],
+            "side": s.ravel(),
+            "in_view": lab.in_view.ravel(),
+            "occluded": lab.occluded.ravel(),
+        }
+    )
+
+
+def _relabel_with_true_poses(setup, truth, tfs, camera, scans, stamps, tframes, reg_every):
+    """Clouds rebuilt and frames re-labelled with the true poses: per frame the mask scores and the
+    contact points' flags, and the registration error of every ``reg_every``-th frame."""
+    gt_poses = _true_poses(truth, setup.clouds.max_pose_gap_s)
+    lidar_ids = list(scans)
+    T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
+    cache = ScanCache(scans, T_base_lidar, gt_poses, setup.clouds, setup.body_box)
+    offsets = horizon_offsets_ns(setup.labels.horizon_s, setup.labels.step_s)
+    contacts = setup.vehicle.contact_points()
+    hood = polygon_mask(setup.hood_polygon, camera.width, camera.height)
+    T_base_cam = tfs["camera"]["T_base_frame"]
+    T_cam_base = invert(T_base_cam)
+    counts, contact_rows, reg = [], [], []
+    for j, stamp in enumerate(tqdm(stamps, desc="score (true poses)", unit="frame")):
+        T_fut = future_poses(gt_poses, int(stamp), offsets)
+        if len(T_fut) == 0:
+            continue
+        T_odom_cam = T_fut[0] @ T_base_cam
+        fc = camera_frame_cloud(cache, int(stamp), lidar_ids, camera, T_odom_cam, setup.clouds)
+        if reg_every and j % reg_every == 0:
+            reg.append(registration_error(fc.xyz, fc.cls, fc.lidar))
+        occ_cloud = setup.labels.occluding(fc.xyz, fc.cls)
+        lab = label_frame(
+            camera, T_cam_base, T_fut[0], T_fut, contacts, occ_cloud, hood, setup.labels
+        )
+        counts.append(
+            mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))
+        )
+        contact_rows.append(_contact_flags(stamp, lab, setup.vehicle.projected_wheels))
+    return counts, contact_rows, reg
+
+
+def _pipeline_registration(clouds_dir: Path, stamps: np.ndarray) -> list[float | None]:
+    """Registration error of the stage's own clouds (LIO-SAM poses) at ``stamps``."""
+    out = []
+    for stamp in stamps:
+        f = clouds_dir / "frames" / f"{stamp}.npz"
+        if f.is_file():
+            c = load_frame_cloud(f)
+            out.append(registration_error(c["xyz"], c["cls"], c["lidar"]))
+    return out
+
+
+def _median(v: list) -> float | None:
+    known = [x for x in v if x is not None]
+    return float(np.median(known)) if known else None
+
+
 def score_drive(
     setup: ScoreSetup,
     truth: Path,
@@ -136,50 +240,18 @@ def score_drive(
 ) -> dict:
     """Score the clouds and labels of one synthetic drive against its truth; writes
     ``out/metrics.json`` (atomically) and returns it."""
-    cfg, clouds_cfg, body_box, labels_cfg = setup.score, setup.clouds, setup.body_box, setup.labels
-    vehicle, hood_polygon = setup.vehicle, setup.hood_polygon
+    cfg = setup.score
     for path in (truth, extracted, poses_dir, clouds_dir, labels_dir):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
     tfs = load_transforms(extracted / "transforms.yaml")
     camera = CameraModel.load(extracted / "camera.yaml")
-    T_base_cam = tfs["camera"]["T_base_frame"]
-    meta = json.loads((clouds_dir / "meta.json").read_text())
-    lidar_ids = meta["lidars"]
-    scan_stats = pd.read_parquet(clouds_dir / "scans.parquet")
-    metrics: dict = {"clouds": {}, "labels": {}, "labels_true_poses": {}}
+    lidar_ids = json.loads((clouds_dir / "meta.json").read_text())["lidars"]
+    scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    metrics: dict = {"clouds": _cloud_scores(truth, clouds_dir, scans), "labels": {}}
+    metrics["labels_true_poses"] = {}
 
-    # --- clouds: dust and obstacle class --------------------------------------------------
-    truth_cls_by_lidar, dust_parts = {}, []
-    scans = {}
-    for lid in lidar_ids:
-        sc = LidarScans.load(extracted / "scans" / f"{lid}.npz", lid)
-        scans[lid] = sc
-        tr = load_lidar_truth(truth, lid)
-        check_aligned(tr, sc.stamp_ns, sc.offsets, lid)
-        truth_cls_by_lidar[lid] = tr["cls"]
-        with np.load(clouds_dir / "kept" / f"{lid}.npz") as z:
-            n = int(z["n"])
-            pre = np.unpackbits(z["pre_dust"], count=n).astype(bool)
-            kept = np.unpackbits(z["kept"], count=n).astype(bool)
-        processed = np.zeros(n, bool)
-        for i in scan_stats.loc[(scan_stats["lidar"] == lid) & scan_stats["pose_ok"], "scan"]:
-            processed[sc.offsets[i] : sc.offsets[i + 1]] = True
-        dust_parts.append((tr["dust"].astype(bool), pre, kept, processed))
-    metrics["clouds"].update(
-        dust_scores(*(np.concatenate([p[i] for p in dust_parts]) for i in range(4)))
-    )
-    summary = pd.read_parquet(clouds_dir / "summary.parquet")
-    pred, tcls = [], []
-    for f in summary["file"]:
-        c = load_frame_cloud(clouds_dir / f)
-        for li, lid in enumerate(lidar_ids):
-            sel = c["lidar"] == li
-            pred.append(c["cls"][sel] == OBSTACLE)
-            tcls.append(truth_cls_by_lidar[lid][c["src"][sel]])
-    metrics["clouds"].update(obstacle_scores(np.concatenate(pred), np.concatenate(tcls)))
-
-    # --- labels of the stage (LIO-SAM poses) ---------------------------------------------
+    # the stage's labels (LIO-SAM poses)
     tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
     lframes = pd.read_parquet(labels_dir / "frames.parquet")
     lframes = lframes[lframes["usable"] & lframes["stamp_ns"].isin(tframes.index)]
@@ -196,87 +268,22 @@ def score_drive(
         **occlusion_scores(pd.read_parquet(labels_dir / "contacts.parquet"), tcontacts),
     }
 
-    # --- the same with true poses --------------------------------------------------------
-    gt = pd.read_parquet(truth / "poses_gt.parquet")
-    gt_poses = PoseInterpolator(
-        gt["stamp_ns"].to_numpy(np.int64),
-        gt[["px", "py", "pz"]].to_numpy(),
-        gt[["qx", "qy", "qz", "qw"]].to_numpy(),
-        max_gap_ns=int(clouds_cfg.max_pose_gap_s * 1e9),
-    )
-    T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
-    cache = ScanCache(scans, T_base_lidar, gt_poses, clouds_cfg, body_box)
-    offsets = horizon_offsets_ns(labels_cfg.horizon_s, labels_cfg.step_s)
-    contacts = vehicle.contact_points()
-    hood = polygon_mask(hood_polygon, camera.width, camera.height)
-    T_cam_base = invert(T_base_cam)
-    counts, contact_rows, reg_true = [], [], []
+    # the same with true poses, and the registration with either poses on the same frames
     stamps = lframes["stamp_ns"].to_numpy(np.int64)[:: cfg.true_pose_every]
     reg_every = (
         max(1, len(stamps) // max(1, cfg.registration_frames)) if cfg.registration_frames else 0
     )
-    for j, stamp in enumerate(tqdm(stamps, desc="score (true poses)", unit="frame")):
-        T_fut = future_poses(gt_poses, int(stamp), offsets)
-        if len(T_fut) == 0:
-            continue
-        cache.evict_before(int(stamp) - int(clouds_cfg.window_before_s * 1e9))
-        T_odom_cam = T_fut[0] @ T_base_cam
-        fc = build_frame_cloud(
-            cache,
-            int(stamp),
-            lidar_ids,
-            camera_view_crop(
-                T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.segment_margin_deg
-            ),
-            camera_view_crop(T_odom_cam, camera, clouds_cfg.max_range, clouds_cfg.crop_margin_deg),
-        )
-        if reg_every and j % reg_every == 0:
-            reg_true.append(registration_error(fc.xyz, fc.cls, fc.lidar))
-        occ_cloud = labels_cfg.occluding(fc.xyz, fc.cls)
-        lab = label_frame(
-            camera, T_cam_base, T_fut[0], T_fut, contacts, occ_cloud, hood, labels_cfg
-        )
-        counts.append(
-            mask_scores(lab.mask > 0, _read_mask(truth / tframes.loc[stamp, "trajectory_file"]))
-        )
-        k, w, s = np.meshgrid(
-            np.arange(len(T_fut)),
-            np.arange(len(vehicle.projected_wheels)),
-            np.arange(2),
-            indexing="ij",
-        )
-        contact_rows.append(
-            pd.DataFrame(
-                {
-                    "stamp_ns": stamp,
-                    "k": k.ravel(),
-                    "wheel": np.array(vehicle.projected_wheels)[w.ravel()],
-                    "side": s.ravel(),
-                    "in_view": lab.in_view.ravel(),
-                    "occluded": lab.occluded.ravel(),
-                }
-            )
-        )
+    counts, contact_rows, reg_true = _relabel_with_true_poses(
+        setup, truth, tfs, camera, scans, stamps, tframes, reg_every
+    )
     if contact_rows:
         metrics["labels_true_poses"] = {
             **summarise_masks(counts),
             **occlusion_scores(pd.concat(contact_rows, ignore_index=True), tcontacts),
         }
-    # registration with the pipeline's own clouds (LIO-SAM poses) on the same frames
-    reg_pipe = []
-    if reg_every:
-        for stamp in stamps[::reg_every]:
-            f = clouds_dir / "frames" / f"{stamp}.npz"
-            if f.is_file():
-                c = load_frame_cloud(f)
-                reg_pipe.append(registration_error(c["xyz"], c["cls"], c["lidar"]))
-
-    def clean(v: list) -> float | None:
-        known = [x for x in v if x is not None]
-        return float(np.median(known)) if known else None
-
-    metrics["clouds"]["registration_median_m_true_poses"] = clean(reg_true)
-    metrics["clouds"]["registration_median_m_pipeline_poses"] = clean(reg_pipe)
+    reg_pipe = _pipeline_registration(clouds_dir, stamps[::reg_every]) if reg_every else []
+    metrics["clouds"]["registration_median_m_true_poses"] = _median(reg_true)
+    metrics["clouds"]["registration_median_m_pipeline_poses"] = _median(reg_pipe)
     metrics["params"] = asdict(cfg)
     with atomic_dir(out) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
