@@ -17,3 +17,9 @@ defaults:
   - score: default
   - report: default
   - _self_
+# Always present (possibly empty), so that dvc.yaml's foreach stages parse without them: `sites`
+# (one simulate stage per synthetic site) and `dataset.truth` (one score stage per simulated drive).
+# A real-only setup drops the site@sites lines above and sets no truth.
+sites: {}
+dataset:
+  truth: {}
