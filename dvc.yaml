@@ -141,42 +141,49 @@ stages:
             cache: false
 
   train:
-    # models/<site>/checkpoints/ (resume after an interruption) is deliberately not an output:
-    # DVC would delete it before a re-run; the train stage discards checkpoints of other params.
-    foreach: ${dataset.train_sites}
-    do:
-      cmd: python -m stages.train --site ${key} --labels data/labels/${key} --out models/${key}
-      deps:
-        - data/labels/${key}
-        - stages/__init__.py
-        - stages/_cli.py
-        - stages/train.py
-        - src/terrainrisk/__init__.py
-        - src/terrainrisk/core
-        - src/terrainrisk/learn
-      params:
-        - model
-        - train
-      outs:
-        - models/${key}/model.pt
-        - models/${key}/model.ts
-        - models/${key}/model.onnx
-        - models/${key}/live/plots/images   # per-epoch input | reconstruction | error grids
-      metrics:
-        - models/${key}/metrics.json:
-            cache: false
-      plots:
-        - models/${key}/live/plots/metrics:
-            x: step
-            cache: false
+    # one model variant (a key of params `model`) per site, trained over train.seeds seeds.
+    # models/<site>/<variant>/checkpoints/ (resume after an interruption) is deliberately not an
+    # output: DVC would delete it before a re-run; the train stage discards checkpoints of other params.
+    matrix:
+      site: ${dataset.train_sites}
+      variant: ${model}
+    cmd: python -m stages.train --site ${item.site} --variant ${item.variant} --labels data/labels/${item.site} --out models/${item.site}/${item.variant}
+    deps:
+      - data/labels/${item.site}
+      - stages/__init__.py
+      - stages/_cli.py
+      - stages/train.py
+      - src/terrainrisk/__init__.py
+      - src/terrainrisk/core
+      - src/terrainrisk/learn
+    params:
+      - model.${item.variant}
+      - train
+    outs:
+      - models/${item.site}/${item.variant}/model.pt
+      - models/${item.site}/${item.variant}/model.ts
+      - models/${item.site}/${item.variant}/model.onnx
+      - models/${item.site}/${item.variant}/seeds        # the further seeds' model.pt
+      - models/${item.site}/${item.variant}/live/plots/images   # input | reconstruction | error grids
+    metrics:
+      - models/${item.site}/${item.variant}/metrics.json:
+          cache: false
+    plots:
+      - models/${item.site}/${item.variant}/live/plots/metrics:
+          x: step
+          cache: false
 
   evaluate:
+    # every seed of a model variant on a test set: metrics.json holds the first seed's figures
+    # and their mean +- std over the seeds (`seeds`)
     matrix:
-      model: ${dataset.train_sites}
+      site: ${dataset.train_sites}
+      variant: ${model}
       testset: ${dataset.testsets}
-    cmd: python -m stages.evaluate --model models/${item.model}/model.pt --testset-id ${item.testset} --out eval/${item.model}__${item.testset}
+    cmd: python -m stages.evaluate --model models/${item.site}/${item.variant}/model.pt --testset-id ${item.testset} --out eval/${item.site}_${item.variant}__${item.testset}
     deps:
-      - models/${item.model}/model.pt
+      - models/${item.site}/${item.variant}/model.pt
+      - models/${item.site}/${item.variant}/seeds
       - data/testsets/${item.testset}
       - stages/__init__.py
       - stages/_cli.py
@@ -189,12 +196,12 @@ stages:
       - dataset.testsets.${item.testset}
       - evaluate
     outs:
-      - eval/${item.model}__${item.testset}/figures
+      - eval/${item.site}_${item.variant}__${item.testset}/figures
     metrics:
-      - eval/${item.model}__${item.testset}/metrics.json:
+      - eval/${item.site}_${item.variant}__${item.testset}/metrics.json:
           cache: false
     plots:
-      - eval/${item.model}__${item.testset}/roc.csv:
+      - eval/${item.site}_${item.variant}__${item.testset}/roc.csv:
           x: fpr
           y: tpr
           x_label: false positive rate (ground flagged high-risk)

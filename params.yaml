@@ -433,19 +433,81 @@ vehicle:
   - front_left
   - front_right
 model:
-  backbone: resnet18
-  bottleneck: 256
-  decoder_channels:
-  - 256
-  - 128
-  - 64
-  - 32
-  - 16
-  decoder_upsample: nearest
-  norm: batch
-  weights: ''
+  density:
+    kind: density
+    seeds: 0
+    features:
+    - a_centred
+    - b_centred
+    - L_std5
+    - L_std11
+    components: 6
+    covariance: full
+    reg_covar: 0.001
+    pixels_per_frame: 2000
+    max_iter: 200
+    backbone: resnet18
+    bottleneck: 256
+    decoder_channels:
+    - 256
+    - 128
+    - 64
+    - 32
+    - 16
+    decoder_upsample: nearest
+    norm: batch
+    weights: ''
+  colour:
+    kind: density
+    seeds: 0
+    features:
+    - L
+    - a
+    - b
+    - L_std5
+    components: 6
+    covariance: full
+    reg_covar: 0.001
+    pixels_per_frame: 2000
+    max_iter: 200
+    backbone: resnet18
+    bottleneck: 256
+    decoder_channels:
+    - 256
+    - 128
+    - 64
+    - 32
+    - 16
+    decoder_upsample: nearest
+    norm: batch
+    weights: ''
+  vae:
+    kind: vae
+    seeds: 1
+    backbone: resnet18
+    bottleneck: 256
+    decoder_channels:
+    - 256
+    - 128
+    - 64
+    - 32
+    - 16
+    decoder_upsample: nearest
+    norm: batch
+    weights: ''
+    features:
+    - a_centred
+    - b_centred
+    - L_std5
+    - L_std11
+    components: 6
+    covariance: full
+    reg_covar: 0.001
+    pixels_per_frame: 2000
+    max_iter: 200
 train:
   seed: 0
+  seeds: 3
   input_size:
   - 96
   - 160
@@ -482,7 +544,7 @@ train:
   risk_threshold_percentile: 95.0
   export_onnx: true
   onnx_opset: 17
-  export_tolerance: 0.0001
+  export_tolerance: 0.001
 simulate:
   bag_format: rosbag1
   start_time_s: 1700000000

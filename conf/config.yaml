@@ -6,7 +6,7 @@ defaults:
   - site@sites.mojave: mojave
   - sensors: rzr                # topics, frames and sensor models of the vehicle's recorder
   - vehicle: rzr                # wheel geometry and body of the vehicle
-  - model: resnet18
+  - model: [density, colour, resnet18]   # the variants trained and compared (Table I rows)
   - train: default
   - simulate: default
   - extract: default

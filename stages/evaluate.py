@@ -1,6 +1,6 @@
 """Stage `evaluate`: score a trained model on a labelled test set (metrics, ROC, figures).
 
-    python -m stages.evaluate --model models/<site>/model.pt --testset-id <id> --out eval/<site>__<id>
+    python -m stages.evaluate --model models/<site>/<variant>/model.pt --testset-id <id> --out eval/<site>_<variant>__<id>
 
 Reads params sections ``dataset.testsets.<id>`` and ``evaluate``; writes ``<out>/metrics.json``,
 ``<out>/roc.csv`` (fpr, tpr, threshold) and ``<out>/figures/``, all at once.
@@ -25,8 +25,10 @@ from terrainrisk.eval.evaluation import (
     EvalOptions,
     ModelScorer,
     Scorer,
+    aggregate_seeds,
     evaluate,
     metrics,
+    seed_models,
     write_outputs,
 )
 from terrainrisk.eval.testsets import open_testset
@@ -134,6 +136,9 @@ def load_scorer(model_path: Path, cfg: EvaluateConfig) -> tuple[Scorer, dict]:
         "path": str(model_path),
         "sha256": _sha256(model_path),
         "site": meta.get("site"),
+        "variant": meta.get("variant"),
+        "seed": meta.get("seed"),
+        "kind": arch.get("kind", "vae"),
         "backbone": arch.get("backbone"),
         "bottleneck": arch.get("bottleneck"),
         "input_size": list(loaded.input_size),
@@ -193,12 +198,18 @@ def run(
         "label_resize": opts.label_resize,
     }
     doc = metrics(result, scorer, model_info, testset_info)
+    per_seed = [doc]
+    for extra in seed_models(Path(model_path)):
+        extra_scorer, extra_info = scorer_factory(extra, cfg)
+        extra_doc = metrics(evaluate(testset, extra_scorer, opts), extra_scorer, extra_info, {})
+        per_seed.append(extra_doc)
+    doc["seeds"] = aggregate_seeds(per_seed)
     doc["evaluate"] = {
         "smooth_kernel": opts.smooth_kernel,
         "smooth": opts.smooth,
         "roc_bins": opts.roc_bins,
     }
-    title = f"model {model_info.get('site')} ({model_info.get('backbone')}/{model_info.get('bottleneck')}) on {testset_id}"
+    title = f"model {model_info.get('site')}/{model_info.get('variant')} on {testset_id}"
     with atomic_dir(out) as tmp:
         write_outputs(tmp, result, doc, opts, title=title)
     log.info(
@@ -208,14 +219,20 @@ def run(
         doc["ground_pct"],
         doc["vegetation_pct"],
     )
+    log.info("%s: AUROC over %d seeds %s +- %s", out, doc["seeds"]["n"],
+             doc["seeds"]["auroc"]["mean"], doc["seeds"]["auroc"]["std"])  # fmt: skip
     return doc
 
 
 def main(argv: list[str] | None = None) -> None:
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--model", required=True, type=Path, help="model file (models/<site>/model.pt)")
+    p.add_argument(
+        "--model", required=True, type=Path, help="model file (models/<site>/<variant>/model.pt)"
+    )
     p.add_argument("--testset-id", required=True, help="key of dataset.testsets")
-    p.add_argument("--out", required=True, type=Path, help="output folder (eval/<site>__<id>)")
+    p.add_argument(
+        "--out", required=True, type=Path, help="output folder (eval/<site>_<variant>__<id>)"
+    )
     args = p.parse_args(argv)
     params = read_params(args.params)
     cfg = load_section(EvaluateConfig, "evaluate", params, args.overrides)

@@ -98,14 +98,20 @@ def tiny_repo(tmp_path_factory) -> Path:
 def test_dvc_repro_end_to_end(tiny_repo):
     repo = tiny_repo
     assert (repo / "data/raw/arroyo_train.bag").is_file()
-    assert (repo / "models/arroyo/model.pt").is_file()
+    for variant in ("density", "colour", "vae"):
+        assert (repo / f"models/arroyo/{variant}/model.pt").is_file(), variant
     labels = json.loads((repo / "data/labels/arroyo/arroyo_train/meta.json").read_text())
     assert labels["usable"] > 0
     score = json.loads((repo / "metrics/score/arroyo_train/metrics.json").read_text())
     assert score["labels"]["mask_iou"] is not None and score["labels"]["mask_iou"] > 0.3
-    ev = json.loads((repo / "eval/arroyo__arroyo/metrics.json").read_text())
-    assert "auroc" in json.dumps(ev).lower()
-    assert (repo / "reports/table1.md").is_file()
+    for variant in ("density", "colour", "vae"):
+        ev = json.loads((repo / f"eval/arroyo_{variant}__arroyo/metrics.json").read_text())
+        assert 0.0 <= ev["auroc"] <= 1.0, variant
+        seeds = ev["seeds"]
+        assert seeds["n"] == (1 if variant == "vae" else 2), variant  # train=tiny: 2 seeds
+        assert 0.0 <= seeds["auroc"]["mean"] <= 1.0 and seeds["auroc"]["std"] >= 0.0
+    table = (repo / "reports/table1.md").read_text()
+    assert all(f"| {v} |" in table for v in ("density", "colour", "vae")), table
     shown = run([*DVC, "metrics", "show", "--json"], repo).stdout
     assert "mask_iou" in shown
     # a second repro has nothing to do, and the workspace is clean
@@ -213,7 +219,7 @@ def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
     import torch
 
     res = run(
-        [*DVC, "exp", "run", "-S", "model=resnet50", "-S", "model.bottleneck=512"],
+        [*DVC, "exp", "run", "-S", "model=resnet50", "-S", "model.vae50.bottleneck=512"],
         tiny_repo,
         timeout=900,
     )
@@ -224,7 +230,7 @@ def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
     assert all(name.split("@")[0] in {"train", "evaluate", "report"} for name in ran), ran
     assert any(name.startswith("train") for name in ran)
     # the experiment's results are in the workspace: that variant was trained and evaluated
-    arch = torch.load(tiny_repo / "models/arroyo/model.pt", weights_only=True)["arch"]
+    arch = torch.load(tiny_repo / "models/arroyo/vae50/model.pt", weights_only=True)["arch"]
     assert (arch["backbone"], arch["bottleneck"]) == ("resnet50", 512)
     assert "resnet50" in (tiny_repo / "reports/table1.md").read_text()
     shown = run([*DVC, "exp", "show", "--json"], tiny_repo).stdout

@@ -34,8 +34,8 @@ from terrainrisk.learn.predict import (
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [
-    "model.decoder_channels=[32,16,8]",
-    "model.bottleneck=16",
+    "model.vae.decoder_channels=[32,16,8]",
+    "model.vae.bottleneck=16",
     "train.input_size=[32,64]",
     "train.epochs=1",
     "train.batch_size=4",
@@ -56,7 +56,7 @@ def model_pt(tmp_path_factory) -> Path:
     params = tmp / "params.yaml"
     OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train}), params)
     out = tmp / "models" / "s"
-    train_main(["--site", "s", "--labels", str(labels), "--out", str(out),
+    train_main(["--site", "s", "--variant", "vae", "--labels", str(labels), "--out", str(out),
                 "--params", str(params), *TINY])  # fmt: skip
     for name in ("model.pt", "model.ts", "model.onnx"):
         assert (out / name).is_file(), name
@@ -504,7 +504,7 @@ def test_cli_process_exit_status_and_one_line(model_pt, tmp_path) -> None:
     assert res.returncode == 2
     assert "Traceback" not in res.stderr
     assert res.stderr.strip().splitlines()[-1] == (
-        f"error: model file {tmp_path / 'x.pt'} not found (expected models/<site>/model.pt)"
+        f"error: model file {tmp_path / 'x.pt'} not found (expected models/<site>/<variant>/model.pt)"
     )
 
 

@@ -15,6 +15,7 @@ from stages.evaluate import EvaluateConfig, TestsetConfig
 from stages.evaluate import run as run_evaluate
 from stages.report import ReportConfig, main, run
 from terrainrisk.core.errors import InputError
+from terrainrisk.eval.evaluation import aggregate_seeds
 
 
 def _evals(tmp_path: Path) -> Path:
@@ -40,10 +41,10 @@ def test_report_table1_layout_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "reports"
     run(ReportConfig(testsets=["mojave"]), eval_dir, out)
     df = pd.read_csv(out / "table1.csv")
-    assert list(df.columns[:3]) == ["model", "bottleneck", "train_set"]
+    assert list(df.columns[:4]) == ["variant", "model", "bottleneck", "train_set"]
     assert df["train_set"].tolist() == ["arroyo", "mojave"]
     # test set order from config: mojave first
-    assert df.columns[3].startswith("mojave_")
+    assert df.columns[4].startswith("mojave_")
     a = df.set_index("train_set").loc["arroyo"]
     m_aa = json.loads((eval_dir / "arroyo__arroyo" / "metrics.json").read_text())
     assert a["arroyo_auroc"] == pytest.approx(m_aa["auroc"], abs=1e-6)
@@ -54,14 +55,16 @@ def test_report_table1_layout_and_figures(tmp_path: Path) -> None:
     assert a["arroyo_tpr_at_fpr_pct"] == pytest.approx(m_aa["tpr_at_5pct_fpr"])
     md = (out / "table1.md").read_text()
     assert (
-        "| Model | Bottleneck | Train set | mojave Ground % | mojave Vegetation % | mojave AUROC |"
-        in md
+        "| Model | Architecture | Train set | Seeds | mojave Ground % | mojave Vegetation % "
+        "| mojave AUROC |" in md
     )
-    assert "| resnet18 | 256 | arroyo |" in md and "1.000" in md
+    assert "| vae | resnet18/256 | arroyo | 1 |" in md and "1.000 ± 0.000" in md
     assert "label-free" in md and "shadowed ground high-risk %" in md
     assert "0.888" in md  # the paper's reference table
-    assert "| resnet18 | 256 | mojave | mojave | in-site | 1.000 | 100.0 | 100.0 | met |" in md
-    assert "| resnet18 | 256 | mojave | arroyo | cross-site | 0.980 | 97.0 | 100.0 | met |" in md
+    assert "| vae | resnet18/256 | mojave | mojave | in-site | 1.000 | 100.0 | 100.0 | met |" in md
+    assert (
+        "| vae | resnet18/256 | mojave | arroyo | cross-site | 0.980 | 97.0 | 100.0 | met |" in md
+    )
     for site in ("arroyo", "mojave"):
         assert (out / "figures" / f"roc_{site}.png").stat().st_size > 0
 
@@ -78,10 +81,11 @@ def test_report_shows_undefined_auroc_with_reason(tmp_path: Path) -> None:
         vegetation_pct=None,
         auroc_undefined_reason="no vegetation pixels in the test set",
     )
+    doc["seeds"] = aggregate_seeds([doc])
     (out_eval / "metrics.json").write_text(json.dumps(doc))
     run(ReportConfig(paper_reference=False), tmp_path / "eval", tmp_path / "reports")
     md = (tmp_path / "reports" / "table1.md").read_text()
-    assert "| resnet50 | 512 | arroyo | n/a | n/a | n/a |" in md
+    assert "| vae | resnet50/512 | arroyo | 1 | n/a | n/a | n/a |" in md
     assert "AUROC undefined (no vegetation pixels in the test set)" in md
     assert "0.888" not in md
 

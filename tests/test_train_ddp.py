@@ -237,8 +237,8 @@ if __name__ == "__main__":  # a torchrun worker
     for norm in ("group", "batch"):
         train(labels, out / norm, norm=norm)
     sys.path.insert(0, str(ROOT))
-    from stages.train import run
+    from terrainrisk.learn.site_training import train_site
 
-    stage_cfg = dataclasses.replace(train_cfg(), select="best", export_onnx=False)
-    run(model_cfg("batch"), stage_cfg, "s", labels, out / "stage")
+    stage_cfg = dataclasses.replace(train_cfg(), select="best", export_onnx=False, seeds=1)
+    train_site(model_cfg("batch"), stage_cfg, "s", labels, out / "stage", variant="vae")
     torch.distributed.destroy_process_group()

@@ -20,8 +20,8 @@ from terrainrisk.learn.risk import calibrated_risk, error_maps, load_model, reco
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [
-    "model.decoder_channels=[32,16,8]",
-    "model.bottleneck=16",
+    "model.vae.decoder_channels=[32,16,8]",
+    "model.vae.bottleneck=16",
     "train.input_size=[32,64]",
     "train.epochs=2",
     "train.batch_size=4",
@@ -46,6 +46,8 @@ def trained(tmp_path_factory) -> Path:
         [
             "--site",
             "s",
+            "--variant",
+            "vae",
             "--labels",
             str(labels),
             "--out",
@@ -61,7 +63,7 @@ def trained(tmp_path_factory) -> Path:
 def test_stage_writes_all_outputs(trained: Path) -> None:
     for name in ("model.pt", "model.ts", "model.onnx", "metrics.json"):
         assert (trained / name).is_file(), name
-    assert (trained / "checkpoints" / "epoch_0002.pt").is_file()
+    assert (trained / "checkpoints" / "seed_0" / "epoch_0002.pt").is_file()
     assert (trained / "live/plots/metrics/val/loss.tsv").is_file()
     m = json.loads((trained / "metrics.json").read_text())
     assert m["frames_total"] == 14 and m["frames_used"] == 10 and m["frames_skipped"] == 4
@@ -131,7 +133,7 @@ def test_bad_model_files_are_input_errors(tmp_path: Path, trained: Path) -> None
 def test_stage_errors_are_one_line_with_status_2(tmp_path: Path) -> None:
     params = _params(tmp_path)
     labels = make_site(tmp_path / "labels" / "s", n=3, unusable=3)
-    cmd = [sys.executable, "-m", "stages.train", "--site", "mojave", "--labels", str(labels),
+    cmd = [sys.executable, "-m", "stages.train", "--site", "mojave", "--variant", "vae", "--labels", str(labels),
            "--out", str(tmp_path / "out"), "--params", str(params), *TINY]  # fmt: skip
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
@@ -143,22 +145,26 @@ def test_stage_errors_are_one_line_with_status_2(tmp_path: Path) -> None:
 
 def test_incompatible_input_size_fails_before_training(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="multiples of 32; found 297x480"):
-        load_configs(_params(tmp_path), ["train.input_size=[297,480]"])
+        load_configs(_params(tmp_path), ["train.input_size=[297,480]"], "vae")
     with pytest.raises(ConfigError, match="train.nonsense"):
-        load_configs(_params(tmp_path), ["train.nonsense=1"])
+        load_configs(_params(tmp_path), ["train.nonsense=1"], "vae")
+    with pytest.raises(ConfigError, match="no variant 'nope'"):
+        load_configs(_params(tmp_path), [], "nope")
 
 
 def test_presets_and_resnet50_512_compose(tmp_path: Path) -> None:
     from dvc.utils.hydra import compose_and_dump
 
-    for overrides, check in [
-        (["model=resnet50", "model.bottleneck=512"], lambda m, t: m.backbone == "resnet50" and m.bottleneck == 512),
-        (["train=paper"], lambda m, t: t.input_size == [224, 224] and t.lr == 1e-4 and t.batch_size == 4
-         and t.epochs == 100),
+    for overrides, variant, check in [
+        (["model=resnet50", "model.vae50.bottleneck=512"], "vae50",
+         lambda m, t: m.backbone == "resnet50" and m.bottleneck == 512),
+        (["train=paper"], "vae", lambda m, t: t.input_size == [224, 224] and t.lr == 1e-4
+         and t.batch_size == 4 and t.epochs == 100),
+        (["model=colour"], "colour", lambda m, t: m.kind == "density" and m.features[0] == "L"),
     ]:  # fmt: skip
         out = tmp_path / "params.yaml"
         compose_and_dump(
             out, str(ROOT / "conf"), None, "config", str(ROOT / ".dvc/hydra_plugins"), overrides
         )
-        m, t = load_configs(out, [])
+        m, t = load_configs(out, [], variant)
         assert check(m, t), overrides

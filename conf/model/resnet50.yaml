@@ -1,8 +1,17 @@
-# The masked VAE with a ResNet50 encoder (Schmid et al. 2022). Same keys as resnet18.yaml, so
-# `dvc exp run -S model=resnet50 -S model.bottleneck=512` switches the variant.
+# @package model.vae50
+# The paper's masked VAE with a resnet50 encoder (Schmid et al. 2022): `-S model=vae50` trains only
+# this variant, `-S model.vae50.bottleneck=512` ablates it. Every conf/model file has the same keys.
+kind: vae
+seeds: 0                        # 0 = train.seeds
 backbone: resnet50              # torchvision encoder, randomly initialised unless `weights` is set
 bottleneck: 256                 # latent size n (the paper: 256 or 512)
 decoder_channels: [256, 128, 64, 32, 16]  # one 2x upsampling stage each: input H, W must be multiples of 2**5 = 32
 decoder_upsample: nearest       # nearest | bilinear (upsample + 3x3 conv) | transposed (4x4 stride-2 conv)
 norm: batch                     # batch (BatchNorm) | group (GroupNorm: batch-independent)
 weights: ""                     # optional local torchvision resnet50 state_dict; nothing is downloaded
+features: [a_centred, b_centred, L_std5, L_std11]   # (density keys: unused by a VAE)
+components: 6
+covariance: full
+reg_covar: 1.0e-3
+pixels_per_frame: 2000
+max_iter: 200

@@ -2,7 +2,8 @@
 # (ResNet18-256, 96x160 input, 40 epochs of ~5 s + ~15 s loading, calibration, export; mojave
 # in-site AUROC 0.62 after 20 epochs, 0.82 after 40).
 # `-S train=paper` selects the paper's setting (conf/train/paper.yaml). Both files have the same keys.
-seed: 0                   # split, initial weights, shuffling, latent noise
+seed: 0                   # split, initial weights, shuffling, latent noise (first seed)
+seeds: 3                  # seeds per site and variant (seed, seed+1, ...): figures are mean +- std
 input_size: [96, 160]     # [H, W] model input (multiples of 2**len(model.decoder_channels)); keeps the camera's ~1.6 aspect
 epochs: 40
 batch_size: 8             # global batch (split over DDP processes)
@@ -35,4 +36,4 @@ risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this 
 risk_threshold_percentile: 95.0  # label-free threshold = risk of this percentile
 export_onnx: true
 onnx_opset: 17
-export_tolerance: 1.0e-4  # largest |exported - eager| accepted
+export_tolerance: 1.0e-3  # largest |exported - eager| accepted on the [0, 1] error map (float32 kernels differ by ~1e-6 in features)

@@ -1,7 +1,8 @@
 # The paper's setting (Schmid et al. 2022, Sec. IV): Adam, lr 1e-4, batch 4, 224x224, 100 epochs, best
 # model by validation loss. Meant for a GPU (`-S train=paper`); on a 2-core CPU it takes many hours.
 # Same keys as conf/train/default.yaml.
-seed: 0                   # split, initial weights, shuffling, latent noise
+seed: 0                   # split, initial weights, shuffling, latent noise (first seed)
+seeds: 3                  # seeds per site and variant (seed, seed+1, ...): figures are mean +- std
 input_size: [224, 224]    # [H, W] as in the paper
 epochs: 100
 batch_size: 4             # global batch (split over DDP processes)
@@ -32,4 +33,4 @@ risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this 
 risk_threshold_percentile: 95.0  # label-free threshold = risk of this percentile
 export_onnx: true
 onnx_opset: 17
-export_tolerance: 1.0e-4  # largest |exported - eager| accepted
+export_tolerance: 1.0e-3  # largest |exported - eager| accepted on the [0, 1] error map (float32 kernels differ by ~1e-6 in features)

@@ -7,3 +7,4 @@ input_size: [64, 96]
 epochs: 2
 batch_size: 4
 grid_images: 2
+seeds: 2                  # two seeds: the aggregation over seeds runs end to end

@@ -1,7 +1,7 @@
 """``terrainrisk`` command line: ``terrainrisk predict`` scores new drives with a trained model.
 
-    terrainrisk predict --model models/arroyo/model.pt --images data/testsets/mojave/images --out predictions/mojave
-    terrainrisk predict --model models/arroyo/model.pt --bag data/raw/mojave_train.bag --out predictions/drive
+    terrainrisk predict --model models/arroyo/density/model.pt --images data/testsets/mojave/images --out predictions/mojave
+    terrainrisk predict --model models/arroyo/density/model.pt --bag data/raw/mojave_train.bag --out predictions/drive
 
 Writes into ``--out`` (all or nothing: a temporary folder beside it is renamed when complete):
 
@@ -365,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "predict", help="risk maps, overlays and a video for a bag or a folder of images"
     )
-    p.add_argument("--model", required=True, help="models/<site>/model.pt")
+    p.add_argument("--model", required=True, help="models/<site>/<variant>/model.pt")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--bag", help="a ROS1 .bag file or ROS2 bag folder")
     src.add_argument("--images", help="a folder of images")

@@ -432,6 +432,40 @@ def metrics(result: EvalResult, scorer: Scorer, model: dict, testset: dict) -> d
     }
 
 
+SEED_FIGURES = ("auroc", "ground_pct", "vegetation_pct")
+
+
+def seed_models(model_path: Path) -> list[Path]:
+    """The further seeds' model files beside ``model_path`` (``seeds/seed_<s>/model.pt``), by seed."""
+    folder = Path(model_path).parent / "seeds"
+    found = [p for p in folder.glob("seed_*/model.pt")] if folder.is_dir() else []
+
+    def seed(p: Path) -> int:
+        tail = p.parent.name[len("seed_") :]
+        return int(tail) if tail.isdigit() else 1 << 30
+
+    return sorted(found, key=seed)
+
+
+def aggregate_seeds(docs: list[dict]) -> dict:
+    """Mean and sample std (ddof 1; 0 for one seed) of the headline figures over seed metrics.
+
+    Undefined figures (None) are left out of their mean; ``n`` counts the documents.
+    """
+    out: dict = {"n": len(docs), "values": []}
+    for d in docs:
+        out["values"].append(
+            {"seed": (d.get("model") or {}).get("seed"), **{k: d.get(k) for k in SEED_FIGURES}}
+        )
+    for key in SEED_FIGURES:
+        vals = np.array([d[key] for d in docs if d.get(key) is not None], np.float64)
+        out[key] = {
+            "mean": _r(float(vals.mean())) if vals.size else None,
+            "std": _r(float(vals.std(ddof=1)) if vals.size > 1 else 0.0) if vals.size else None,
+        }
+    return out
+
+
 def write_outputs(
     out: Path, result: EvalResult, doc: dict, opts: EvalOptions, title: str = ""
 ) -> None:

@@ -40,6 +40,7 @@ class Evaluation:
     """One model x test set evaluation, as read from its folder."""
 
     folder: Path
+    variant: str
     backbone: str
     bottleneck: int | None
     train_set: str
@@ -47,8 +48,8 @@ class Evaluation:
     metrics: dict[str, Any]
 
     @property
-    def model_key(self) -> tuple[str, int | None, str]:
-        return (self.backbone, self.bottleneck, self.train_set)
+    def model_key(self) -> tuple[str, str, int | None, str]:
+        return (self.variant, self.backbone, self.bottleneck, self.train_set)
 
     def roc(self) -> pd.DataFrame | None:
         path = self.folder / "roc.csv"
@@ -75,10 +76,12 @@ def load_evaluations(eval_dir: str | Path) -> list[Evaluation]:
                 f"{path}: expected the evaluate stage's metrics (keys model, testset, auroc)"
             )
         folder_model, _, folder_ts = path.parent.name.partition("__")
+        kind = model.get("kind", "vae")
         ev = Evaluation(
             folder=path.parent,
-            backbone=str(model.get("backbone") or "?"),
-            bottleneck=model.get("bottleneck"),
+            variant=str(model.get("variant") or kind),
+            backbone=str(model.get("backbone") or "?") if kind == "vae" else "density",
+            bottleneck=model.get("bottleneck") if kind == "vae" else None,
             train_set=str(model.get("site") or folder_model or "?"),
             testset=str(ts.get("id") or folder_ts or path.parent.name),
             metrics=m,
@@ -110,6 +113,8 @@ def _tpr_key(m: dict) -> str | None:
     return next((k for k in m if k.startswith("tpr_at_") and k.endswith("pct_fpr")), None)
 
 
+#: Figures reported as mean (and ``_std``) over seeds when the evaluation has several.
+SEED_COLUMNS = ("ground_pct", "vegetation_pct", "auroc")
 #: CSV columns per test set: (suffix, getter path).
 COLUMNS = (
     ("ground_pct", ("ground_pct",)),
@@ -134,21 +139,31 @@ def table(
     rows: dict[tuple, dict[str, Any]] = {}
     for e in evals:
         row = rows.setdefault(
-            e.model_key, {"model": e.backbone, "bottleneck": e.bottleneck, "train_set": e.train_set}
-        )
+            e.model_key,
+            {"variant": e.variant, "model": e.backbone, "bottleneck": e.bottleneck,
+             "train_set": e.train_set},
+        )  # fmt: skip
+        seeds = e.metrics.get("seeds") if isinstance(e.metrics.get("seeds"), dict) else {}
+        row[f"{e.testset}_seeds"] = seeds.get("n", 1)
+        for suffix in SEED_COLUMNS:  # mean +- std over seeds where the evaluation has them
+            row[f"{e.testset}_{suffix}_std"] = _get(seeds, suffix, "std") if seeds else None
         for suffix, keys in COLUMNS:
+            if suffix in SEED_COLUMNS and seeds and _get(seeds, suffix, "mean") is not None:
+                row[f"{e.testset}_{suffix}"] = _get(seeds, suffix, "mean")
+                continue
             if keys is None:
                 k = _tpr_key(e.metrics)
                 row[f"{e.testset}_{suffix}"] = _get(e.metrics, k) if k else None
             else:
                 row[f"{e.testset}_{suffix}"] = _get(e.metrics, *keys)
         row[f"{e.testset}_auroc_undefined_reason"] = e.metrics.get("auroc_undefined_reason")
-    cols = ["model", "bottleneck", "train_set"] + [
-        f"{t}_{s}" for t in order for s in [c for c, _ in COLUMNS] + ["auroc_undefined_reason"]
+    extra = ["seeds"] + [f"{c}_std" for c in SEED_COLUMNS] + ["auroc_undefined_reason"]
+    cols = ["variant", "model", "bottleneck", "train_set"] + [
+        f"{t}_{s}" for t in order for s in [c for c, _ in COLUMNS] + extra
     ]
     df = pd.DataFrame(list(rows.values())).reindex(columns=cols)
     df = df.sort_values(
-        ["train_set", "model", "bottleneck"], key=lambda s: s.astype(str)
+        ["train_set", "variant", "model", "bottleneck"], key=lambda s: s.astype(str)
     ).reset_index(drop=True)
     return df, order
 
@@ -157,6 +172,15 @@ def _fmt(x: Any, nd: int) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "n/a"
     return f"{x:.{nd}f}"
+
+
+def _pm(r: pd.Series, col: str, nd: int) -> str:
+    """``mean ± std`` of a seed figure (just the value for one seed or no std)."""
+    std = r.get(f"{col}_std")
+    text = _fmt(r[col], nd)
+    if text != "n/a" and std is not None and not pd.isna(std):
+        text += f" ± {std:.{nd}f}"
+    return text
 
 
 def _md_table(header: list[str], rows: list[list[str]]) -> str:
@@ -170,25 +194,28 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
 
     def base(r: pd.Series) -> list[str]:
         bn = r["bottleneck"]
-        return [str(r["model"]), "?" if pd.isna(bn) else str(int(bn)), str(r["train_set"])]
+        arch = str(r["model"]) + ("" if pd.isna(bn) else f"/{int(bn)}")
+        return [str(r["variant"]), arch, str(r["train_set"])]
 
-    head = ["Model", "Bottleneck", "Train set"]
+    head = ["Model", "Architecture", "Train set"]
     t1 = _md_table(
-        head + [f"{t} {c}" for t in order for c in ("Ground %", "Vegetation %", "AUROC")],
+        head + ["Seeds"]
+        + [f"{t} {c}" for t in order for c in ("Ground %", "Vegetation %", "AUROC")],
         [
             base(r)
+            + [str(int(max((r.get(f"{t}_seeds") or 1) for t in order)))]
             + [
                 v
                 for t in order
                 for v in (
-                    _fmt(r[f"{t}_ground_pct"], decimals),
-                    _fmt(r[f"{t}_vegetation_pct"], decimals),
-                    _fmt(r[f"{t}_auroc"], 3),
+                    _pm(r, f"{t}_ground_pct", decimals),
+                    _pm(r, f"{t}_vegetation_pct", decimals),
+                    _pm(r, f"{t}_auroc", 3),
                 )
             ]
             for _, r in df.iterrows()
         ],
-    )
+    )  # fmt: skip
     t2 = _md_table(
         head
         + [
@@ -230,7 +257,8 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
         "",
         "Ground % = ground pixels below theta* (low risk), Vegetation % = vegetation pixels at or "
         "above theta* (high risk), theta* = argmin sqrt((1 - TPR)^2 + FPR^2) on the test set's "
-        "min-max normalised risk (vegetation positive, ground negative).",
+        "min-max normalised risk (vegetation positive, ground negative). Figures are mean ± std "
+        "over the seeds (sample std; the first seed only in the tables below).",
         "",
         t1,
         "",
@@ -251,10 +279,10 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
     if t4:
         parts += [
             "",
-            "## Quality goals (issue 8)",
+            "## Quality goals",
             "",
-            "In-site = the test set of the site the model was trained on. Goals: AUROC >= 0.90 "
-            "in-site and >= 0.80 across sites; Ground % and Vegetation % >= 85 in-site.",
+            "In-site = the test set of the site the model was trained on. Goals: AUROC >= 0.95 "
+            "in-site and >= 0.85 across sites; Ground % and Vegetation % >= 88 in-site.",
             "",
             t4,
         ]
@@ -270,7 +298,7 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
     return "\n".join(parts) + "\n"
 
 
-GOALS = {"in_auroc": 0.90, "cross_auroc": 0.80, "in_pct": 85.0}
+GOALS = {"in_auroc": 0.95, "cross_auroc": 0.85, "in_pct": 88.0}
 
 
 def _goals_table(df: pd.DataFrame, order: list[str], decimals: int, base) -> str:
@@ -291,7 +319,7 @@ def _goals_table(df: pd.DataFrame, order: list[str], decimals: int, base) -> str
                 + [t, "in-site" if in_site else "cross-site", _fmt(au, 3), _fmt(g, decimals),
                    _fmt(v, decimals), "met" if ok else "not met"]
             )  # fmt: skip
-    head = ["Model", "Bottleneck", "Train set", "Test set", "Kind", "AUROC", "Ground %",
+    head = ["Model", "Architecture", "Train set", "Test set", "Kind", "AUROC", "Ground %",
             "Vegetation %", "Goal"]  # fmt: skip
     return _md_table(head, rows) if rows else ""
 

@@ -19,7 +19,6 @@ from torch import nn
 
 from terrainrisk.core.atomic import atomic_path
 from terrainrisk.core.errors import TerrainRiskError
-from terrainrisk.learn.model import TerrainVAE
 
 log = logging.getLogger(__name__)
 
@@ -31,22 +30,20 @@ class ExportError(TerrainRiskError):
 class InferenceModule(nn.Module):
     """image (N, 3, H, W) in [0, 1] -> (reconstruction (N, 3, H, W), error (N, H, W))."""
 
-    def __init__(self, model: TerrainVAE) -> None:
+    def __init__(self, model: nn.Module) -> None:
         super().__init__()
         self.model = model
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mu, _ = self.model.encode(image)
-        recon = self.model.decoder(mu)
-        return recon, ((recon - image) ** 2).mean(dim=1)
+        return self.model.inference(image)
 
 
-def _example(model: TerrainVAE, n: int, seed: int = 0) -> torch.Tensor:
+def _example(model: nn.Module, n: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     return torch.rand(n, 3, *model.input_size, generator=g)
 
 
-def _eager(model: TerrainVAE, x: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+def _eager(model: nn.Module, x: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     with torch.no_grad():
         r, e = InferenceModule(model).eval()(x)
     return r.numpy(), e.numpy()
@@ -64,7 +61,7 @@ def _compare(
 
 
 def export_torchscript(
-    model: TerrainVAE, path: str | Path, check: torch.Tensor | None = None, tol: float = 1e-4
+    model: nn.Module, path: str | Path, check: torch.Tensor | None = None, tol: float = 1e-4
 ) -> float:
     """Trace the inference module to TorchScript, check it on ``check`` (default: random images,
     another batch size than the trace), save atomically; return the largest difference."""
@@ -84,7 +81,7 @@ def export_torchscript(
 
 
 def export_onnx(
-    model: TerrainVAE,
+    model: nn.Module,
     path: str | Path,
     check: torch.Tensor | None = None,
     tol: float = 1e-4,

@@ -19,6 +19,7 @@ from torch import nn
 
 from terrainrisk.core.errors import ConfigError, InputError
 
+KINDS = ("vae", "density")
 BACKBONES = {"resnet18": 512, "resnet50": 2048}
 UPSAMPLE_MODES = ("nearest", "bilinear", "transposed")
 NORMS = ("batch", "group")
@@ -29,8 +30,16 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 @dataclass
 class ModelConfig:
-    """The ``model`` params section (conf/model/<backbone>.yaml)."""
+    """One variant of the ``model`` params section (``model.<variant>``, conf/model/<variant>.yaml).
 
+    One schema for every kind; the keys of the other kind are ignored (and kept at conf's values).
+    """
+
+    kind: str = "vae"
+    """``vae`` (the paper's masked VAE) or ``density`` (a per-pixel Gaussian mixture,
+    terrainrisk.learn.density)."""
+    seeds: int = 0
+    """Seeds trained for this variant (0 = ``train.seeds``): lets a slow variant train fewer."""
     backbone: str = "resnet18"
     """Encoder: torchvision ``resnet18`` or ``resnet50``."""
     bottleneck: int = 256
@@ -46,9 +55,46 @@ class ModelConfig:
     weights: str = ""
     """Optional local file with backbone weights (a torchvision ResNet state_dict); '' = random init.
     Nothing is downloaded."""
+    features: list[str] = field(
+        default_factory=lambda: ["a_centred", "b_centred", "L_std5", "L_std11"]
+    )
+    """density: pixel features (terrainrisk.learn.density: L, a, b, *_centred, L_std<k>)."""
+    components: int = 6
+    """density: Gaussian mixture components."""
+    covariance: str = "full"
+    """density: ``full`` or ``diag`` covariance matrices."""
+    reg_covar: float = 1e-3
+    """density: added to the covariance diagonals (standardised feature units)."""
+    pixels_per_frame: int = 2000
+    """density: driven pixels drawn at random from each training frame for the fit."""
+    max_iter: int = 200
+    """density: EM iterations at most."""
 
     def validate(self) -> None:
         """Raise ConfigError for impossible values."""
+        if self.kind not in KINDS:
+            raise ConfigError(
+                f"params 'model.kind': expected one of {list(KINDS)}, found '{self.kind}'"
+            )
+        if self.seeds < 0:
+            raise ConfigError(f"params 'model.seeds': expected >= 0, found {self.seeds}")
+        if self.kind == "density":
+            from terrainrisk.learn.density import COVARIANCES, check_features
+
+            check_features(self.features)
+            checks = [
+                ("components", self.components >= 1, ">= 1"),
+                ("covariance", self.covariance in COVARIANCES, f"one of {list(COVARIANCES)}"),
+                ("reg_covar", self.reg_covar > 0, "> 0"),
+                ("pixels_per_frame", self.pixels_per_frame >= 1, ">= 1"),
+                ("max_iter", self.max_iter >= 1, ">= 1"),
+            ]
+            for key, ok, expected in checks:
+                if not ok:
+                    raise ConfigError(
+                        f"params 'model.{key}': expected {expected}, found {getattr(self, key)!r}"
+                    )
+            return
         if self.backbone not in BACKBONES:
             raise ConfigError(
                 f"params 'model.backbone': expected one of {sorted(BACKBONES)}, found '{self.backbone}'"
@@ -80,6 +126,10 @@ def check_input_size(cfg: ModelConfig, input_size: tuple[int, int] | list[int]) 
     if len(input_size) != 2:
         raise ConfigError(f"params 'train.input_size': expected [H, W], found {list(input_size)}")
     h, w = int(input_size[0]), int(input_size[1])
+    if cfg.kind == "density":
+        if h < 8 or w < 8:
+            raise ConfigError(f"params 'train.input_size': expected at least 8x8, found {h}x{w}")
+        return h, w
     factor = 2 ** len(cfg.decoder_channels)
     if h < factor or w < factor or h % factor or w % factor:
         raise ConfigError(
@@ -190,6 +240,12 @@ class TerrainVAE(nn.Module):
             z = mu
         return self.decoder(z), mu, logvar
 
+    def inference(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Deterministic (latent mean) reconstruction (N, 3, H, W) and error (N, H, W)."""
+        mu, _ = self.encode(image)
+        recon = self.decoder(mu)
+        return recon, per_pixel_error(recon, image)
+
 
 def load_backbone_weights(encoder: nn.Module, path: str | Path, backbone: str) -> None:
     """Load a local torchvision ResNet state_dict into ``encoder`` (the ``fc`` head is ignored).
@@ -281,7 +337,17 @@ def masked_vae_loss(
 
 def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
     """Everything needed to rebuild the model (stored in model.pt as ``arch``)."""
+    if cfg.kind == "density":
+        return {
+            "kind": "density",
+            "features": list(cfg.features),
+            "components": int(cfg.components),
+            "covariance": cfg.covariance,
+            "input_size": [int(input_size[0]), int(input_size[1])],
+            "output": "image and per-pixel density error in [0, 1)",
+        }
     return {
+        "kind": "vae",
         "backbone": cfg.backbone,
         "bottleneck": int(cfg.bottleneck),
         "input_size": [int(input_size[0]), int(input_size[1])],
@@ -292,8 +358,12 @@ def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
     }
 
 
-def build_from_arch(arch: dict[str, Any], normalization: dict[str, list[float]]) -> TerrainVAE:
+def build_from_arch(arch: dict[str, Any], normalization: dict[str, list[float]]) -> nn.Module:
     """Rebuild an (untrained) model from a stored ``arch`` dict and normalisation."""
+    if arch.get("kind", "vae") == "density":
+        from terrainrisk.learn.density import DensityModel
+
+        return DensityModel(list(arch["features"]), int(arch["components"]), arch["input_size"])
     cfg = ModelConfig(
         backbone=arch["backbone"],
         bottleneck=int(arch["bottleneck"]),

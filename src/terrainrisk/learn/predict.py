@@ -51,7 +51,7 @@ def _read_header(path: Path) -> dict[str, Any]:
 
     if not path.is_file():
         what = "is a folder" if path.is_dir() else "not found"
-        raise InputError(f"model file {path} {what} (expected models/<site>/model.pt)")
+        raise InputError(f"model file {path} {what} (expected models/<site>/<variant>/model.pt)")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -199,9 +199,8 @@ class RiskPredictor:
             def run(x: np.ndarray) -> np.ndarray:
                 with torch.inference_mode():
                     t = torch.from_numpy(x).to(dev)
-                    mu, _ = loaded.model.encode(t)
-                    rec = loaded.model.decoder(mu)
-                    return ((rec - t) ** 2).mean(1).float().cpu().numpy()
+                    _, error = loaded.model.inference(t)
+                    return error.float().cpu().numpy()
 
         elif backend == "torchscript":
             ts = path.with_suffix(".ts")

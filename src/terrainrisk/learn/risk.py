@@ -1,6 +1,6 @@
 """Loading a trained model file and turning images into error and risk maps.
 
-``models/<site>/model.pt`` is a ``torch.save`` of a plain dict (loadable with
+``models/<site>/<variant>/model.pt`` is a ``torch.save`` of a plain dict (loadable with
 ``weights_only=True``)::
 
     format: "terrainrisk.vae"        format_version: 1
@@ -31,7 +31,7 @@ import torch
 
 from terrainrisk.core.errors import InputError
 from terrainrisk.learn.dataset import resize_rgb
-from terrainrisk.learn.model import TerrainVAE, build_from_arch
+from terrainrisk.learn.model import build_from_arch
 
 MODEL_FORMAT = "terrainrisk.vae"
 MODEL_FORMAT_VERSION = 1
@@ -43,7 +43,7 @@ class LoadedModel:
     """A model file, loaded.
 
     Attributes:
-        model: the TerrainVAE in eval mode on ``device``.
+        model: the TerrainVAE or DensityModel in eval mode on ``device``.
         arch: the stored architecture dict.
         input_size: (H, W) the model works at.
         normalization: {mean, std}.
@@ -51,7 +51,7 @@ class LoadedModel:
         meta: the remaining entries (site, provenance, train_summary, format...).
     """
 
-    model: TerrainVAE
+    model: torch.nn.Module
     arch: dict[str, Any]
     input_size: tuple[int, int]
     normalization: dict[str, list[float]]
@@ -60,7 +60,7 @@ class LoadedModel:
 
     @property
     def device(self) -> torch.device:
-        return next(self.model.parameters()).device
+        return next(iter(self.model.state_dict().values())).device
 
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedModel:
@@ -71,7 +71,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedMo
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"model file {path} not found (expected models/<site>/model.pt)")
+        raise InputError(f"model file {path} not found (expected models/<site>/<variant>/model.pt)")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -136,20 +136,21 @@ def _batches(loaded: LoadedModel, images: np.ndarray, batch_size: int):
         x = torch.from_numpy(x_all[i : i + batch_size]).permute(0, 3, 1, 2).contiguous()
         x = x.to(loaded.device)
         with torch.no_grad():
-            recon, _, _ = loaded.model(x)
-        yield x, recon.float()
+            recon, error = loaded.model.inference(x)
+        yield recon.float(), error.float()
 
 
 def reconstruct(loaded: LoadedModel, images: np.ndarray, batch_size: int = 8) -> np.ndarray:
     """Reconstructions float32 (N, H, W, 3) in [0, 1] at the model's input size."""
-    out = [r.permute(0, 2, 3, 1).cpu().numpy() for _, r in _batches(loaded, images, batch_size)]
+    out = [r.permute(0, 2, 3, 1).cpu().numpy() for r, _ in _batches(loaded, images, batch_size)]
     return np.concatenate(out).astype(np.float32)
 
 
 def error_maps(loaded: LoadedModel, images: np.ndarray, batch_size: int = 8) -> np.ndarray:
-    """Per-pixel squared error between the (resized, [0, 1]) input and its reconstruction,
-    averaged over the colour channels: float32 (N, H, W) at the model's input size."""
-    out = [((r - x) ** 2).mean(1).cpu().numpy() for x, r in _batches(loaded, images, batch_size)]
+    """Per-pixel error in [0, 1] at the model's input size, float32 (N, H, W): for a VAE the
+    squared reconstruction error averaged over the colour channels, for a density model its
+    compressed negative log-likelihood (terrainrisk.learn.density)."""
+    out = [e.cpu().numpy() for _, e in _batches(loaded, images, batch_size)]
     return np.concatenate(out).astype(np.float32)
 
 

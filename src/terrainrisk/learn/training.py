@@ -48,7 +48,7 @@ _CKPT_RE = re.compile(r"^epoch_(\d{4,})\.pt$")
 # checkpoints (resume on another machine, with other workers, or with other output settings).
 _RUNTIME_KEYS = {
     "device", "num_workers", "pin_memory", "threads", "resume", "keep_checkpoints",
-    "grid_images", "cache_frames", "calibration_percentiles", "risk_scale_percentile",
+    "grid_images", "cache_frames", "seeds", "calibration_percentiles", "risk_scale_percentile",
     "risk_threshold_percentile", "export_onnx", "onnx_opset", "export_tolerance",
 }  # fmt: skip
 
@@ -58,7 +58,10 @@ class TrainConfig:
     """The ``train`` params section (conf/train/<preset>.yaml)."""
 
     seed: int = 0
-    """Seed of the split, the initial weights, the shuffling and the latent noise."""
+    """Seed of the split, the initial weights, the shuffling and the latent noise (the first seed)."""
+    seeds: int = 3
+    """Seeds trained per site and variant (``seed``, ``seed + 1``, ...): every figure of the report
+    is their mean +- std. A variant may train fewer (``model.<variant>.seeds``)."""
     input_size: list[int] = field(default_factory=lambda: [128, 128])
     """Model input [H, W]; images are resized to it (INTER_AREA), masks with nearest neighbour."""
     epochs: int = 10
@@ -122,13 +125,14 @@ class TrainConfig:
     """Also export model.onnx (needs the onnx and onnxruntime packages)."""
     onnx_opset: int = 17
     """ONNX opset version."""
-    export_tolerance: float = 1e-4
+    export_tolerance: float = 1e-3
     """Largest absolute difference allowed between exported and eager outputs."""
 
     def validate(self) -> None:
         """Raise ConfigError for impossible values."""
         checks = [
             ("epochs", self.epochs >= 1, ">= 1"),
+            ("seeds", self.seeds >= 1, ">= 1"),
             ("batch_size", self.batch_size >= 1, ">= 1"),
             ("lr", self.lr > 0, "> 0"),
             ("beta", self.beta >= 0, ">= 0"),
@@ -265,14 +269,19 @@ def _save(obj: dict[str, Any], path: Path) -> None:
         torch.save(obj, tmp)
 
 
-def error_grid(images: torch.Tensor, recons: torch.Tensor, masks: torch.Tensor) -> np.ndarray:
+def error_grid(
+    images: torch.Tensor,
+    recons: torch.Tensor,
+    masks: torch.Tensor,
+    errors: torch.Tensor | None = None,
+) -> np.ndarray:
     """uint8 RGB grid, one row per frame: input (driven region outlined) | reconstruction | error.
 
     The error column is colour-mapped (inferno) on a scale shared by all rows (its 99th percentile).
     """
     inp = (images.permute(0, 2, 3, 1).clamp(0, 1).numpy() * 255).astype(np.uint8)
     rec = (recons.permute(0, 2, 3, 1).clamp(0, 1).numpy() * 255).astype(np.uint8)
-    err = ((recons - images) ** 2).mean(1).numpy()
+    err = ((recons - images) ** 2).mean(1).numpy() if errors is None else errors.numpy()
     scale = max(float(np.percentile(err, 99)), 1e-8)
     err8 = (np.clip(err / scale, 0, 1) * 255).astype(np.uint8)
     rows = []

@@ -1,0 +1,19 @@
+# @package model.density
+# The default risk model (terrainrisk.learn.density): a Gaussian mixture over per-image normalised
+# chromaticity (CIELAB a, b minus the image's median) and texture (local std of L at two scales),
+# fitted on the driven pixels. Translation-equivariant and robust to a site's soil colour and
+# exposure; see README "Risk models". Every conf/model file has the same keys.
+kind: density
+seeds: 0                        # 0 = train.seeds
+features: [a_centred, b_centred, L_std5, L_std11]   # L, a, b, L_centred, a_centred, b_centred, L_std<k>
+components: 6                   # mixture components
+covariance: full                # full | diag
+reg_covar: 1.0e-3               # added to the covariance diagonal (standardised units)
+pixels_per_frame: 2000          # driven pixels drawn per training frame for the fit
+max_iter: 200                   # EM iterations at most
+backbone: resnet18              # (VAE keys: unused by a density model)
+bottleneck: 256
+decoder_channels: [256, 128, 64, 32, 16]
+decoder_upsample: nearest
+norm: batch
+weights: ""

@@ -1,0 +1,226 @@
+"""Per-pixel density models of the driven terrain: a Gaussian mixture over pixel features.
+
+Risk = how unlikely a pixel's features are under a mixture fitted to the driven pixels (the
+labels stage's masks) of the training frames. Everything after the fit is a torch module, so the
+model file, TorchScript / ONNX export, ``predict`` and ``evaluate`` treat it like the VAE:
+``inference(image) -> (image, error)`` with ``error`` in [0, 1).
+
+Features (``model.<variant>.features``), computed per image, at the model input size:
+
+- ``L``, ``a``, ``b``: CIELAB (D65) of the pixel;
+- ``L_centred``, ``a_centred``, ``b_centred``: the same minus the image's median of that channel.
+  This per-image photometric normalisation removes a site's overall soil colour, exposure and
+  colour cast: the dominant surface of a forward-looking drive image is ground, so what stays is
+  how a pixel differs from it (grey-green shrubs against any soil);
+- ``L_std<k>``: the local standard deviation of L in a k x k window (texture; k odd).
+
+Translation-equivariant by construction (every feature is local or per image), so which image
+columns the wheels happened to cover does not matter.
+
+``error = u / (1 + u)`` with ``u = max(nll - floor, 0) / spread``: ``nll`` is the negative
+log-likelihood, ``floor`` and ``spread`` its 1st percentile and p99 - p1 on the validation
+frames' driven pixels. Strictly increasing above ``floor`` (ties only among the 1 % most typical
+pixels) and without saturation in float32 up to ``u`` ~ 1e7, so the evaluation's ROC over
+[0, 1] sees the ranking of ``nll``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from terrainrisk.core.errors import ConfigError, InputError
+
+log = logging.getLogger(__name__)
+
+BASE_FEATURES = ("L", "a", "b", "L_centred", "a_centred", "b_centred")
+_STD_RE = re.compile(r"^L_std(\d+)$")
+COVARIANCES = ("full", "diag")
+
+
+def check_features(features: list[str], key: str = "model.features") -> None:
+    """Raise ConfigError unless every name is a known feature (see module docstring)."""
+    if not features:
+        raise ConfigError(f"params '{key}': expected a non-empty list of feature names")
+    for name in features:
+        m = _STD_RE.match(name)
+        if name in BASE_FEATURES or (m and int(m.group(1)) % 2 == 1 and int(m.group(1)) >= 3):
+            continue
+        raise ConfigError(
+            f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
+            "or L_std<k> with k odd and >= 3 (e.g. L_std5)"
+        )
+
+
+def rgb_to_lab(x: torch.Tensor) -> torch.Tensor:
+    """sRGB in [0, 1] (N, 3, H, W) -> CIELAB (D65): L in [0, 100], a and b about [-128, 127]."""
+    lin = torch.where(x > 0.04045, ((x.clamp(min=0) + 0.055) / 1.055) ** 2.4, x / 12.92)
+    m = torch.tensor(
+        [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169],
+         [0.019334, 0.119193, 0.950227]],
+        dtype=x.dtype, device=x.device,
+    )  # fmt: skip
+    white = torch.tensor([0.950456, 1.0, 1.088754], dtype=x.dtype, device=x.device)
+    xyz = torch.einsum("ij,njhw->nihw", m, lin) / white.view(1, 3, 1, 1)
+    d = 6.0 / 29.0
+    f = torch.where(xyz > d**3, xyz.clamp(min=1e-12) ** (1.0 / 3.0), xyz / (3 * d * d) + 4.0 / 29.0)
+    lum = 116.0 * f[:, 1:2] - 16.0
+    a = 500.0 * (f[:, 0:1] - f[:, 1:2])
+    b = 200.0 * (f[:, 1:2] - f[:, 2:3])
+    return torch.cat([lum, a, b], 1)
+
+
+def _image_median(c: torch.Tensor) -> torch.Tensor:
+    """Per-image, per-channel median of (N, C, H, W) -> (N, C, 1, 1); by sort (exports to ONNX)."""
+    flat = c.flatten(2)
+    k = (flat.shape[-1] - 1) // 2
+    return flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
+
+
+def _local_std(c: torch.Tensor, k: int) -> torch.Tensor:
+    # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the float32
+    # moments stay small and their difference keeps its digits (exported kernels then agree)
+    c = c - _image_median(c)
+    pad = k // 2
+    mean = F.avg_pool2d(c, k, 1, pad, count_include_pad=False)
+    mean_sq = F.avg_pool2d(c * c, k, 1, pad, count_include_pad=False)
+    return (mean_sq - mean * mean).clamp(min=0).sqrt()
+
+
+class PixelFeatures(nn.Module):
+    """RGB in [0, 1] (N, 3, H, W) -> features (N, D, H, W), D = len(features)."""
+
+    def __init__(self, features: list[str]) -> None:
+        super().__init__()
+        check_features(features)
+        self.features = list(features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lab = rgb_to_lab(x.float())
+        centred = lab - _image_median(lab)
+        out = []
+        for name in self.features:
+            if name in ("L", "a", "b"):
+                out.append(lab[:, "Lab".index(name)].unsqueeze(1))
+            elif name.endswith("_centred"):
+                out.append(centred[:, "Lab".index(name[0])].unsqueeze(1))
+            else:
+                out.append(_local_std(centred[:, :1], int(name[len("L_std") :])))
+        return torch.cat(out, 1)
+
+
+class DensityModel(nn.Module):
+    """Gaussian mixture over standardised pixel features; ``inference`` gives the error map."""
+
+    def __init__(self, features: list[str], components: int, input_size: tuple[int, int]) -> None:
+        super().__init__()
+        self.featurize = PixelFeatures(features)
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        d, k = len(features), int(components)
+        self.register_buffer("feat_mean", torch.zeros(d))
+        self.register_buffer("feat_std", torch.ones(d))
+        self.register_buffer("means", torch.zeros(k, d))
+        self.register_buffer("prec_chol", torch.eye(d).repeat(k, 1, 1))
+        self.register_buffer("log_weights", torch.full((k,), -math.log(k)))
+        self.register_buffer("nll_floor", torch.zeros(()))
+        self.register_buffer("nll_spread", torch.ones(()))
+
+    def standardised(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) RGB -> (N, H, W, D) standardised features."""
+        f = self.featurize(x).permute(0, 2, 3, 1)
+        return (f - self.feat_mean) / self.feat_std
+
+    def nll(self, x: torch.Tensor) -> torch.Tensor:
+        """Negative log-likelihood per pixel (N, H, W) of images in [0, 1]."""
+        z = self.standardised(x)
+        d = z.shape[-1]
+        # y_k = (z - mu_k) @ L_k with L_k the precision's Cholesky factor, as in scikit-learn;
+        # the difference first (not z @ L - mu @ L): no cancellation of large terms in float32
+        y = torch.einsum("nhwkd,kde->nhwke", z.unsqueeze(-2) - self.means, self.prec_chol)
+        log_det = torch.diagonal(self.prec_chol, dim1=-2, dim2=-1).log().sum(-1)
+        log_prob = -0.5 * (y * y).sum(-1) + log_det - 0.5 * d * math.log(2 * math.pi)
+        return -torch.logsumexp(log_prob + self.log_weights, dim=-1)
+
+    def inference(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(image itself: nothing is reconstructed, error (N, H, W) in [0, 1))."""
+        u = (self.nll(image) - self.nll_floor).clamp(min=0) / self.nll_spread
+        return image, u / (1.0 + u)
+
+
+def sample_driven_pixels(
+    images: list[np.ndarray], masks: list[np.ndarray], featurize: PixelFeatures, per_frame: int,
+    seed: int,
+) -> np.ndarray:  # fmt: skip
+    """Features (P, D) of at most ``per_frame`` random driven pixels of each frame (seeded).
+
+    Only pixels with mask True are ever drawn.
+
+    Raises:
+        InputError: no frame has a driven pixel.
+    """
+    rng = np.random.default_rng(seed)
+    out = []
+    for img, mask in zip(images, masks, strict=True):
+        idx = np.flatnonzero(mask.ravel())
+        if idx.size == 0:
+            continue
+        if idx.size > per_frame:
+            idx = np.sort(rng.choice(idx, per_frame, replace=False))
+        x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).float()[None] / 255.0
+        with torch.no_grad():
+            f = featurize(x)[0].flatten(1).T.numpy()
+        out.append(f[idx])
+    if not out:
+        raise InputError("density fit: no training frame has a driven pixel (all masks empty)")
+    return np.concatenate(out).astype(np.float64)
+
+
+def fit_mixture(
+    model: DensityModel, samples: np.ndarray, covariance: str, reg_covar: float, max_iter: int,
+    seed: int,
+) -> None:  # fmt: skip
+    """Fit the mixture (scikit-learn EM, seeded) to feature samples (P, D); set the buffers."""
+    from sklearn.mixture import GaussianMixture
+
+    if covariance not in COVARIANCES:
+        raise ConfigError(
+            f"params 'model.covariance': expected one of {list(COVARIANCES)}, found '{covariance}'"
+        )
+    k = model.means.shape[0]
+    if len(samples) < 10 * k:
+        raise InputError(
+            f"density fit: {len(samples)} driven pixels for {k} mixture components "
+            f"(expected at least {10 * k}); drive more, or lower the components"
+        )
+    mean = samples.mean(0)
+    std = np.maximum(samples.std(0), 1e-6)
+    z = (samples - mean) / std
+    gmm = GaussianMixture(
+        k, covariance_type=covariance, reg_covar=reg_covar, max_iter=max_iter, random_state=seed
+    ).fit(z)
+    if not gmm.converged_:
+        log.warning("density fit: EM did not converge in %d iterations", max_iter)
+    prec = gmm.precisions_cholesky_
+    if covariance == "diag":
+        prec = np.stack([np.diag(p) for p in prec])
+    model.feat_mean.copy_(torch.from_numpy(mean).float())
+    model.feat_std.copy_(torch.from_numpy(std).float())
+    model.means.copy_(torch.from_numpy(gmm.means_).float())
+    model.prec_chol.copy_(torch.from_numpy(prec).float())
+    model.log_weights.copy_(torch.from_numpy(np.log(gmm.weights_)).float())
+
+
+def set_error_scale(model: DensityModel, driven_nll: np.ndarray) -> None:
+    """``floor`` = p1 and ``spread`` = p99 - p1 of the validation driven pixels' nll."""
+    e = np.asarray(driven_nll, np.float64)
+    if e.size == 0:
+        raise InputError("density fit: the validation frames have no driven pixels")
+    lo, hi = np.percentile(e, [1.0, 99.0])
+    model.nll_floor.fill_(float(lo))
+    model.nll_spread.fill_(max(float(hi - lo), 1e-6))

@@ -1,0 +1,289 @@
+"""Training one model variant of one site, over several seeds, into ``models/<site>/<variant>/``.
+
+Layout written (by rank 0)::
+
+    model.pt, model.ts, model.onnx   the first seed's model (what ``predict`` uses), exported
+    seeds/seed_<s>/model.pt          every further seed (the evaluate stage scores them all)
+    metrics.json                     the first seed's summary, and ``seeds`` with one per seed
+    live/                            dvclive curves of the first seed (VAE only)
+    checkpoints/seed_<s>/            resume state of the VAE (not a DVC output)
+
+Seeds are ``train.seed, train.seed + 1, ...``; each seeds the split, the initial weights (VAE),
+the shuffling and noise (VAE) or the pixel sample and EM initialisation (density).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from terrainrisk.core.atomic import atomic_dir, atomic_file, atomic_path
+from terrainrisk.learn.dataset import (
+    FramesDataset,
+    SiteFrames,
+    load_site_frames,
+    read_rgb,
+    split_frames,
+)
+from terrainrisk.learn.density import (
+    DensityModel,
+    fit_mixture,
+    sample_driven_pixels,
+    set_error_scale,
+)
+from terrainrisk.learn.export import export_onnx, export_torchscript
+from terrainrisk.learn.model import ModelConfig, arch_dict, check_input_size
+from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
+from terrainrisk.learn.training import TrainConfig, dist_env, fit
+
+log = logging.getLogger(__name__)
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def seeds_of(model_cfg: ModelConfig, cfg: TrainConfig) -> list[int]:
+    """The seeds this variant trains: ``train.seed`` and the next ``n - 1`` integers."""
+    n = model_cfg.seeds or cfg.seeds
+    return [cfg.seed + i for i in range(n)]
+
+
+@torch.no_grad()
+def driven_errors(model: nn.Module, dataset: FramesDataset, batch_size: int = 8) -> np.ndarray:
+    """Errors (float32, flat) of the driven pixels of ``dataset`` (eval mode, deterministic)."""
+    model.eval()
+    out = []
+    for i in range(0, len(dataset), max(1, batch_size)):
+        items = [dataset[j] for j in range(i, min(i + batch_size, len(dataset)))]
+        x = torch.stack([it[0] for it in items])
+        m = torch.stack([it[1] for it in items])[:, 0] > 0
+        _, err = model.inference(x)
+        out.append(err[m].float().numpy())
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def fit_density(
+    model_cfg: ModelConfig, seed: int, train_set: FramesDataset, val_set: FramesDataset
+) -> DensityModel:
+    """Fit a density model on the driven pixels of ``train_set``; scale it on ``val_set``."""
+    model = DensityModel(model_cfg.features, model_cfg.components, train_set.input_size)
+    frames = [train_set.load(int(r)) for r in train_set.indices]
+    samples = sample_driven_pixels(
+        [f[0] for f in frames], [f[1] for f in frames], model.featurize,
+        model_cfg.pixels_per_frame, seed,
+    )  # fmt: skip
+    fit_mixture(model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed)
+    nll = []
+    with torch.no_grad():
+        for i in range(len(val_set)):
+            x, m, _ = val_set[i]
+            nll.append(model.nll(x[None])[0][m[0] > 0].numpy())
+    set_error_scale(model, np.concatenate(nll))
+    log.info("density fit: %d pixels, %d components, seed %d", len(samples), model_cfg.components,
+             seed)  # fmt: skip
+    return model.eval()
+
+
+def _log_density(model: nn.Module, val_set: FramesDataset, live_dir: Path, k: int) -> None:
+    """dvclive record of a density fit: validation error percentiles and an input | error grid."""
+    from dvclive import Live
+
+    from terrainrisk.learn.training import error_grid
+
+    errors = driven_errors(model, val_set)
+    with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None) as live:
+        for p in (50, 95, 99):
+            live.log_metric(f"val/driven_error_p{p}", float(np.percentile(errors, p)))
+        k = min(max(k, 1), len(val_set))
+        x = torch.stack([val_set[i][0] for i in range(k)])
+        m = torch.stack([val_set[i][1] for i in range(k)])
+        with torch.no_grad():
+            _, err = model.inference(x)
+        # the grid shows input | input | error: a density model reconstructs nothing
+        live.log_image("reconstruction/fit.png", error_grid(x, x, m, err))
+        live.next_step()
+
+
+def _train_one(
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    data: SiteFrames,
+    input_size: tuple[int, int],
+    out: Path,
+    first: bool,
+    stop_after: int | None,
+) -> tuple[nn.Module, dict[str, Any], FramesDataset] | None:
+    """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0."""
+    t0 = time.perf_counter()
+    train_idx, val_idx = split_frames(
+        data.frames, cfg.val_fraction, cfg.seed, cfg.split, cfg.split_blocks
+    )
+    split_sha = hashlib.sha256(train_idx.tobytes() + b"|" + val_idx.tobytes()).hexdigest()
+    train_set = FramesDataset(data.frames, train_idx, input_size, cache=cfg.cache_frames)
+    val_set = FramesDataset(data.frames, val_idx, input_size, cache=cfg.cache_frames)
+    summary: dict[str, Any] = {"seed": cfg.seed, "frames_train": len(train_idx),
+                               "frames_val": len(val_idx)}  # fmt: skip
+    if model_cfg.kind == "density":
+        model: nn.Module = fit_density(model_cfg, cfg.seed, train_set, val_set)
+        if first:
+            _log_density(model, val_set, out / "live", cfg.grid_images)
+    else:
+        result = fit(
+            model_cfg, cfg, train_set, val_set, out / "checkpoints" / f"seed_{cfg.seed}",
+            live_dir=out / "live" if first else None,
+            data_fingerprint={"tables": data.tables_sha256, "split": split_sha},
+            stop_after=stop_after,
+        )  # fmt: skip
+        if dist_env()[0] != 0 or not result.finished:
+            return None
+        model = result.model
+        summary.update(
+            best_val_loss=result.best_val_loss, best_epoch=result.best_epoch,
+            epochs=result.epochs_done, resumed_from_epoch=result.resumed_from,
+            train_images_per_s=result.train_images_per_s, data_wait_share=result.data_wait_share,
+            device=result.device, world_size=result.world_size,
+            final_train_loss=result.history[-1]["train_loss"] if result.history else None,
+            history=result.history,
+        )  # fmt: skip
+    calibration = calibrate(
+        driven_errors(model, val_set, cfg.batch_size), list(cfg.calibration_percentiles),
+        cfg.risk_scale_percentile, cfg.risk_threshold_percentile, frames=len(val_set),
+    )  # fmt: skip
+    summary.update(
+        split_sha256=split_sha, calibration_scale=calibration["scale"],
+        calibration_threshold=calibration["threshold"],
+        train_seconds=time.perf_counter() - t0,
+    )  # fmt: skip
+    summary["calibration"] = calibration
+    return model, summary, val_set
+
+
+def _model_file(
+    model: nn.Module, model_cfg: ModelConfig, cfg: TrainConfig, site: str, variant: str,
+    input_size: tuple[int, int], data: SiteFrames, summary: dict[str, Any],
+) -> dict[str, Any]:  # fmt: skip
+    mean = getattr(model, "mean", None)
+    std = getattr(model, "std", None)
+    calibration = summary.pop("calibration")
+    return {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "arch": arch_dict(model_cfg, input_size),
+        "state_dict": model.state_dict(),
+        "normalization": {
+            "mean": mean.flatten().tolist() if mean is not None else [0.0, 0.0, 0.0],
+            "std": std.flatten().tolist() if std is not None else [1.0, 1.0, 1.0],
+        },
+        "calibration": calibration,
+        "site": site,
+        "variant": variant,
+        "seed": cfg.seed,
+        "provenance": {
+            "git_commit": _git_commit(),
+            "params": {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg)},
+            "frames_sha256": data.tables_sha256,
+            "split_sha256": summary["split_sha256"],
+            "torch": str(torch.__version__),
+            "python": platform.python_version(),
+        },
+        "train_summary": summary,
+    }
+
+
+def train_site(
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    site: str,
+    labels: str | Path,
+    out: str | Path,
+    variant: str = "model",
+    stop_after: int | None = None,
+) -> dict[str, Any] | None:
+    """Train every seed of one model variant for ``site`` and write ``out`` (see module doc).
+
+    Args:
+        stop_after: (VAE) end after that many epochs of the first seed without writing the final
+            outputs (the checkpoints stay; used to simulate an interruption).
+
+    Returns:
+        the metrics written to metrics.json (None on DDP ranks other than 0, or with stop_after).
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    model_cfg.validate()
+    cfg.validate()
+    input_size = check_input_size(model_cfg, cfg.input_size)  # before touching data
+    data = load_site_frames(labels, site, cfg.min_mask_share)
+    seeds = seeds_of(model_cfg, cfg)
+    log.info("site %s, variant %s (%s): %d frames, seeds %s", site, variant, model_cfg.kind,
+             len(data.frames), seeds)  # fmt: skip
+    per_seed: list[dict[str, Any]] = []
+    extra: list[tuple[int, dict[str, Any]]] = []
+    primary = None
+    for k, seed in enumerate(seeds):
+        seed_cfg = dataclasses.replace(cfg, seed=seed)
+        done = _train_one(model_cfg, seed_cfg, data, input_size, out, k == 0, stop_after)
+        if done is None:
+            return None
+        model, summary, val_set = done
+        obj = _model_file(model, model_cfg, seed_cfg, site, variant, input_size, data, summary)
+        per_seed.append({k2: v for k2, v in summary.items() if k2 != "history"})
+        if k == 0:
+            primary = (model, obj, val_set)
+        else:
+            extra.append((seed, obj))
+    assert primary is not None
+    model, obj, val_set = primary
+    check = torch.stack([val_set[i][0] for i in range(min(2, len(val_set)))])
+    ts_diff = export_torchscript(model, out / "model.ts", check=check, tol=cfg.export_tolerance)
+    onnx_diff = None
+    if cfg.export_onnx:
+        onnx_diff = export_onnx(
+            model, out / "model.onnx", check=check, tol=cfg.export_tolerance, opset=cfg.onnx_opset
+        )
+    metrics: dict[str, Any] = {
+        "site": site,
+        "variant": variant,
+        "kind": model_cfg.kind,
+        **per_seed[0],
+        "frames_total": data.total,
+        "frames_used": len(data.frames),
+        "frames_skipped": sum(data.skipped.values()),
+        "frames_skipped_by_reason": data.skipped,
+        # [H, W] of the camera images trained on (predict resizes other sizes, or refuses them)
+        "image_size": list(read_rgb(data.frames["image_path"].iloc[0]).shape[:2]),
+        "export_max_abs_diff": {"torchscript": ts_diff, "onnx": onnx_diff},
+        "seeds": per_seed,
+    }
+    obj["train_summary"] = {**obj["train_summary"], **{k: v for k, v in metrics.items()
+                                                       if k != "seeds"}}  # fmt: skip
+    with atomic_path(out / "model.pt") as tmp:
+        torch.save(obj, tmp)
+    with atomic_dir(out / "seeds") as tmp:
+        for seed, o in extra:
+            (tmp / f"seed_{seed}").mkdir()
+            torch.save(o, tmp / f"seed_{seed}" / "model.pt")
+    metrics["total_seconds"] = time.perf_counter() - t0
+    with atomic_file(out / "metrics.json", "w") as fh:
+        json.dump(metrics, fh, indent=2, default=float)
+    log.info("site %s, variant %s: wrote %s and %d further seeds in %.0f s", site, variant,
+             out / "model.pt", len(extra), metrics["total_seconds"])  # fmt: skip
+    return metrics

@@ -1,0 +1,151 @@
+"""The density risk models (terrainrisk.learn.density), their training over seeds, and the
+aggregation of evaluations over seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from sklearn.mixture import GaussianMixture
+from test_train_fixture import make_site
+
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.eval.evaluation import aggregate_seeds, seed_models
+from terrainrisk.learn.dataset import FramesDataset, load_site_frames
+from terrainrisk.learn.density import (
+    DensityModel,
+    PixelFeatures,
+    check_features,
+    fit_mixture,
+    rgb_to_lab,
+    sample_driven_pixels,
+)
+from terrainrisk.learn.export import export_onnx, export_torchscript
+from terrainrisk.learn.model import ModelConfig
+from terrainrisk.learn.risk import error_maps, load_model
+from terrainrisk.learn.site_training import fit_density, seeds_of, train_site
+from terrainrisk.learn.training import TrainConfig
+
+FEATURES = ["a_centred", "b_centred", "L_std5", "L_std11"]
+
+
+def test_lab_matches_opencv() -> None:
+    import cv2
+
+    rng = np.random.default_rng(0)
+    img = rng.random((8, 12, 3)).astype(np.float32)
+    want = cv2.cvtColor(img, cv2.COLOR_RGB2LAB)
+    got = rgb_to_lab(torch.from_numpy(img).permute(2, 0, 1)[None])[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(got, want, atol=0.5)  # OpenCV's float Lab is tabulated
+
+
+def test_features_shapes_and_centring() -> None:
+    x = torch.rand(2, 3, 24, 40)
+    f = PixelFeatures(["L", "a_centred", "L_std5"])(x)
+    assert f.shape == (2, 3, 24, 40)
+    # a centred channel has median 0 in every image (the site's overall colour removed)
+    assert torch.allclose(f[:, 1].flatten(1).median(1).values, torch.zeros(2), atol=1e-4)
+    assert (f[:, 2] >= 0).all()  # a standard deviation
+
+
+@pytest.mark.parametrize("bad", [[], ["hue"], ["L_std4"], ["L_std1"]])
+def test_unknown_features_are_config_errors(bad) -> None:
+    with pytest.raises(ConfigError, match="model.features"):
+        check_features(bad)
+
+
+def test_model_nll_equals_scikit_learn() -> None:
+    rng = np.random.default_rng(1)
+    model = DensityModel(FEATURES, 3, (16, 24))
+    x = torch.rand(2, 3, 16, 24)
+    with torch.no_grad():
+        f = model.featurize(x).permute(0, 2, 3, 1).reshape(-1, 4).double().numpy()
+    samples = f[rng.choice(len(f), 500, replace=False)]
+    fit_mixture(model, samples, "full", 1e-3, 100, seed=0)
+    z = (f - samples.mean(0)) / samples.std(0)
+    ref = GaussianMixture(3, covariance_type="full", reg_covar=1e-3, max_iter=100, random_state=0)
+    ref.fit((samples - samples.mean(0)) / samples.std(0))
+    with torch.no_grad():
+        got = model.nll(x).flatten().numpy()
+    np.testing.assert_allclose(got, -ref.score_samples(z), rtol=1e-4, atol=1e-3)
+    _, err = model.inference(x)
+    assert err.shape == (2, 16, 24) and float(err.min()) >= 0 and float(err.max()) < 1
+
+
+def test_fit_draws_only_driven_pixels() -> None:
+    # frames whose undriven half is a colour never seen inside the mask: no sample may carry it
+    img = np.zeros((10, 20, 3), np.uint8)
+    img[:, :10] = (200, 30, 30)  # red: undriven
+    img[:, 10:] = (90, 90, 90)  # grey: driven
+    mask = np.zeros((10, 20), bool)
+    mask[:, 10:] = True
+    featurize = PixelFeatures(["L", "a", "b"])
+    samples = sample_driven_pixels([img, img], [mask, mask], featurize, 50, seed=0)
+    assert samples.shape == (100, 3)
+    assert np.abs(samples[:, 1]).max() < 1.0  # a of grey ~ 0; red has a ~ 60
+    with pytest.raises(InputError, match="no training frame has a driven pixel"):
+        sample_driven_pixels([img], [np.zeros_like(mask)], featurize, 50, seed=0)
+
+
+def _cfgs(tmp_path, seeds: int = 2):
+    model_cfg = ModelConfig(kind="density", features=FEATURES, components=2, pixels_per_frame=300)
+    cfg = TrainConfig(input_size=[32, 64], seeds=seeds, grid_images=1)
+    labels = make_site(tmp_path / "labels" / "s", n=6)
+    return model_cfg, cfg, labels
+
+
+def test_density_is_low_on_driven_terrain_high_elsewhere(tmp_path) -> None:
+    model_cfg, cfg, labels = _cfgs(tmp_path)
+    data = load_site_frames(labels, "s", 0.01)
+    ds = FramesDataset(data.frames, np.arange(len(data.frames)), (32, 64))
+    model = fit_density(model_cfg, 0, ds, ds)
+    x, m, _ = ds[0]
+    _, err = model.inference(x[None])
+    inside, outside = err[0][m[0] > 0], err[0][m[0] == 0]
+    assert float(inside.mean()) < float(outside.mean())
+
+
+def test_train_site_writes_every_seed_and_seeds_differ(tmp_path) -> None:
+    model_cfg, cfg, labels = _cfgs(tmp_path, seeds=3)
+    assert seeds_of(model_cfg, cfg) == [0, 1, 2]
+    assert seeds_of(ModelConfig(seeds=1), cfg) == [0]
+    out = tmp_path / "models" / "s" / "density"
+    m = train_site(model_cfg, cfg, "s", labels, out, variant="density")
+    assert [s["seed"] for s in m["seeds"]] == [0, 1, 2]
+    for name in ("model.pt", "model.ts", "model.onnx", "metrics.json"):
+        assert (out / name).is_file(), name
+    assert (out / "live" / "plots" / "images").is_dir()
+    paths = seed_models(out / "model.pt")
+    assert [p.parent.name for p in paths] == ["seed_1", "seed_2"]
+    states = [load_model(p).model.state_dict() for p in [out / "model.pt", *paths]]
+    assert not torch.equal(states[0]["means"], states[1]["means"])  # seeds give other models
+    loaded = load_model(out / "model.pt")
+    assert loaded.meta["variant"] == "density" and loaded.meta["seed"] == 0
+    img = np.full((40, 80, 3), 120, np.uint8)
+    e = error_maps(loaded, img[None])
+    assert e.shape == (1, 32, 64) and np.isfinite(e).all()
+
+
+def test_exports_match_eager(tmp_path) -> None:
+    model = DensityModel(FEATURES, 2, (16, 32))
+    x = torch.rand(3, 3, 16, 32)
+    with torch.no_grad():
+        f = model.featurize(x).permute(0, 2, 3, 1).reshape(-1, 4).double().numpy()
+    fit_mixture(model, f, "full", 1e-3, 50, seed=0)
+    assert export_torchscript(model, tmp_path / "m.ts", check=x, tol=1e-3) <= 1e-3
+    assert export_onnx(model, tmp_path / "m.onnx", check=x, tol=1e-3) <= 1e-3
+
+
+def test_aggregate_seeds_mean_and_sample_std() -> None:
+    docs = [
+        {"auroc": 0.9, "ground_pct": 80.0, "vegetation_pct": 70.0, "model": {"seed": 0}},
+        {"auroc": 0.8, "ground_pct": 90.0, "vegetation_pct": None, "model": {"seed": 1}},
+        {"auroc": 0.7, "ground_pct": 85.0, "vegetation_pct": 60.0, "model": {"seed": 2}},
+    ]
+    agg = aggregate_seeds(docs)
+    assert agg["n"] == 3 and [v["seed"] for v in agg["values"]] == [0, 1, 2]
+    assert agg["auroc"]["mean"] == pytest.approx(0.8)
+    assert agg["auroc"]["std"] == pytest.approx(0.1)  # ddof 1
+    assert agg["vegetation_pct"]["mean"] == pytest.approx(65.0)  # None left out
+    one = aggregate_seeds(docs[:1])
+    assert one["auroc"] == {"mean": 0.9, "std": 0.0}
