@@ -208,6 +208,42 @@ stages:
           y_label: true positive rate (vegetation flagged high-risk)
           cache: false
 
+  adapt:
+    # the site adaptation curve of a (source -> new site) pair of dataset.adaptation
+    foreach: ${dataset.adaptation}
+    do:
+      cmd: python -m stages.adapt --pair ${key} --out eval/adaptation/${key}
+      deps:
+        - models/${item.source}/${adapt.variant}/model.pt
+        - data/labels/${item.target}
+        - data/testsets/${item.testset}
+        - stages/__init__.py
+        - stages/_cli.py
+        - stages/adapt.py
+        - src/terrainrisk/__init__.py
+        - src/terrainrisk/core
+        - src/terrainrisk/learn
+        - src/terrainrisk/eval
+      params:
+        - dataset.adaptation.${key}
+        - dataset.testsets.${item.testset}
+        - adapt
+        - model.${adapt.variant}
+        - train
+        - evaluate
+      outs:
+        - eval/adaptation/${key}/curve.png
+      metrics:
+        - eval/adaptation/${key}/metrics.json:
+            cache: false
+      plots:
+        - eval/adaptation/${key}/summary.csv:
+            x: seconds
+            y: auroc_mean
+            cache: false
+        - eval/adaptation/${key}/curve.csv:
+            cache: false
+
   report:
     cmd: python -m stages.report --eval eval --out reports
     deps:
@@ -225,5 +261,7 @@ stages:
       - reports/table1.md:
           cache: false
       - reports/table1.csv:
+          cache: false
+      - reports/adaptation.csv:
           cache: false
 

@@ -14,12 +14,15 @@ defaults:
   - clouds: default
   - labels: default
   - evaluate: default
+  - adapt: default
   - score: default
   - report: default
   - _self_
 # Always present (possibly empty), so that dvc.yaml's foreach stages parse without them: `sites`
-# (one simulate stage per synthetic site) and `dataset.truth` (one score stage per simulated drive).
+# (one simulate stage per synthetic site), `dataset.truth` (one score stage per simulated drive)
+# and `dataset.adaptation` (one adapt stage per pair of sites with a labelled test set).
 # A real-only setup drops the site@sites lines above and sets no truth.
 sites: {}
 dataset:
   truth: {}
+  adaptation: {}

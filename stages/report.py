@@ -13,11 +13,21 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pandas as pd
+
 from stages._cli import parser, run_main
 from terrainrisk.core.atomic import atomic_dir, atomic_file
 from terrainrisk.core.config import load_section
 from terrainrisk.core.errors import ConfigError
-from terrainrisk.eval.report import load_evaluations, markdown, roc_figures, table
+from terrainrisk.eval.report import (
+    adaptation_figure,
+    adaptation_markdown,
+    load_adaptation,
+    load_evaluations,
+    markdown,
+    roc_figures,
+    table,
+)
 
 log = logging.getLogger("stages.report")
 
@@ -49,9 +59,24 @@ def run(cfg: ReportConfig, eval_dir: Path, out: Path) -> None:
     evals = load_evaluations(eval_dir)
     df, order = table(evals, cfg.testsets)
     md = markdown(df, order, decimals=cfg.decimals, paper=cfg.paper_reference)
+    adapt = load_adaptation(eval_dir)
+    if adapt is not None:
+        md += (
+            "\n## Site adaptation\n\nAUROC on the new site's test set (mean ± std over seeds) "
+            "against the seconds of new-site driving whose labels adapted the model (0 s: the "
+            "source model as it is); `adaptation.csv`, `figures/adaptation.png`.\n\n"
+            + adaptation_markdown(adapt)
+            + "\n"
+        )
     out.mkdir(parents=True, exist_ok=True)
     with atomic_dir(out / "figures") as tmp:
         figs = roc_figures(evals, tmp, dpi=cfg.figure_dpi)
+        if adapt is not None:
+            adaptation_figure(adapt, tmp / "adaptation.png", dpi=cfg.figure_dpi)
+    with atomic_file(out / "adaptation.csv", "w") as fh:
+        (adapt if adapt is not None else pd.DataFrame(columns=["pair", "seconds"])).to_csv(
+            fh, index=False, float_format="%.6g"
+        )
     with atomic_file(out / "table1.csv", "w") as fh:
         df.to_csv(fh, index=False, float_format="%.6g")
     with atomic_file(out / "table1.md", "w") as fh:

@@ -149,3 +149,29 @@ def test_aggregate_seeds_mean_and_sample_std() -> None:
     assert agg["vegetation_pct"]["mean"] == pytest.approx(65.0)  # None left out
     one = aggregate_seeds(docs[:1])
     assert one["auroc"] == {"mean": 0.9, "std": 0.0}
+
+
+def test_map_adapt_moves_with_the_amount_of_new_data() -> None:
+    from terrainrisk.learn.density import map_adapt
+
+    rng = np.random.default_rng(0)
+    model = DensityModel(["L", "a"], 1, (8, 8))
+    fit_mixture(model, rng.normal(0.0, 1.0, (2000, 2)), "full", 1e-6, 100, seed=0)
+    src = model.means.clone()
+    target = np.array([3.0, -2.0])  # in raw feature units (source standardisation ~ N(0, 1))
+    few = rng.normal(target, 0.5, (5, 2))
+    many = rng.normal(target, 0.5, (5000, 2))
+    a = DensityModel(["L", "a"], 1, (8, 8))
+    a.load_state_dict(model.state_dict())
+    map_adapt(a, few, relevance=16.0, reg_covar=1e-6)
+    b = DensityModel(["L", "a"], 1, (8, 8))
+    b.load_state_dict(model.state_dict())
+    map_adapt(b, many, relevance=16.0, reg_covar=1e-6)
+    z_target = torch.from_numpy((target - model.feat_mean.numpy()) / model.feat_std.numpy())
+    d_src = (src[0] - z_target.float()).norm()
+    d_few = (a.means[0] - z_target.float()).norm()
+    d_many = (b.means[0] - z_target.float()).norm()
+    assert d_many < 0.05 * d_src < d_few < d_src  # a lot of new driving replaces the model
+    # and the adapted covariance is that of the new data (std 0.5 in raw units)
+    cov = torch.linalg.inv(b.prec_chol[0] @ b.prec_chol[0].T).numpy()
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)) * model.feat_std.numpy(), 0.5, rtol=0.1)

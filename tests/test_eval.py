@@ -13,10 +13,12 @@ import pytest
 import yaml
 from sklearn.metrics import roc_auc_score
 
-from stages.evaluate import EvaluateConfig, TestsetConfig, main, run
+from stages.evaluate import main
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.ontology import to_classes_yaml
 from terrainrisk.eval.evaluation import EvalOptions, evaluate, metrics
+from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
+from terrainrisk.eval.model_evaluation import evaluate_model_file as run
 from terrainrisk.eval.testsets import open_testset, read_sample
 
 H, W = 30, 40

@@ -11,11 +11,11 @@ import yaml
 from test_eval import IntensityScorer, NoiseScorer, PerfectScorer, make_testset
 
 from stages._cli import run_main
-from stages.evaluate import EvaluateConfig, TestsetConfig
-from stages.evaluate import run as run_evaluate
 from stages.report import ReportConfig, main, run
 from terrainrisk.core.errors import InputError
 from terrainrisk.eval.evaluation import aggregate_seeds
+from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
+from terrainrisk.eval.model_evaluation import evaluate_model_file as run_evaluate
 
 
 def _evals(tmp_path: Path) -> Path:

@@ -23,6 +23,12 @@ testsets:
     path: data/testsets/arroyo
   mojave:
     path: data/testsets/mojave
+adaptation:
+  # pair id -> adapt the model of `source` with the labels of `target` (its first N seconds of
+  # driving, `adapt.seconds`) and score it on `testset`: the adaptation curve (stages/adapt.py).
+  # Leave it out when there is no labelled test set of a new site.
+  arroyo_to_mojave: {source: arroyo, target: mojave, testset: mojave}
+  mojave_to_arroyo: {source: mojave, target: arroyo, testset: arroyo}
 truth:
   # bag id -> the simulator's ground truth beside it; only the `score` stage reads it.
   # A real drive has no truth: leave it out (or set `truth: {}`), and no score stage is made.

@@ -37,3 +37,8 @@ risk_threshold_percentile: 95.0  # label-free threshold = risk of this percentil
 export_onnx: true
 onnx_opset: 17
 export_tolerance: 1.0e-3  # largest |exported - eager| accepted on the [0, 1] error map (float32 kernels differ by ~1e-6 in features)
+# site adaptation (README "Site adaptation"): start from another site's model and learn the new
+# site from its labels; `drive_seconds` limits the new driving used (the adaptation curve)
+init_from: ""             # a models/<site>/<variant>/model.pt of the same variant ('' = from scratch)
+adapt_relevance: 16.0     # density: a component moves n / (n + r) of the way to the new pixels
+drive_seconds: 0.0        # use only the first N s of each bag's frames (0 = all)

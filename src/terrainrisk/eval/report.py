@@ -59,6 +59,12 @@ class Evaluation:
         return df if {"fpr", "tpr"} <= set(df.columns) and len(df) else None
 
 
+def _density_name(model: dict) -> str:
+    """``gmm6 a_centred+b_centred+...`` for a density model's metrics entry."""
+    feats = model.get("features") or []
+    return f"gmm{model.get('components') or '?'} {'+'.join(feats)}".strip()
+
+
 def load_evaluations(eval_dir: str | Path) -> list[Evaluation]:
     """Read every ``<eval_dir>/*/metrics.json``."""
     eval_dir = Path(eval_dir)
@@ -80,7 +86,7 @@ def load_evaluations(eval_dir: str | Path) -> list[Evaluation]:
         ev = Evaluation(
             folder=path.parent,
             variant=str(model.get("variant") or kind),
-            backbone=str(model.get("backbone") or "?") if kind == "vae" else "density",
+            backbone=str(model.get("backbone") or "?") if kind == "vae" else _density_name(model),
             bottleneck=model.get("bottleneck") if kind == "vae" else None,
             train_set=str(model.get("site") or folder_model or "?"),
             testset=str(ts.get("id") or folder_ts or path.parent.name),
@@ -353,7 +359,7 @@ def roc_figures(evals: list[Evaluation], out_dir: Path, dpi: int = 120) -> list[
             key=lambda e: (e.testset, e.model_key[:2]),
         ):
             roc = e.roc()
-            name = f"{e.backbone}/{e.bottleneck} on {e.testset}"
+            name = f"{e.variant} on {e.testset}"
             if roc is None:
                 ax.plot([], [], label=f"{name}: AUROC n/a")
                 continue
@@ -377,3 +383,60 @@ def roc_figures(evals: list[Evaluation], out_dir: Path, dpi: int = 120) -> list[
         plt.close(fig)
         written.append(path)
     return written
+
+
+def load_adaptation(eval_dir: str | Path) -> pd.DataFrame | None:
+    """Every ``<eval_dir>/adaptation/<pair>/summary.csv`` in one table (a ``pair`` column), or
+    None when there is none."""
+    parts = []
+    for path in sorted(Path(eval_dir).glob("adaptation/*/summary.csv")):
+        try:
+            df = pd.read_csv(path)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{path}: not a readable adaptation summary: {exc}") from exc
+        if not {"seconds", "auroc_mean", "auroc_std"} <= set(df.columns):
+            raise InputError(f"{path}: expected columns seconds, auroc_mean, auroc_std")
+        parts.append(df.assign(pair=path.parent.name))
+    if not parts:
+        return None
+    df = pd.concat(parts, ignore_index=True)
+    return df[["pair", *[c for c in df.columns if c != "pair"]]]
+
+
+def adaptation_markdown(df: pd.DataFrame) -> str:
+    """AUROC (mean +- std over seeds) against seconds of new-site driving, one row per pair."""
+    secs = sorted(df["seconds"].unique())
+    rows = []
+    for pair, g in df.groupby("pair", sort=True):
+        by = g.set_index("seconds")
+        cells = []
+        for sec in secs:
+            if sec not in by.index:
+                cells.append("n/a")
+                continue
+            r = by.loc[sec]
+            cells.append(f"{r['auroc_mean']:.3f} ± {r['auroc_std']:.3f}")
+        rows.append([pair.replace("_to_", " → ")] + cells)
+    head = ["Source → new site"] + [f"{s:g} s" for s in secs]
+    return _md_table(head, rows)
+
+
+def adaptation_figure(df: pd.DataFrame, path: Path, dpi: int = 120) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=dpi)
+    for pair, g in df.groupby("pair", sort=True):
+        g = g.sort_values("seconds")
+        ax.errorbar(g["seconds"], g["auroc_mean"], yerr=g["auroc_std"], marker="o", capsize=3,
+                    label=pair.replace("_to_", " → "))  # fmt: skip
+    ax.set_xlabel("seconds of new-site driving used")
+    ax.set_ylabel("AUROC on the new site's test set")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("site adaptation")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

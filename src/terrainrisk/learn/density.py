@@ -224,3 +224,49 @@ def set_error_scale(model: DensityModel, driven_nll: np.ndarray) -> None:
     lo, hi = np.percentile(e, [1.0, 99.0])
     model.nll_floor.fill_(float(lo))
     model.nll_spread.fill_(max(float(hi - lo), 1e-6))
+
+
+def map_adapt(model: DensityModel, samples: np.ndarray, relevance: float, reg_covar: float) -> None:
+    """Adapt a fitted mixture to new-site feature samples (P, D) by one MAP step (in place).
+
+    Each component moves towards the new data in proportion to how much of it it explains:
+    with ``n_k`` the soft count of new samples of component k, its weight, mean and covariance
+    become ``a_k * new + (1 - a_k) * old`` with ``a_k = n_k / (n_k + relevance)`` (Reynolds et
+    al.'s GMM-UBM adaptation). Little new driving moves the model little; a lot replaces it. The
+    feature standardisation of the source model is kept, so risk stays comparable.
+
+    Raises:
+        InputError: no samples.
+    """
+    if len(samples) == 0:
+        raise InputError("adaptation: the new site's frames have no driven pixels")
+    mean = model.feat_mean.double().numpy()
+    std = model.feat_std.double().numpy()
+    z = (np.asarray(samples, np.float64) - mean) / std
+    mu = model.means.double().numpy()
+    chol = model.prec_chol.double().numpy()
+    logw = model.log_weights.double().numpy()
+    d = z.shape[1]
+    # responsibilities under the source model (log-domain, as in nll())
+    y = np.einsum("pkd,kde->pke", z[:, None, :] - mu[None], chol)
+    log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(1)
+    log_prob = -0.5 * (y * y).sum(-1) + log_det - 0.5 * d * np.log(2 * np.pi) + logw
+    log_prob -= log_prob.max(1, keepdims=True)
+    resp = np.exp(log_prob)
+    resp /= resp.sum(1, keepdims=True)
+    n_k = resp.sum(0) + 1e-10
+    alpha = n_k / (n_k + relevance)
+    new_mu = resp.T @ z / n_k[:, None]
+    cov_old = np.linalg.inv(np.einsum("kde,kfe->kdf", chol, chol))  # (L L^T)^-1
+    second_old = cov_old + np.einsum("kd,ke->kde", mu, mu)
+    second_new = np.einsum("pk,pd,pe->kde", resp, z, z) / n_k[:, None, None]
+    w = alpha * n_k / n_k.sum() + (1 - alpha) * np.exp(logw)
+    w /= w.sum()
+    mu_a = alpha[:, None] * new_mu + (1 - alpha[:, None]) * mu
+    second = alpha[:, None, None] * second_new + (1 - alpha[:, None, None]) * second_old
+    cov = second - np.einsum("kd,ke->kde", mu_a, mu_a) + reg_covar * np.eye(d)
+    # precision Cholesky factor L with L L^T = cov^-1, upper-triangular as scikit-learn stores it
+    prec = np.stack([np.linalg.inv(np.linalg.cholesky(c)).T for c in cov])
+    model.means.copy_(torch.from_numpy(mu_a).float())
+    model.prec_chol.copy_(torch.from_numpy(prec).float())
+    model.log_weights.copy_(torch.from_numpy(np.log(w)).float())

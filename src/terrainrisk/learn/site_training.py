@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from terrainrisk.core.atomic import atomic_dir, atomic_file, atomic_path
+from terrainrisk.core.errors import InputError
 from terrainrisk.learn.dataset import (
     FramesDataset,
     SiteFrames,
@@ -39,6 +40,7 @@ from terrainrisk.learn.dataset import (
 from terrainrisk.learn.density import (
     DensityModel,
     fit_mixture,
+    map_adapt,
     sample_driven_pixels,
     set_error_scale,
 )
@@ -80,17 +82,69 @@ def driven_errors(model: nn.Module, dataset: FramesDataset, batch_size: int = 8)
     return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
+def limit_drive(data: SiteFrames, seconds: float) -> SiteFrames:
+    """Only the frames of the first ``seconds`` of each bag (``seconds`` 0: all of them).
+
+    Raises:
+        InputError: fewer than 2 frames remain.
+    """
+    if seconds <= 0:
+        return data
+    f = data.frames
+    t0 = f.groupby("bag")["stamp_ns"].transform("min")
+    kept = f[(f["stamp_ns"] - t0) <= int(seconds * 1e9)].reset_index(drop=True)
+    if len(kept) < 2:
+        raise InputError(
+            f"train.drive_seconds={seconds:g}: {len(kept)} usable frames in the first {seconds:g} s "
+            "of driving; need at least 2 (train and validation)"
+        )
+    log.info("train.drive_seconds=%g: %d of %d frames", seconds, len(kept), len(f))
+    return dataclasses.replace(data, frames=kept)
+
+
+def load_init(path: str | Path, model_cfg: ModelConfig, input_size: tuple[int, int]) -> nn.Module:
+    """The model of ``train.init_from``, checked against the variant being trained.
+
+    Raises:
+        InputError: another kind, architecture or input size than this variant's.
+    """
+    from terrainrisk.learn.risk import load_model
+
+    loaded = load_model(path)
+    want = arch_dict(model_cfg, input_size)
+    have = {k: loaded.arch.get(k) for k in want if k != "output"}
+    diff = {k: (have[k], want[k]) for k in have if have[k] != want[k]}
+    if diff:
+        raise InputError(
+            f"train.init_from: {path} was trained with other settings than this variant: "
+            + ", ".join(f"{k} {a!r} (here {b!r})" for k, (a, b) in diff.items())
+        )
+    return loaded.model
+
+
 def fit_density(
-    model_cfg: ModelConfig, seed: int, train_set: FramesDataset, val_set: FramesDataset
+    model_cfg: ModelConfig,
+    seed: int,
+    train_set: FramesDataset,
+    val_set: FramesDataset,
+    init: DensityModel | None = None,
+    relevance: float = 16.0,
 ) -> DensityModel:
-    """Fit a density model on the driven pixels of ``train_set``; scale it on ``val_set``."""
+    """Fit a density model on the driven pixels of ``train_set`` (or MAP-adapt ``init`` to them);
+    scale it on ``val_set``."""
     model = DensityModel(model_cfg.features, model_cfg.components, train_set.input_size)
     frames = [train_set.load(int(r)) for r in train_set.indices]
     samples = sample_driven_pixels(
         [f[0] for f in frames], [f[1] for f in frames], model.featurize,
         model_cfg.pixels_per_frame, seed,
     )  # fmt: skip
-    fit_mixture(model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed)
+    if init is not None:
+        model.load_state_dict(init.state_dict())
+        map_adapt(model, samples, relevance, model_cfg.reg_covar)
+    else:
+        fit_mixture(
+            model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed
+        )
     nll = []
     with torch.no_grad():
         for i in range(len(val_set)):
@@ -141,8 +195,11 @@ def _train_one(
     val_set = FramesDataset(data.frames, val_idx, input_size, cache=cfg.cache_frames)
     summary: dict[str, Any] = {"seed": cfg.seed, "frames_train": len(train_idx),
                                "frames_val": len(val_idx)}  # fmt: skip
+    init = load_init(cfg.init_from, model_cfg, input_size) if cfg.init_from else None
     if model_cfg.kind == "density":
-        model: nn.Module = fit_density(model_cfg, cfg.seed, train_set, val_set)
+        model: nn.Module = fit_density(
+            model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance
+        )
         if first:
             _log_density(model, val_set, out / "live", cfg.grid_images)
     else:
@@ -151,6 +208,7 @@ def _train_one(
             live_dir=out / "live" if first else None,
             data_fingerprint={"tables": data.tables_sha256, "split": split_sha},
             stop_after=stop_after,
+            init_state=init.state_dict() if init is not None else None,
         )  # fmt: skip
         if dist_env()[0] != 0 or not result.finished:
             return None
@@ -231,7 +289,7 @@ def train_site(
     model_cfg.validate()
     cfg.validate()
     input_size = check_input_size(model_cfg, cfg.input_size)  # before touching data
-    data = load_site_frames(labels, site, cfg.min_mask_share)
+    data = limit_drive(load_site_frames(labels, site, cfg.min_mask_share), cfg.drive_seconds)
     seeds = seeds_of(model_cfg, cfg)
     log.info("site %s, variant %s (%s): %d frames, seeds %s", site, variant, model_cfg.kind,
              len(data.frames), seeds)  # fmt: skip
@@ -287,3 +345,29 @@ def train_site(
     log.info("site %s, variant %s: wrote %s and %d further seeds in %.0f s", site, variant,
              out / "model.pt", len(extra), metrics["total_seconds"])  # fmt: skip
     return metrics
+
+
+def adapt_once(
+    model_cfg: ModelConfig, cfg: TrainConfig, data: SiteFrames, input_size: tuple[int, int]
+):
+    """Train (or adapt, with ``cfg.init_from``) one seed on ``data`` in memory: a LoadedModel.
+
+    VAE checkpoints go to a temporary folder that is removed afterwards.
+    """
+    import tempfile
+
+    from terrainrisk.learn.risk import LoadedModel
+
+    with tempfile.TemporaryDirectory(prefix="terrainrisk-adapt-") as tmp:
+        done = _train_one(model_cfg, cfg, data, input_size, Path(tmp), False, None)
+    if done is None:
+        raise InputError("adaptation: training did not finish")
+    model, summary, _ = done
+    return LoadedModel(
+        model=model.eval(),
+        arch=arch_dict(model_cfg, input_size),
+        input_size=input_size,
+        normalization={"mean": [0.0] * 3, "std": [1.0] * 3},
+        calibration=summary["calibration"],
+        meta={"seed": cfg.seed},
+    )

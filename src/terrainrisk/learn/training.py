@@ -126,13 +126,23 @@ class TrainConfig:
     onnx_opset: int = 17
     """ONNX opset version."""
     export_tolerance: float = 1e-3
-    """Largest absolute difference allowed between exported and eager outputs."""
+    """Largest absolute difference allowed between exported and eager error maps."""
+    init_from: str = ""
+    """Site adaptation: a model.pt (of the same variant) to start from instead of scratch: a VAE
+    is fine-tuned from its weights, a density model MAP-adapted ('' = train from scratch)."""
+    adapt_relevance: float = 16.0
+    """Density adaptation: relevance factor r; a component moves to the new data by n / (n + r)
+    of the way, n its soft count of new driven pixels."""
+    drive_seconds: float = 0.0
+    """Use only the first this many seconds of each bag's frames (0 = all): learning curves."""
 
     def validate(self) -> None:
         """Raise ConfigError for impossible values."""
         checks = [
             ("epochs", self.epochs >= 1, ">= 1"),
             ("seeds", self.seeds >= 1, ">= 1"),
+            ("adapt_relevance", self.adapt_relevance > 0, "> 0"),
+            ("drive_seconds", self.drive_seconds >= 0, ">= 0"),
             ("batch_size", self.batch_size >= 1, ">= 1"),
             ("lr", self.lr > 0, "> 0"),
             ("beta", self.beta >= 0, ">= 0"),
@@ -351,8 +361,12 @@ def fit(
     data_fingerprint: dict[str, Any] | None = None,
     stop_after: int | None = None,
     on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+    init_state: dict[str, torch.Tensor] | None = None,
 ) -> FitResult:
     """Train the VAE, checkpointing every epoch into ``ckpt_dir`` and resuming from it.
+
+    ``init_state``: weights to start from (fine-tuning, ``train.init_from``) instead of the seeded
+    random initialisation.
 
     Args:
         model_cfg, cfg: the ``model`` and ``train`` sections.
@@ -387,7 +401,10 @@ def fit(
     fp = fingerprint(model_cfg, cfg, data_fingerprint or {})
 
     torch.manual_seed(cfg.seed)  # initial weights
-    model = TerrainVAE(model_cfg, input_size).to(device)
+    model = TerrainVAE(model_cfg, input_size)
+    if init_state is not None:
+        model.load_state_dict(init_state)
+    model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     history: list[dict[str, float]] = []
