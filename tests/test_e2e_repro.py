@@ -23,6 +23,7 @@ TINY_DEFAULTS = {
     "- simulate: default": "- simulate: tiny",
     "- train: default": "- train: tiny",
 }
+# paths left out of the copy, relative to the repository root (the pipeline's outputs, caches)...
 SKIP = {
     ".git",
     ".venv",
@@ -34,12 +35,11 @@ SKIP = {
     "dvclive",
     ".dvc/cache",
     ".dvc/tmp",
-    ".pytest_cache",
-    ".ruff_cache",
-    "__pycache__",
     "dvc_plots",
     "dvc.lock",
 }
+# ...and names left out at any depth (src/terrainrisk/eval is a package, not the eval/ output)
+SKIP_ANYWHERE = {".pytest_cache", ".ruff_cache", "__pycache__"}
 GIT = ["git", "-c", "user.email=test@terrainrisk", "-c", "user.name=test"]
 
 pytestmark = pytest.mark.slow
@@ -48,7 +48,11 @@ pytestmark = pytest.mark.slow
 def _copy_repo(dst: Path) -> None:
     def ignore(folder, names):
         rel = Path(folder).relative_to(ROOT)
-        return [n for n in names if (rel / n).as_posix() in SKIP or n in SKIP or n.endswith(".pyc")]
+        return [
+            n
+            for n in names
+            if (rel / n).as_posix() in SKIP or n in SKIP_ANYWHERE or n.endswith(".pyc")
+        ]
 
     shutil.copytree(ROOT, dst, ignore=ignore)
 
