@@ -91,8 +91,6 @@ class VehicleConfig:
     """between the tyres' centre lines (m)"""
     tyre_width: float = 0.25
     """tyre width (m): the two contact points of a wheel are this far apart"""
-    tyre_radius: float = 0.34
-    """tyre radius (m)"""
     body_box: BodyBox = field(default_factory=BodyBox)
     """the vehicle body in base_link: the clouds stage removes LiDAR returns inside it, the
     simulator casts the vehicle's shadow with it"""
