@@ -18,6 +18,15 @@ dataset:
       path: data/testsets/arroyo
     mojave:
       path: data/testsets/mojave
+  adaptation:
+    arroyo_to_mojave:
+      source: arroyo
+      target: mojave
+      testset: mojave
+    mojave_to_arroyo:
+      source: mojave
+      target: arroyo
+      testset: arroyo
   truth:
     arroyo_train:
       path: data/truth/arroyo_train
@@ -544,6 +553,9 @@ train:
   export_onnx: true
   onnx_opset: 17
   export_tolerance: 0.001
+  init_from: ''
+  adapt_relevance: 16.0
+  drive_seconds: 0.0
 simulate:
   bag_format: rosbag1
   start_time_s: 1700000000
@@ -667,6 +679,15 @@ evaluate:
   hist_bins: 30
   max_images: 0
   read_threads: 2
+adapt:
+  variant: density
+  seconds:
+  - 0.0
+  - 5.0
+  - 10.0
+  - 30.0
+  seeds: 2
+  max_images: 0
 score:
   true_pose_every: 2
   registration_frames: 5
