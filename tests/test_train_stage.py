@@ -118,7 +118,7 @@ def test_bad_model_files_are_input_errors(tmp_path: Path, trained: Path) -> None
     with pytest.raises(InputError, match="not found"):
         load_model(tmp_path / "none.pt")
     (tmp_path / "text.pt").write_text("hello")
-    with pytest.raises(InputError, match="not a torch file"):
+    with pytest.raises(InputError, match="not a model written by the train stage"):
         load_model(tmp_path / "text.pt")
     torch.save({"state_dict": {}}, tmp_path / "plain.pt")
     with pytest.raises(InputError, match=r"format=None; expected format 'terrainrisk.vae'"):

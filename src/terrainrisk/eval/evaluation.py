@@ -102,19 +102,31 @@ class ModelScorer:
 
 @dataclass
 class EvalOptions:
-    """How to evaluate (the stage fills it from the ``evaluate`` params section)."""
+    """How to evaluate: the ``evaluate`` params section's options (its schema, EvaluateConfig in
+    terrainrisk.eval.model_evaluation, extends this class)."""
 
     batch_size: int = 8
+    """Images per forward pass."""
     smooth_kernel: int = 0
+    """Smoothing of the raw error map at model size: 0 or 1 = off (the paper), else odd size."""
     smooth: str = "box"
+    """Smoothing kernel: box or gaussian."""
     roc_bins: int = 8192
+    """Fixed sqrt-spaced bins over raw error in [0, 1] for the streaming ROC."""
     roc_points: int = 300
+    """At most this many ROC points in roc.csv."""
     max_fpr: float = 0.05
+    """FPR at which the TPR is reported (tpr_at_5pct_fpr)."""
     label_resize: bool = False
+    """Allow label images of another size than their image (the risk map is resized to them)."""
     n_samples: int = 6
+    """Rows of the sample grid figure (image, reconstruction, error, labels)."""
     hist_bins: int = 30
+    """Bins of the per-image mean error histograms."""
     max_images: int = 0
+    """Evaluate only the first N images (0 = all), for quick looks."""
     read_threads: int = 2
+    """Threads decoding images ahead of the model (0 = read in the main thread)."""
 
     def validate(self) -> None:
         if self.smooth not in ("box", "gaussian"):

@@ -4,6 +4,7 @@ does: the ``evaluate`` and ``dataset.testsets.<id>`` params schemas and :func:`e
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -45,59 +46,23 @@ class TestsetConfig:
 
 
 @dataclass
-class EvaluateConfig:
-    """The ``evaluate`` params section."""
+class EvaluateConfig(EvalOptions):
+    """The ``evaluate`` params section: the evaluation options plus where the model runs and the
+    default class map."""
 
     device: str = "cpu"
     """Torch device for the model: cpu, cuda, cuda:N, or auto (cuda when available)."""
-    batch_size: int = 8
-    """Images per forward pass."""
-    smooth_kernel: int = 0
-    """Smoothing of the raw error map at model size: 0 or 1 = off (the paper), else odd size."""
-    smooth: str = "box"
-    """Smoothing kernel: box or gaussian."""
-    roc_bins: int = 8192
-    """Fixed sqrt-spaced bins over raw error in [0, 1] for the streaming ROC."""
-    roc_points: int = 300
-    """At most this many ROC points in roc.csv."""
-    max_fpr: float = 0.05
-    """FPR at which the TPR is reported (tpr_at_5pct_fpr)."""
-    label_resize: bool = False
-    """Allow label images of another size than their image (the risk map is resized to them)."""
     class_map: dict[str, list[int]] | None = None
     """Default ``{group: [ids]}`` for test sets without classes.yaml (null: use classes.yaml)."""
-    n_samples: int = 6
-    """Rows of the sample grid figure (image, reconstruction, error, labels)."""
-    hist_bins: int = 30
-    """Bins of the per-image mean error histograms."""
-    max_images: int = 0
-    """Evaluate only the first N images (0 = all), for quick looks."""
-    read_threads: int = 2
-    """Threads decoding images ahead of the model (0 = read in the main thread)."""
 
     def options(self, testset: TestsetConfig) -> EvalOptions:
-        resize = self.label_resize if testset.label_resize is None else testset.label_resize
-        opts = EvalOptions(
-            batch_size=self.batch_size,
-            smooth_kernel=self.smooth_kernel,
-            smooth=self.smooth,
-            roc_bins=self.roc_bins,
-            roc_points=self.roc_points,
-            max_fpr=self.max_fpr,
-            label_resize=resize,
-            n_samples=self.n_samples,
-            hist_bins=self.hist_bins,
-            max_images=self.max_images,
-            read_threads=self.read_threads,
-        )
+        """The options for one test set (its own ``label_resize`` wins when set)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(EvalOptions)}
+        if testset.label_resize is not None:
+            fields["label_resize"] = testset.label_resize
+        opts = EvalOptions(**fields)
         opts.validate()
         return opts
-
-    def validate(self) -> None:
-        EvalOptions(
-            smooth_kernel=self.smooth_kernel, smooth=self.smooth, batch_size=self.batch_size,
-            roc_bins=self.roc_bins, roc_points=self.roc_points, max_fpr=self.max_fpr,
-        ).validate()  # fmt: skip
 
 
 def _sha256(path: Path) -> str:

@@ -30,74 +30,18 @@ import cv2
 import numpy as np
 
 from terrainrisk.core.errors import InputError
+from terrainrisk.learn.modelfile import (  # noqa: F401 (re-exported: part of this module's API)
+    MODEL_FORMAT,
+    MODEL_FORMAT_VERSION,
+    RISK_MAPPING,
+    _first_line,
+    risk_from_error,
+)
+from terrainrisk.learn.modelfile import read_model_file as _read_header
 
 log = logging.getLogger(__name__)
 
 BACKENDS = ("eager", "torchscript", "onnx")
-# The same values as terrainrisk.learn.risk (not imported: it imports the model code).
-MODEL_FORMAT = "terrainrisk.vae"
-MODEL_FORMAT_VERSION = 1
-RISK_MAPPING = "1-exp(-raw/scale)"
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _read_header(path: Path) -> dict[str, Any]:
-    """The model file's dict, checked for format, version, arch and calibration."""
-    import torch
-
-    if not path.is_file():
-        what = "is a folder" if path.is_dir() else "not found"
-        raise InputError(f"model file {path} {what} (expected models/<site>/<variant>/model.pt)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise InputError(
-            f"model file {path} is not a model written by the train stage (torch cannot load it: "
-            f"{_first_line(exc)})"
-        ) from exc
-    if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
-        found = (
-            f"a dict with format={obj.get('format')!r}"
-            if isinstance(obj, dict)
-            else f"a {type(obj).__name__}"
-        )
-        raise InputError(f"model file {path} holds {found}; expected format '{MODEL_FORMAT}'")
-    if obj.get("format_version") != MODEL_FORMAT_VERSION:
-        raise InputError(
-            f"model file {path} has format_version {obj.get('format_version')!r}; this code reads "
-            f"version {MODEL_FORMAT_VERSION} (re-run the train stage)"
-        )
-    for key in ("arch", "calibration"):
-        if not isinstance(obj.get(key), dict):
-            raise InputError(f"model file {path} lacks the entry '{key}'")
-    size = obj["arch"].get("input_size")
-    if not (isinstance(size, list | tuple) and len(size) == 2 and all(int(s) > 0 for s in size)):
-        raise InputError(f"model file {path}: arch.input_size should be [H, W], found {size!r}")
-    cal = obj["calibration"]
-    mapping = cal.get("mapping", RISK_MAPPING)
-    if mapping != RISK_MAPPING:
-        raise InputError(
-            f"model file {path}: calibration mapping '{mapping}' unknown; expected '{RISK_MAPPING}'"
-        )
-    scale, thr = cal.get("scale"), cal.get("threshold")
-    if not isinstance(scale, int | float) or not np.isfinite(scale) or scale <= 0:
-        raise InputError(f"model file {path}: calibration.scale should be > 0, found {scale!r}")
-    if not isinstance(thr, int | float) or not 0.0 <= thr <= 1.0:
-        raise InputError(
-            f"model file {path}: calibration.threshold should be in [0, 1], found {thr!r}"
-        )
-    return obj
-
-
-def risk_from_error(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
-    """Raw error -> risk in [0, 1]: ``1 - exp(-raw / scale)`` (as terrainrisk.learn.risk.calibrated_risk)."""
-    scale = float(calibration["scale"])
-    raw = np.asarray(raw, dtype=np.float64)
-    return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
 
 
 def _check_device(device: str, backend: str):

@@ -32,10 +32,13 @@ import torch
 from terrainrisk.core.errors import InputError
 from terrainrisk.learn.dataset import resize_rgb
 from terrainrisk.learn.model import build_from_arch
-
-MODEL_FORMAT = "terrainrisk.vae"
-MODEL_FORMAT_VERSION = 1
-RISK_MAPPING = "1-exp(-raw/scale)"
+from terrainrisk.learn.modelfile import (  # noqa: F401 (the writer takes them from here)
+    MODEL_FORMAT,
+    MODEL_FORMAT_VERSION,
+    RISK_MAPPING,
+    read_model_file,
+    risk_from_error,
+)
 
 
 @dataclass
@@ -70,28 +73,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedMo
         InputError: missing file, not a terrainrisk model, or another format_version.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"model file {path} not found (expected models/<site>/<variant>/model.pt)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise InputError(
-            f"model file {path} is not a torch file written by the train stage: "
-            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
-        ) from exc
-    if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
-        what = (
-            f"a dict with format={obj.get('format')!r}"
-            if isinstance(obj, dict)
-            else f"a {type(obj).__name__}"
-        )
-        raise InputError(f"model file {path} holds {what}; expected format '{MODEL_FORMAT}'")
-    if obj.get("format_version") != MODEL_FORMAT_VERSION:
-        raise InputError(
-            f"model file {path} has format_version {obj.get('format_version')!r}; this code reads "
-            f"version {MODEL_FORMAT_VERSION} (re-run the train stage)"
-        )
-    for key in ("arch", "state_dict", "normalization", "calibration"):
+    obj = read_model_file(path)
+    for key in ("state_dict", "normalization"):
         if key not in obj:
             raise InputError(f"model file {path} lacks the entry '{key}'")
     model = build_from_arch(obj["arch"], obj["normalization"])
@@ -159,9 +142,7 @@ def calibrated_risk(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
     mapping = calibration.get("mapping", RISK_MAPPING)
     if mapping != RISK_MAPPING:
         raise InputError(f"calibration mapping '{mapping}' unknown; expected '{RISK_MAPPING}'")
-    scale = float(calibration["scale"])
-    raw = np.asarray(raw, dtype=np.float64)
-    return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
+    return risk_from_error(raw, calibration)
 
 
 def calibrate(
