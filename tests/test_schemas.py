@@ -16,6 +16,9 @@ from omegaconf import OmegaConf
 from terrainrisk.core.config import read_params, to_schema
 from terrainrisk.core.sensors import LidarSensor, SensorsConfig
 from terrainrisk.core.vehicle import VehicleConfig
+from terrainrisk.eval.adaptation import AdaptConfig
+from terrainrisk.eval.model_evaluation import EvaluateConfig
+from terrainrisk.learn.training import TrainConfig
 from terrainrisk.io.bags import BagEntry
 from terrainrisk.io.extraction import ExtractConfig
 from terrainrisk.io.pose_import import PosesConfig
@@ -27,8 +30,11 @@ from terrainrisk.terrain.truth_score import ScoreConfig
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = read_params(ROOT / "params.yaml")
 
-# params section -> its one schema (the data stages; the learning sections have their own tests)
+# params section -> its one schema
 SECTIONS = {
+    "train": TrainConfig,
+    "evaluate": EvaluateConfig,
+    "adapt": AdaptConfig,
     "sensors": SensorsConfig,
     "vehicle": VehicleConfig,
     "simulate": SimulateConfig,

@@ -160,9 +160,9 @@ def test_augmentation_moves_image_and_mask_together_and_is_seeded() -> None:
     m[:, :, :, 3:5] = 1  # a stripe at columns 3-4
     x[:, :, :, 3:5] = 2.0  # marked pixels under the stripe
     rows = torch.arange(6)
-    off = TrainConfig()
+    off = TrainConfig(augment_flip=0.0, augment_shift=0.0)
     xo, mo = augment(x, m, rows, 0, off)
-    assert torch.equal(xo, x) and torch.equal(mo, m)  # off by default: the paper's training
+    assert torch.equal(xo, x) and torch.equal(mo, m)  # 0 and 0: the paper's training
     cfg = TrainConfig(augment_flip=0.5, augment_shift=0.3)
     xa, ma = augment(x, m, rows, 0, cfg)
     assert torch.equal(xa[:, 0:1] == 2.0, ma == 1)  # the mask still covers the same pixels

@@ -62,9 +62,9 @@ class TrainConfig:
     seeds: int = 3
     """Seeds trained per site and variant (``seed``, ``seed + 1``, ...): every figure of the report
     is their mean +- std. A variant may train fewer (``model.<variant>.seeds``)."""
-    input_size: list[int] = field(default_factory=lambda: [128, 128])
+    input_size: list[int] = field(default_factory=lambda: [96, 160])
     """Model input [H, W]; images are resized to it (INTER_AREA), masks with nearest neighbour."""
-    epochs: int = 10
+    epochs: int = 40
     """Number of epochs."""
     batch_size: int = 8
     """Global batch size (split over the DDP processes; must be divisible by their number)."""
@@ -86,9 +86,9 @@ class TrainConfig:
     """Frames whose mask covers less than this share of the image are left out (and counted)."""
     select: str = "best"
     """Which weights are kept: ``best`` (lowest validation loss) or ``last``."""
-    augment_flip: float = 0.0
+    augment_flip: float = 0.5
     """Probability of a left-right mirror of a training frame and its mask (0 = off, the paper)."""
-    augment_shift: float = 0.0
+    augment_shift: float = 0.3
     """Largest horizontal shift (circular, fraction of the width) of a training frame and its mask:
     the driven stripes then appear at many image columns, so the decoder learns to reconstruct
     terrain beyond the few columns the vehicle's wheels cover (0 = off, the paper)."""
