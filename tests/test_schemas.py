@@ -18,10 +18,10 @@ from terrainrisk.core.sensors import LidarSensor, SensorsConfig
 from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.eval.adaptation import AdaptConfig
 from terrainrisk.eval.model_evaluation import EvaluateConfig
-from terrainrisk.learn.training import TrainConfig
 from terrainrisk.io.bags import BagEntry
 from terrainrisk.io.extraction import ExtractConfig
 from terrainrisk.io.pose_import import PosesConfig
+from terrainrisk.learn.training import TrainConfig
 from terrainrisk.sim.config import SimulateConfig, SiteConfig
 from terrainrisk.terrain.cloud_build import CloudsConfig
 from terrainrisk.terrain.labelling import LabelsConfig

@@ -88,5 +88,3 @@ def risk_from_error(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
     scale = float(calibration["scale"])
     raw = np.asarray(raw, dtype=np.float64)
     return (-np.expm1(-np.maximum(raw, 0.0) / scale)).astype(np.float32)
-
-
