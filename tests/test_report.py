@@ -58,7 +58,11 @@ def test_report_table1_layout_and_figures(tmp_path: Path) -> None:
         "| Model | Architecture | Train set | Seeds | mojave Ground % | mojave Vegetation % "
         "| mojave AUROC |" in md
     )
-    assert "| vae | resnet18/256 | arroyo | 1 |" in md and "1.000 ± 0.000" in md
+    assert (
+        "| vae | resnet18/256 | arroyo | 1 |" in md
+        and "1.000 |" in md
+        and "0.000" not in md.split("##")[0]
+    )
     assert "label-free" in md and "shadowed ground high-risk %" in md
     assert "0.888" in md  # the paper's reference table
     assert "| vae | resnet18/256 | mojave | mojave | in-site | 1.000 | 100.0 | 100.0 | met |" in md

@@ -180,11 +180,13 @@ def _fmt(x: Any, nd: int) -> str:
     return f"{x:.{nd}f}"
 
 
-def _pm(r: pd.Series, col: str, nd: int) -> str:
-    """``mean ± std`` of a seed figure (just the value for one seed or no std)."""
-    std = r.get(f"{col}_std")
+def _pm(r: pd.Series, testset: str, figure: str, nd: int) -> str:
+    """``mean ± std`` over seeds of ``<testset>_<figure>`` (just the value for one seed)."""
+    col = f"{testset}_{figure}"
+    std, seeds = r.get(f"{col}_std"), r.get(f"{testset}_seeds")
     text = _fmt(r[col], nd)
-    if text != "n/a" and std is not None and not pd.isna(std):
+    one_seed = seeds is not None and not pd.isna(seeds) and int(seeds) <= 1
+    if text != "n/a" and std is not None and not pd.isna(std) and not one_seed:
         text += f" ± {std:.{nd}f}"
     return text
 
@@ -214,9 +216,9 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
                 v
                 for t in order
                 for v in (
-                    _pm(r, f"{t}_ground_pct", decimals),
-                    _pm(r, f"{t}_vegetation_pct", decimals),
-                    _pm(r, f"{t}_auroc", 3),
+                    _pm(r, t, "ground_pct", decimals),
+                    _pm(r, t, "vegetation_pct", decimals),
+                    _pm(r, t, "auroc", 3),
                 )
             ]
             for _, r in df.iterrows()
