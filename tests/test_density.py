@@ -175,3 +175,42 @@ def test_map_adapt_moves_with_the_amount_of_new_data() -> None:
     # and the adapted covariance is that of the new data (std 0.5 in raw units)
     cov = torch.linalg.inv(b.prec_chol[0] @ b.prec_chol[0].T).numpy()
     np.testing.assert_allclose(np.sqrt(np.diag(cov)) * model.feat_std.numpy(), 0.5, rtol=0.1)
+
+
+def test_init_from_adapts_the_given_model(tmp_path) -> None:
+    # a model trained on one site, adapted with another site's first frames: the result starts
+    # from the given weights (a large relevance keeps it there), and another source gives
+    # another result
+    model_cfg, cfg, labels = _cfgs(tmp_path, seeds=1)
+    other = make_site(tmp_path / "labels" / "t", n=6, seed=5)
+    src = tmp_path / "models" / "s" / "density"
+    train_site(model_cfg, cfg, "s", labels, src, variant="density")
+    stay = TrainConfig(input_size=[32, 64], seeds=1, grid_images=1, init_from=str(src / "model.pt"),
+                       adapt_relevance=1e9, drive_seconds=0.0)  # fmt: skip
+    train_site(model_cfg, stay, "t", other, tmp_path / "a", variant="density")
+    source = load_model(src / "model.pt").model
+    adapted = load_model(tmp_path / "a" / "model.pt").model
+    assert torch.allclose(adapted.means, source.means, atol=1e-4)
+    assert torch.equal(adapted.feat_mean, source.feat_mean)  # the source's standardisation
+    moved = TrainConfig(input_size=[32, 64], seeds=1, grid_images=1, init_from=str(src / "model.pt"),
+                        adapt_relevance=1.0)  # fmt: skip
+    train_site(model_cfg, moved, "t", other, tmp_path / "b", variant="density")
+    assert not torch.allclose(load_model(tmp_path / "b" / "model.pt").model.means, source.means)
+    wrong = ModelConfig(kind="density", features=["L", "a"], components=2, pixels_per_frame=300)
+    with pytest.raises(InputError, match="other settings than this variant"):
+        train_site(wrong, stay, "t", other, tmp_path / "c", variant="density")
+
+
+def test_drive_seconds_keeps_the_first_seconds(tmp_path) -> None:
+    from terrainrisk.learn.site_training import limit_drive
+
+    _, _, labels = _cfgs(tmp_path)
+    data = load_site_frames(labels, "s", 0.01)
+    t = data.frames["stamp_ns"].to_numpy()
+    span = (t.max() - t.min()) / 1e9
+    half = limit_drive(data, span / 2)
+    assert 2 <= len(half.frames) < len(data.frames)
+    assert (half.frames["stamp_ns"] - t.min()).max() <= span / 2 * 1e9
+    assert limit_drive(data, 0.0) is data
+    with pytest.raises(InputError, match="need at least 2"):
+        limit_drive(data, 1e-9)
