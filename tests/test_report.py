@@ -11,11 +11,13 @@ import yaml
 from test_eval import IntensityScorer, NoiseScorer, PerfectScorer, make_testset
 
 from stages._cli import run_main
-from stages.report import ReportConfig, main, run
+from stages.report import main
 from terrainrisk.core.errors import InputError
 from terrainrisk.eval.evaluation import aggregate_seeds
 from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
 from terrainrisk.eval.model_evaluation import evaluate_model_file as run_evaluate
+from terrainrisk.eval.report import ReportConfig
+from terrainrisk.eval.report import write_report as run
 
 
 def _evals(tmp_path: Path) -> Path:

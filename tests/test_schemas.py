@@ -18,6 +18,7 @@ from terrainrisk.core.sensors import LidarSensor, SensorsConfig
 from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.eval.adaptation import AdaptConfig
 from terrainrisk.eval.model_evaluation import EvaluateConfig
+from terrainrisk.eval.report import ReportConfig
 from terrainrisk.io.bags import BagEntry
 from terrainrisk.io.extraction import ExtractConfig
 from terrainrisk.io.pose_import import PosesConfig
@@ -35,6 +36,7 @@ SECTIONS = {
     "train": TrainConfig,
     "evaluate": EvaluateConfig,
     "adapt": AdaptConfig,
+    "report": ReportConfig,
     "sensors": SensorsConfig,
     "vehicle": VehicleConfig,
     "simulate": SimulateConfig,

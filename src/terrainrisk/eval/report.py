@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from terrainrisk.core.errors import InputError
+from terrainrisk.core.atomic import atomic_dir, atomic_file
+from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
@@ -442,3 +443,61 @@ def adaptation_figure(df: pd.DataFrame, path: Path, dpi: int = 120) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+@dataclass
+class ReportConfig:
+    """The ``report`` params section."""
+
+    decimals: int = 1
+    """Decimals of the percentages in table1.md (AUROC always gets 3)."""
+    testsets: list[str] = field(default_factory=list)
+    """Column order of the test sets; empty: sorted ids (others are appended sorted)."""
+    figure_dpi: int = 120
+    """Resolution of the ROC figures."""
+    paper_reference: bool = True
+    """Append the paper's Table I to table1.md for comparison."""
+
+    def validate(self) -> None:
+        if not 0 <= self.decimals <= 6:
+            raise ConfigError(f"params 'report.decimals': expected 0..6, found {self.decimals}")
+        if self.figure_dpi < 20:
+            raise ConfigError(
+                f"params 'report.figure_dpi': expected >= 20, found {self.figure_dpi}"
+            )
+
+
+def write_report(cfg: ReportConfig, eval_dir: Path, out: Path) -> None:
+    """Read ``eval_dir/*/metrics.json``; write the tables and ROC figures under ``out``."""
+    evals = load_evaluations(eval_dir)
+    df, order = table(evals, cfg.testsets)
+    md = markdown(df, order, decimals=cfg.decimals, paper=cfg.paper_reference)
+    adapt = load_adaptation(eval_dir)
+    if adapt is not None:
+        md += (
+            "\n## Site adaptation\n\nAUROC on the new site's test set (mean ± std over seeds) "
+            "against the seconds of new-site driving whose labels adapted the model (0 s: the "
+            "source model as it is); `adaptation.csv`, `figures/adaptation.png`.\n\n"
+            + adaptation_markdown(adapt)
+            + "\n"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(out / "figures") as tmp:
+        figs = roc_figures(evals, tmp, dpi=cfg.figure_dpi)
+        if adapt is not None:
+            adaptation_figure(adapt, tmp / "adaptation.png", dpi=cfg.figure_dpi)
+    with atomic_file(out / "adaptation.csv", "w") as fh:
+        (adapt if adapt is not None else pd.DataFrame(columns=["pair", "seconds"])).to_csv(
+            fh, index=False, float_format="%.6g"
+        )
+    with atomic_file(out / "table1.csv", "w") as fh:
+        df.to_csv(fh, index=False, float_format="%.6g")
+    with atomic_file(out / "table1.md", "w") as fh:
+        fh.write(md)
+    log.info(
+        "wrote %s/table1.md, table1.csv (%d models x %d test sets), %d ROC figures",
+        out,
+        len(df),
+        len(order),
+        len(figs),
+    )
