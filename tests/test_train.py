@@ -173,3 +173,28 @@ def test_augmentation_moves_image_and_mask_together_and_is_seeded() -> None:
     xc, _ = augment(x, m, rows, 1, cfg)
     assert not torch.equal(xa, xc)  # another epoch, other draws
     assert torch.equal(x[:, :, :, 3:5], torch.full_like(x[:, :, :, 3:5], 2.0))  # input untouched
+
+
+class _Planted:
+    """An object whose unpickling runs code (what a hostile checkpoint would carry)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_a_planted_checkpoint_is_not_executed(tmp_path: Path, caplog) -> None:
+    root = make_site(tmp_path / "s", n=6)
+    tr, va = _sets(root, n_train=4)
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    marker = tmp_path / "PWNED"
+    torch.save({"format": "terrainrisk.checkpoint", "payload": _Planted(marker)},
+               ckpt / "epoch_0001.pt")  # fmt: skip
+    with caplog.at_level("WARNING"):
+        result = fit(TINY_MODEL, tiny_cfg(epochs=1), tr, va, ckpt)
+    assert not marker.exists()  # the planted code never ran
+    assert result.resumed_from is None and result.epochs_done == 1  # trained afresh
+    assert "not a plain checkpoint" in caplog.text

@@ -412,8 +412,20 @@ def fit(
 
     ckpts = _checkpoints(ckpt_dir)
     if ckpts and cfg.resume:
-        state = torch.load(ckpts[-1][1], map_location="cpu", weights_only=False)
-        if state.get("format") == CHECKPOINT_FORMAT and state.get("fingerprint") == fp:
+        try:
+            # weights_only: a checkpoint is data (tensors, numbers, strings); a file that needs
+            # arbitrary unpickling (e.g. one planted to run code) is refused, never executed
+            state = torch.load(ckpts[-1][1], map_location="cpu", weights_only=True)
+        except Exception as exc:
+            if rank == 0:
+                log.warning("checkpoint %s is not a plain checkpoint (%s): starting afresh",
+                            ckpts[-1][1], str(exc).strip().splitlines()[0][:120])  # fmt: skip
+            state = {}
+        if (
+            isinstance(state, dict)
+            and state.get("format") == CHECKPOINT_FORMAT
+            and state.get("fingerprint") == fp
+        ):
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             if use_amp and state.get("scaler"):
