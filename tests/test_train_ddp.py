@@ -215,7 +215,7 @@ def test_batchnorm_ranks_validate_and_keep_rank0_statistics(ddp) -> None:
     model = TerrainVAE(model_cfg("batch"), INPUT)
     model.load_state_dict(b0)
     _, va = sets(labels)
-    val, _ = evaluate(model, va, torch.device("cpu"), train_cfg())
+    val = evaluate(model, va, torch.device("cpu"), train_cfg())
     # measured relative difference 8e-8 (shard sums in another order)
     np.testing.assert_allclose(bn[0]["history"][-1]["val_loss"], val["loss"], rtol=RTOL)
 

@@ -25,7 +25,7 @@ from terrainrisk.eval.testsets import open_testset
 from terrainrisk.learn.dataset import load_site_frames
 from terrainrisk.learn.model import ModelConfig, check_input_size
 from terrainrisk.learn.risk import LoadedModel, load_model
-from terrainrisk.learn.site_training import adapt_once, limit_drive
+from terrainrisk.learn.site_training import adapt_once, limit_drive, seconds_into_drive
 from terrainrisk.learn.training import TrainConfig
 
 log = logging.getLogger(__name__)
@@ -89,8 +89,7 @@ def adaptation_curve(
     input_size = check_input_size(model_cfg, train_cfg.input_size)
     testset = open_testset(Path(ts_cfg.path), class_map=ts_cfg.class_map or ev.class_map)
     data = load_site_frames(labels, target, train_cfg.min_mask_share)
-    t0 = data.frames.groupby("bag")["stamp_ns"].transform("min")
-    drive_s = float(((data.frames["stamp_ns"] - t0).max()) / 1e9)
+    drive_s = float(seconds_into_drive(data.frames).max())
     rows = []
     source = load_model(source_model)
     base = _score(source, testset, ev, ts_cfg, cfg.max_images)

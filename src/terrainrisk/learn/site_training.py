@@ -82,6 +82,12 @@ def driven_errors(model: nn.Module, dataset: FramesDataset, batch_size: int = 8)
     return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
+def seconds_into_drive(frames) -> np.ndarray:
+    """Seconds of each frame since the first frame of its bag (float64, one per row)."""
+    t0 = frames.groupby("bag")["stamp_ns"].transform("min")
+    return ((frames["stamp_ns"] - t0).to_numpy()) / 1e9
+
+
 def limit_drive(data: SiteFrames, seconds: float) -> SiteFrames:
     """Only the frames of the first ``seconds`` of each bag (``seconds`` 0: all of them).
 
@@ -91,8 +97,7 @@ def limit_drive(data: SiteFrames, seconds: float) -> SiteFrames:
     if seconds <= 0:
         return data
     f = data.frames
-    t0 = f.groupby("bag")["stamp_ns"].transform("min")
-    kept = f[(f["stamp_ns"] - t0) <= int(seconds * 1e9)].reset_index(drop=True)
+    kept = f[seconds_into_drive(f) <= seconds].reset_index(drop=True)
     if len(kept) < 2:
         raise InputError(
             f"train.drive_seconds={seconds:g}: {len(kept)} usable frames in the first {seconds:g} s "
@@ -156,13 +161,15 @@ def fit_density(
     return model.eval()
 
 
-def _log_density(model: nn.Module, val_set: FramesDataset, live_dir: Path, k: int) -> None:
-    """dvclive record of a density fit: validation error percentiles and an input | error grid."""
+def _log_density(
+    model: nn.Module, val_set: FramesDataset, errors: np.ndarray, live_dir: Path, k: int
+) -> None:
+    """dvclive record of a density fit: percentiles of the validation driven-pixel ``errors`` and
+    an input | error grid."""
     from dvclive import Live
 
     from terrainrisk.learn.training import error_grid
 
-    errors = driven_errors(model, val_set)
     with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None) as live:
         for p in (50, 95, 99):
             live.log_metric(f"val/driven_error_p{p}", float(np.percentile(errors, p)))
@@ -200,8 +207,6 @@ def _train_one(
         model: nn.Module = fit_density(
             model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance
         )
-        if first:
-            _log_density(model, val_set, out / "live", cfg.grid_images)
     else:
         result = fit(
             model_cfg, cfg, train_set, val_set, out / "checkpoints" / f"seed_{cfg.seed}",
@@ -221,8 +226,11 @@ def _train_one(
             final_train_loss=result.history[-1]["train_loss"] if result.history else None,
             history=result.history,
         )  # fmt: skip
+    errors = driven_errors(model, val_set, cfg.batch_size)
+    if first and model_cfg.kind == "density":  # the VAE's fit() logs its own curves and grids
+        _log_density(model, val_set, errors, out / "live", cfg.grid_images)
     calibration = calibrate(
-        driven_errors(model, val_set, cfg.batch_size), list(cfg.calibration_percentiles),
+        errors, list(cfg.calibration_percentiles),
         cfg.risk_scale_percentile, cfg.risk_threshold_percentile, frames=len(val_set),
     )  # fmt: skip
     summary.update(

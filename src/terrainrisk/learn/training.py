@@ -311,11 +311,10 @@ def evaluate(
     dataset: FramesDataset,
     device: torch.device,
     cfg: TrainConfig,
-    collect_errors: bool = False,
     all_reduce: bool = False,
-) -> tuple[dict[str, float], np.ndarray | None]:
-    """Validation loss (eval mode: latent mean) summed over ``dataset``; optionally the errors of
-    the driven pixels (float32, flat) for calibration.
+) -> dict[str, float]:
+    """Validation loss (eval mode: latent mean) summed over ``dataset`` (the calibration's
+    driven-pixel errors come from terrainrisk.learn.site_training.driven_errors).
 
     Args:
         all_reduce: sum over the DDP processes, each of which passes its own shard (every process
@@ -323,11 +322,10 @@ def evaluate(
             :func:`fit`).
 
     Returns:
-        ({"loss", "recon", "kl"} means over frames, errors or None).
+        {"loss", "recon", "kl"}: means over frames.
     """
     model.eval()
     sums = torch.zeros(4, dtype=torch.float64)
-    errors = []
     loader = DataLoader(dataset, batch_size=max(1, cfg.batch_size), shuffle=False, num_workers=0)
     for x, m, _ in loader:
         x, m = x.to(device), m.to(device)
@@ -338,14 +336,11 @@ def evaluate(
             [parts["loss"].item() * n, parts["recon"].item() * n, parts["kl"].item() * n, n],
             dtype=torch.float64,
         )
-        if collect_errors:
-            err = ((recon.float() - x) ** 2).mean(1)
-            errors.append(err[m[:, 0] > 0].cpu().numpy().astype(np.float32))
     if all_reduce:
         dist.all_reduce(sums)
     n = max(sums[3].item(), 1.0)
     stats = {"loss": sums[0].item() / n, "recon": sums[1].item() / n, "kl": sums[2].item() / n}
-    return stats, (np.concatenate(errors) if collect_errors and errors else None)
+    return stats
 
 
 # ----------------------------------------------------------------------------- fit
@@ -516,7 +511,7 @@ def fit(
             if distributed:  # BatchNorm running stats are per process: validate (and keep)
                 for buf in model.buffers():  # rank 0's, the weights it saves, on every rank
                     dist.broadcast(buf, 0)
-            val, _ = evaluate(model, val_shard, device, cfg, all_reduce=distributed)
+            val = evaluate(model, val_shard, device, cfg, all_reduce=distributed)
             metrics = {
                 "epoch": epoch + 1,
                 "train_loss": sums[0].item() / seen_all,
