@@ -33,7 +33,7 @@ import torch
 
 from terrainrisk.learn.dataset import FramesDataset, load_site_frames
 from terrainrisk.learn.model import ModelConfig, TerrainVAE
-from terrainrisk.learn.training import TrainConfig, dist_env, evaluate, fit
+from terrainrisk.learn.training import TrainConfig, dist_env, fit, validation_loss
 
 # 40-70 s in all on a shared (loaded) 2-core machine, most of it starting torchrun and its workers
 pytestmark = pytest.mark.slow
@@ -215,7 +215,7 @@ def test_batchnorm_ranks_validate_and_keep_rank0_statistics(ddp) -> None:
     model = TerrainVAE(model_cfg("batch"), INPUT)
     model.load_state_dict(b0)
     _, va = sets(labels)
-    val = evaluate(model, va, torch.device("cpu"), train_cfg())
+    val = validation_loss(model, va, torch.device("cpu"), train_cfg())
     # measured relative difference 8e-8 (shard sums in another order)
     np.testing.assert_allclose(bn[0]["history"][-1]["val_loss"], val["loss"], rtol=RTOL)
 

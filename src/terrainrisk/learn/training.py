@@ -159,6 +159,10 @@ class TrainConfig:
             ("input_size", len(self.input_size) == 2, "[H, W]"),
             ("risk_scale_percentile", 0 < self.risk_scale_percentile <= 100, "in (0, 100]"),
             ("risk_threshold_percentile", 0 < self.risk_threshold_percentile <= 100, "in (0, 100]"),
+            ("threads", 0 <= self.threads <= 1024, "in [0, 1024] (0 = torch's default)"),
+            ("onnx_opset", 7 <= self.onnx_opset <= 21, "in [7, 21] (torch.onnx's opsets)"),
+            ("export_tolerance", self.export_tolerance > 0, "> 0"),
+            ("grid_images", self.grid_images >= 0, ">= 0"),
         ]
         for key, ok, expected in checks:
             if not ok:
@@ -306,7 +310,7 @@ def error_grid(
 
 
 @torch.no_grad()
-def evaluate(
+def validation_loss(
     model: TerrainVAE,
     dataset: FramesDataset,
     device: torch.device,
@@ -346,6 +350,37 @@ def evaluate(
 # ----------------------------------------------------------------------------- fit
 
 
+@dataclass
+class _Run:
+    """What one :func:`fit` call carries from epoch to epoch (and what a checkpoint restores)."""
+
+    model: TerrainVAE
+    optimizer: torch.optim.Optimizer
+    scaler: torch.amp.GradScaler
+    fingerprint: str
+    device: torch.device
+    use_amp: bool
+    rank: int
+    world: int
+    distributed: bool
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_val: float = math.inf
+    best_epoch: int = -1
+    start: int = 0
+    resumed_from: int | None = None
+
+
+@dataclass
+class _EpochStats:
+    """Sums over one epoch's batches (this process) and its timings."""
+
+    sums: torch.Tensor  # loss, recon, kl, each times the batch size
+    seen: int
+    seconds: float
+    wait_seconds: float
+    images: int  # over all processes
+
+
 def fit(
     model_cfg: ModelConfig,
     cfg: TrainConfig,
@@ -379,6 +414,76 @@ def fit(
         ConfigError: the input size does not fit the decoder, or batch/world size mismatch.
     """
     t_start = time.perf_counter()
+    ckpt_dir = Path(ckpt_dir)
+    run = _start_run(model_cfg, cfg, data_fingerprint or {}, init_state)
+    _resume(run, cfg, ckpt_dir)
+    net: torch.nn.Module = run.model
+    if run.distributed:
+        net = torch.nn.parallel.DistributedDataParallel(
+            run.model, device_ids=[run.device.index] if run.device.type == "cuda" else None
+        )
+    sampler, loader = _train_loader(train_set, cfg, run)
+    val_shard = (
+        Subset(val_set, list(range(run.rank, len(val_set), run.world)))
+        if run.distributed
+        else val_set
+    )
+    live = _open_live(live_dir, run.history) if run.rank == 0 and live_dir is not None else None
+
+    end = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
+    n_images = 0
+    train_time = wait_time = 0.0
+    try:
+        for epoch in range(run.start, end):
+            sampler.set_epoch(epoch)
+            stats = _train_epoch(run, net, loader, epoch, model_cfg, cfg, ckpt_dir)
+            n_images += stats.images
+            train_time += stats.seconds
+            wait_time += stats.wait_seconds
+            metrics = _end_epoch(run, stats, val_shard, epoch, cfg)
+            if run.rank == 0:
+                _save_checkpoints(run, epoch, cfg, ckpt_dir)
+                if live is not None:
+                    _log_live(live, metrics, run.model, val_set, cfg, run.device)
+                if on_epoch is not None:
+                    on_epoch(epoch + 1, metrics)
+            if run.distributed:
+                dist.barrier()
+    finally:
+        if live is not None:
+            live.end()
+
+    done = max(run.start, end) if end > run.start else run.start
+    model = run.model
+    if cfg.select == "best" and run.best_epoch > 0 and (ckpt_dir / "best.pt").is_file():
+        if run.distributed:
+            dist.barrier()
+        best = torch.load(ckpt_dir / "best.pt", map_location="cpu", weights_only=True)
+        model.load_state_dict(best["state_dict"])
+    model = model.cpu().eval()
+    return FitResult(
+        model=model,
+        best_epoch=run.best_epoch,
+        best_val_loss=run.best_val,
+        epochs_done=done,
+        history=run.history,
+        resumed_from=run.resumed_from,
+        train_images_per_s=n_images / train_time if train_time > 0 else float("nan"),
+        data_wait_share=wait_time / train_time if train_time > 0 else float("nan"),
+        seconds=time.perf_counter() - t_start,
+        device=str(run.device),
+        world_size=run.world,
+        finished=done >= cfg.epochs,
+    )
+
+
+def _start_run(
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    data_fingerprint: dict[str, Any],
+    init_state: dict[str, torch.Tensor] | None,
+) -> _Run:
+    """Device, process group, seeded model (or ``init_state``) and optimizer."""
     input_size = check_input_size(model_cfg, cfg.input_size)
     rank, world, local_rank = dist_env()
     if cfg.batch_size % world:
@@ -392,19 +497,26 @@ def fit(
         torch.set_num_threads(cfg.threads)
     torch.backends.cudnn.benchmark = False
     use_amp = cfg.amp and device.type == "cuda"
-    ckpt_dir = Path(ckpt_dir)
-    fp = fingerprint(model_cfg, cfg, data_fingerprint or {})
-
     torch.manual_seed(cfg.seed)  # initial weights
     model = TerrainVAE(model_cfg, input_size)
     if init_state is not None:
         model.load_state_dict(init_state)
     model = model.to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    history: list[dict[str, float]] = []
-    best_val, best_epoch, start, resumed_from = math.inf, -1, 0, None
+    return _Run(
+        model=model,
+        optimizer=torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay),
+        scaler=torch.amp.GradScaler("cuda", enabled=use_amp),
+        fingerprint=fingerprint(model_cfg, cfg, data_fingerprint),
+        device=device,
+        use_amp=use_amp,
+        rank=rank,
+        world=world,
+        distributed=distributed,
+    )
 
+
+def _resume(run: _Run, cfg: TrainConfig, ckpt_dir: Path) -> None:
+    """Continue from the newest checkpoint of the same params and data, or remove stale ones."""
     ckpts = _checkpoints(ckpt_dir)
     if ckpts and cfg.resume:
         try:
@@ -412,178 +524,160 @@ def fit(
             # arbitrary unpickling (e.g. one planted to run code) is refused, never executed
             state = torch.load(ckpts[-1][1], map_location="cpu", weights_only=True)
         except Exception as exc:
-            if rank == 0:
+            if run.rank == 0:
                 log.warning("checkpoint %s is not a plain checkpoint (%s): starting afresh",
                             ckpts[-1][1], str(exc).strip().splitlines()[0][:120])  # fmt: skip
             state = {}
         if (
             isinstance(state, dict)
             and state.get("format") == CHECKPOINT_FORMAT
-            and state.get("fingerprint") == fp
+            and state.get("fingerprint") == run.fingerprint
         ):
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
-            if use_amp and state.get("scaler"):
-                scaler.load_state_dict(state["scaler"])
-            history = list(state["history"])
-            best_val, best_epoch = state["best_val"], state["best_epoch"]
-            start = resumed_from = int(state["epoch"])
-            if rank == 0:
-                log.info("resuming from %s (%d epochs done)", ckpts[-1][1], start)
+            run.model.load_state_dict(state["model"])
+            run.optimizer.load_state_dict(state["optimizer"])
+            if run.use_amp and state.get("scaler"):
+                run.scaler.load_state_dict(state["scaler"])
+            run.history = list(state["history"])
+            run.best_val, run.best_epoch = state["best_val"], state["best_epoch"]
+            run.start = run.resumed_from = int(state["epoch"])
+            if run.rank == 0:
+                log.info("resuming from %s (%d epochs done)", ckpts[-1][1], run.start)
         else:
-            ckpts = _stale(ckpts, ckpt_dir, rank)
+            _stale(ckpts, ckpt_dir, run.rank)
     elif ckpts:
-        ckpts = _stale(ckpts, ckpt_dir, rank)
-    if distributed:
+        _stale(ckpts, ckpt_dir, run.rank)
+    if run.distributed:
         dist.barrier()
 
-    net: torch.nn.Module = model
-    if distributed:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
+
+def _train_loader(
+    train_set: FramesDataset, cfg: TrainConfig, run: _Run
+) -> tuple[DistributedSampler, DataLoader]:
     sampler = DistributedSampler(
-        train_set, num_replicas=world, rank=rank, shuffle=cfg.shuffle, seed=cfg.seed
+        train_set, num_replicas=run.world, rank=run.rank, shuffle=cfg.shuffle, seed=cfg.seed
     )
     loader = DataLoader(
         train_set,
-        batch_size=cfg.batch_size // world,
+        batch_size=cfg.batch_size // run.world,
         sampler=sampler,
         # a trailing batch of 1 breaks BatchNorm; keep it only when there is no full batch at all
-        drop_last=len(sampler) >= cfg.batch_size // world,
+        drop_last=len(sampler) >= cfg.batch_size // run.world,
         num_workers=cfg.num_workers,
-        pin_memory=cfg.pin_memory and device.type == "cuda",
+        pin_memory=cfg.pin_memory and run.device.type == "cuda",
         persistent_workers=cfg.num_workers > 0,
     )
-    val_shard = Subset(val_set, list(range(rank, len(val_set), world))) if distributed else val_set
-    live = _open_live(live_dir, history) if rank == 0 and live_dir is not None else None
+    return sampler, loader
 
-    end = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
-    n_images = 0
-    train_time = wait_time = 0.0
-    try:
-        for epoch in range(start, end):
-            sampler.set_epoch(epoch)
-            net.train()
-            sums = torch.zeros(3, dtype=torch.float64)
-            seen = 0
-            bar = tqdm(
-                total=len(loader), desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch",
-                disable=rank != 0, leave=False,
-            )  # fmt: skip
-            t_epoch = time.perf_counter()
-            t_ready = time.perf_counter()
-            for b, (x, m, rows) in enumerate(loader):
-                wait_time += time.perf_counter() - t_ready
-                x, m = augment(x, m, rows, epoch, cfg)
-                x = x.to(device, non_blocking=True)
-                m = m.to(device, non_blocking=True)
-                eps = latent_noise(rows, epoch, cfg.seed, model_cfg.bottleneck).to(device)
-                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-                    recon, mu, logvar = net(x, eps)
-                parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
-                loss = parts["loss"]
-                _check_finite(loss, epoch, b, distributed, ckpt_dir)
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(loss).backward()
-                scaler.step(optimizer)
-                scaler.update()
-                n = len(x)
-                sums += torch.tensor(
-                    [loss.item() * n, parts["recon"].item() * n, parts["kl"].item() * n],
-                    dtype=torch.float64,
-                )
-                seen += n
-                n_images += n * world
-                rate = seen * world / max(time.perf_counter() - t_epoch, 1e-9)
-                bar.set_postfix(loss=f"{loss.item():.5f}", img_s=f"{rate:.1f}")
-                bar.update()
-                t_ready = time.perf_counter()
-            bar.close()
-            epoch_time = time.perf_counter() - t_epoch
-            train_time += epoch_time
-            if distributed:
-                sums = torch.cat([sums, torch.tensor([float(seen)], dtype=torch.float64)])
-                dist.all_reduce(sums)
-                seen_all = sums[3].item()
-            else:
-                seen_all = float(seen)
-            if distributed:  # BatchNorm running stats are per process: validate (and keep)
-                for buf in model.buffers():  # rank 0's, the weights it saves, on every rank
-                    dist.broadcast(buf, 0)
-            val = evaluate(model, val_shard, device, cfg, all_reduce=distributed)
-            metrics = {
-                "epoch": epoch + 1,
-                "train_loss": sums[0].item() / seen_all,
-                "train_recon": sums[1].item() / seen_all,
-                "train_kl": sums[2].item() / seen_all,
-                "val_loss": val["loss"],
-                "val_recon": val["recon"],
-                "val_kl": val["kl"],
-                "lr": optimizer.param_groups[0]["lr"],
-                "images_per_s": seen_all / max(epoch_time, 1e-9),
-            }
-            history.append(metrics)
-            improved = val["loss"] < best_val
-            if improved:
-                best_val, best_epoch = val["loss"], epoch + 1
-            if rank == 0:
-                log.info(
-                    "epoch %d/%d: train loss %.6f, val loss %.6f (kl %.4f), %.1f img/s%s",
-                    epoch + 1, cfg.epochs, metrics["train_loss"], val["loss"], val["kl"],
-                    metrics["images_per_s"], " *best" if improved else "",
-                )  # fmt: skip
-                if improved:
-                    _save({"state_dict": model.state_dict(), "epoch": epoch + 1, "val_loss":
-                           best_val}, ckpt_dir / "best.pt")  # fmt: skip
-                _save(
-                    {
-                        "format": CHECKPOINT_FORMAT,
-                        "fingerprint": fp,
-                        "epoch": epoch + 1,
-                        "model": model.state_dict(),
-                        "optimizer": optimizer.state_dict(),
-                        "scaler": scaler.state_dict() if use_amp else None,
-                        "history": history,
-                        "best_val": best_val,
-                        "best_epoch": best_epoch,
-                    },
-                    ckpt_dir / f"epoch_{epoch + 1:04d}.pt",
-                )
-                for _, old in _checkpoints(ckpt_dir)[: -cfg.keep_checkpoints]:
-                    old.unlink(missing_ok=True)
-                if live is not None:
-                    _log_live(live, metrics, model, val_set, cfg, device)
-                if on_epoch is not None:
-                    on_epoch(epoch + 1, metrics)
-            if distributed:
-                dist.barrier()
-    finally:
-        if live is not None:
-            live.end()
 
-    done = max(start, end) if end > start else start
-    finished = done >= cfg.epochs
-    if cfg.select == "best" and best_epoch > 0 and (ckpt_dir / "best.pt").is_file():
-        if distributed:
-            dist.barrier()
-        best = torch.load(ckpt_dir / "best.pt", map_location="cpu", weights_only=True)
-        model.load_state_dict(best["state_dict"])
-    model = model.cpu().eval()
-    return FitResult(
-        model=model,
-        best_epoch=best_epoch,
-        best_val_loss=best_val,
-        epochs_done=done,
-        history=history,
-        resumed_from=resumed_from,
-        train_images_per_s=n_images / train_time if train_time > 0 else float("nan"),
-        data_wait_share=wait_time / train_time if train_time > 0 else float("nan"),
-        seconds=time.perf_counter() - t_start,
-        device=str(device),
-        world_size=world,
-        finished=finished,
+def _train_epoch(
+    run: _Run,
+    net: torch.nn.Module,
+    loader: DataLoader,
+    epoch: int,
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    ckpt_dir: Path,
+) -> _EpochStats:
+    """One pass over this process's shard: augmented, seeded latent noise, one step per batch."""
+    net.train()
+    sums = torch.zeros(3, dtype=torch.float64)
+    seen = 0
+    wait = 0.0
+    bar = tqdm(
+        total=len(loader), desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+        disable=run.rank != 0, leave=False,
+    )  # fmt: skip
+    t_epoch = t_ready = time.perf_counter()
+    for b, (x, m, rows) in enumerate(loader):
+        wait += time.perf_counter() - t_ready
+        x, m = augment(x, m, rows, epoch, cfg)
+        x = x.to(run.device, non_blocking=True)
+        m = m.to(run.device, non_blocking=True)
+        eps = latent_noise(rows, epoch, cfg.seed, model_cfg.bottleneck).to(run.device)
+        with torch.autocast(run.device.type, dtype=torch.float16, enabled=run.use_amp):
+            recon, mu, logvar = net(x, eps)
+        parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
+        loss = parts["loss"]
+        _check_finite(loss, epoch, b, run.distributed, ckpt_dir)
+        run.optimizer.zero_grad(set_to_none=True)
+        run.scaler.scale(loss).backward()
+        run.scaler.step(run.optimizer)
+        run.scaler.update()
+        n = len(x)
+        sums += torch.tensor(
+            [loss.item() * n, parts["recon"].item() * n, parts["kl"].item() * n],
+            dtype=torch.float64,
+        )
+        seen += n
+        rate = seen * run.world / max(time.perf_counter() - t_epoch, 1e-9)
+        bar.set_postfix(loss=f"{loss.item():.5f}", img_s=f"{rate:.1f}")
+        bar.update()
+        t_ready = time.perf_counter()
+    bar.close()
+    return _EpochStats(sums, seen, time.perf_counter() - t_epoch, wait, seen * run.world)
+
+
+def _end_epoch(
+    run: _Run, stats: _EpochStats, val_shard, epoch: int, cfg: TrainConfig
+) -> dict[str, float]:
+    """Reduce the epoch's sums over the processes, validate, and record the metrics."""
+    sums = stats.sums
+    if run.distributed:
+        sums = torch.cat([sums, torch.tensor([float(stats.seen)], dtype=torch.float64)])
+        dist.all_reduce(sums)
+        seen_all = sums[3].item()
+        # BatchNorm running stats are per process: validate (and keep) rank 0's, the weights
+        # it saves, on every rank
+        for buf in run.model.buffers():
+            dist.broadcast(buf, 0)
+    else:
+        seen_all = float(stats.seen)
+    val = validation_loss(run.model, val_shard, run.device, cfg, all_reduce=run.distributed)
+    metrics = {
+        "epoch": epoch + 1,
+        "train_loss": sums[0].item() / seen_all,
+        "train_recon": sums[1].item() / seen_all,
+        "train_kl": sums[2].item() / seen_all,
+        "val_loss": val["loss"],
+        "val_recon": val["recon"],
+        "val_kl": val["kl"],
+        "lr": run.optimizer.param_groups[0]["lr"],
+        "images_per_s": seen_all / max(stats.seconds, 1e-9),
+    }
+    run.history.append(metrics)
+    improved = val["loss"] < run.best_val
+    if improved:
+        run.best_val, run.best_epoch = val["loss"], epoch + 1
+    if run.rank == 0:
+        log.info(
+            "epoch %d/%d: train loss %.6f, val loss %.6f (kl %.4f), %.1f img/s%s",
+            epoch + 1, cfg.epochs, metrics["train_loss"], val["loss"], val["kl"],
+            metrics["images_per_s"], " *best" if improved else "",
+        )  # fmt: skip
+    return metrics
+
+
+def _save_checkpoints(run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path) -> None:
+    """best.pt when this epoch improved, the full resume state, and prune old epochs."""
+    if run.best_epoch == epoch + 1:
+        _save({"state_dict": run.model.state_dict(), "epoch": epoch + 1, "val_loss":
+               run.best_val}, ckpt_dir / "best.pt")  # fmt: skip
+    _save(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "fingerprint": run.fingerprint,
+            "epoch": epoch + 1,
+            "model": run.model.state_dict(),
+            "optimizer": run.optimizer.state_dict(),
+            "scaler": run.scaler.state_dict() if run.use_amp else None,
+            "history": run.history,
+            "best_val": run.best_val,
+            "best_epoch": run.best_epoch,
+        },
+        ckpt_dir / f"epoch_{epoch + 1:04d}.pt",
     )
+    for _, old in _checkpoints(ckpt_dir)[: -cfg.keep_checkpoints]:
+        old.unlink(missing_ok=True)
 
 
 def _stale(ckpts: list[tuple[int, Path]], ckpt_dir: Path, rank: int) -> list:
