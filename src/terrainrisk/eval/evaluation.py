@@ -204,28 +204,33 @@ class EvalResult:
         )
 
 
-def evaluate(testset: TestSet, scorer: Scorer, opts: EvalOptions) -> EvalResult:
-    """Run ``scorer`` over every image of ``testset`` and accumulate the metrics, streaming."""
-    opts.validate()
-    threshold = _label_free_threshold(scorer.calibration)
-    lut = testset.class_map.lut()
-    hist = ScoreHistogram(Binning(bins=opts.roc_bins, lo=0.0, hi=1.0, scale="sqrt"))
-    lf = {"ground_low": 0, "vegetation_high": 0, "shadow_ground": 0, "shadow_ground_high": 0}
-    groups = np.zeros(len(GROUP_NAMES), np.int64)
-    unknown = np.zeros(256, np.int64)
-    rows: list[dict] = []
-    samples = testset.samples[: opts.max_images] if opts.max_images > 0 else testset.samples
-    grid_at = set(
-        np.linspace(0, len(samples) - 1, min(opts.n_samples, len(samples)))
-        .round()
-        .astype(int)
-        .tolist()
-    )
-    grid: list[GridSample] = []
+@dataclass
+class _Tally:
+    """What :func:`evaluate` accumulates over the test set's images, batch by batch."""
 
-    def consume(batch: list[tuple[int, Any, np.ndarray, np.ndarray, np.ndarray | None]]) -> None:
+    scorer: Scorer
+    opts: EvalOptions
+    lut: np.ndarray
+    threshold: float
+    grid_at: set[int]
+    hist: ScoreHistogram = field(init=False)
+    lf: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(
+            ("ground_low", "vegetation_high", "shadow_ground", "shadow_ground_high"), 0
+        )
+    )
+    groups: np.ndarray = field(default_factory=lambda: np.zeros(len(GROUP_NAMES), np.int64))
+    unknown: np.ndarray = field(default_factory=lambda: np.zeros(256, np.int64))
+    rows: list[dict] = field(default_factory=list)
+    grid: list[GridSample] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.hist = ScoreHistogram(Binning(bins=self.opts.roc_bins, lo=0.0, hi=1.0, scale="sqrt"))
+
+    def add_batch(self, batch: list[tuple[int, Any, np.ndarray, np.ndarray, np.ndarray | None]]):
+        """Score one batch of same-sized images (index, sample, image, label, shadow mask)."""
         images = np.stack([b[2] for b in batch])
-        raw_maps = np.asarray(scorer.error_maps(images), np.float32)
+        raw_maps = np.asarray(self.scorer.error_maps(images), np.float32)
         if raw_maps.shape[0] != len(batch) or raw_maps.ndim != 3:
             raise InputError(
                 f"scorer returned error maps of shape {raw_maps.shape} for {len(batch)} images"
@@ -236,35 +241,55 @@ def evaluate(testset: TestSet, scorer: Scorer, opts: EvalOptions) -> EvalResult:
             ]
             raise InputError(f"the model gave non-finite errors for image(s) {', '.join(bad)}")
         for (k, sample, image, label, shadow), raw in zip(batch, raw_maps, strict=True):
-            raw = _to_label_resolution(_smooth(raw, opts), label.shape)
-            g = lut[label]
-            groups[:] += np.bincount(g.ravel(), minlength=len(GROUP_NAMES))
-            if (g == UNKNOWN).any():
-                unknown[:] += np.bincount(label[g == UNKNOWN], minlength=256)
-            ground, veg = g == GROUND, g == VEGETATION
-            r_ground, r_veg = raw[ground], raw[veg]
-            hist.add(r_ground, r_veg)
-            # label-free risk only where it is counted (cheaper than the whole map)
-            risk_g = np.asarray(scorer.calibrated(r_ground))
-            lf["ground_low"] += int((risk_g < threshold).sum())
-            lf["vegetation_high"] += int((np.asarray(scorer.calibrated(r_veg)) >= threshold).sum())
-            if shadow is not None:
-                in_shadow = shadow[ground]
-                hist.add_subset(SHADOW, r_ground[in_shadow])
-                lf["shadow_ground"] += int(in_shadow.sum())
-                lf["shadow_ground_high"] += int((risk_g[in_shadow] >= threshold).sum())
-            rows.append(
-                {
-                    "image": sample.name,
-                    "ground_pixels": int(r_ground.size),
-                    "vegetation_pixels": int(r_veg.size),
-                    "ground_mean_error": float(r_ground.mean()) if r_ground.size else math.nan,
-                    "vegetation_mean_error": float(r_veg.mean()) if r_veg.size else math.nan,
-                }
-            )
-            if k in grid_at:
-                grid.append(GridSample(sample.name, image, label, raw))
+            raw = _to_label_resolution(_smooth(raw, self.opts), label.shape)
+            self._add_image(sample.name, raw, label, shadow)
+            if k in self.grid_at:
+                self.grid.append(GridSample(sample.name, image, label, raw))
 
+    def _add_image(
+        self, name: str, raw: np.ndarray, label: np.ndarray, shadow: np.ndarray | None
+    ) -> None:
+        g = self.lut[label]
+        self.groups += np.bincount(g.ravel(), minlength=len(GROUP_NAMES))
+        if (g == UNKNOWN).any():
+            self.unknown += np.bincount(label[g == UNKNOWN], minlength=256)
+        ground, veg = g == GROUND, g == VEGETATION
+        r_ground, r_veg = raw[ground], raw[veg]
+        self.hist.add(r_ground, r_veg)
+        # label-free risk only where it is counted (cheaper than the whole map)
+        risk_g = np.asarray(self.scorer.calibrated(r_ground))
+        self.lf["ground_low"] += int((risk_g < self.threshold).sum())
+        risk_v = np.asarray(self.scorer.calibrated(r_veg))
+        self.lf["vegetation_high"] += int((risk_v >= self.threshold).sum())
+        if shadow is not None:
+            in_shadow = shadow[ground]
+            self.hist.add_subset(SHADOW, r_ground[in_shadow])
+            self.lf["shadow_ground"] += int(in_shadow.sum())
+            self.lf["shadow_ground_high"] += int((risk_g[in_shadow] >= self.threshold).sum())
+        self.rows.append(
+            {
+                "image": name,
+                "ground_pixels": int(r_ground.size),
+                "vegetation_pixels": int(r_veg.size),
+                "ground_mean_error": float(r_ground.mean()) if r_ground.size else math.nan,
+                "vegetation_mean_error": float(r_veg.mean()) if r_veg.size else math.nan,
+            }
+        )
+
+
+def evaluate(testset: TestSet, scorer: Scorer, opts: EvalOptions) -> EvalResult:
+    """Run ``scorer`` over every image of ``testset`` and accumulate the metrics, streaming."""
+    opts.validate()
+    samples = testset.samples[: opts.max_images] if opts.max_images > 0 else testset.samples
+    grid_at = set(
+        np.linspace(0, len(samples) - 1, min(opts.n_samples, len(samples)))
+        .round()
+        .astype(int)
+        .tolist()
+    )
+    tally = _Tally(
+        scorer, opts, testset.class_map.lut(), _label_free_threshold(scorer.calibration), grid_at
+    )
     batch: list = []
     read = functools.partial(read_sample, label_resize=opts.label_resize)
     loaded = _prefetch(samples, read, opts.read_threads, depth=2 * opts.batch_size)
@@ -272,42 +297,14 @@ def evaluate(testset: TestSet, scorer: Scorer, opts: EvalOptions) -> EvalResult:
         tqdm(loaded, total=len(samples), desc="evaluate", unit="img")
     ):
         if batch and (len(batch) >= opts.batch_size or batch[0][2].shape != image.shape):
-            consume(batch)
+            tally.add_batch(batch)
             batch = []
         batch.append((k, sample, image, label, shadow))
     if batch:
-        consume(batch)
-    for gs in grid:
+        tally.add_batch(batch)
+    for gs in tally.grid:
         gs.reconstruction = np.asarray(scorer.reconstruct(gs.image[None]))[0]
-
-    unknown_ids = {int(i): int(unknown[i]) for i in np.flatnonzero(unknown)}
-    if unknown_ids:
-        log.warning(
-            "label ids not in the class map (%s) were ignored: %s",
-            testset.class_map.source,
-            ", ".join(f"{i} ({n} px)" for i, n in unknown_ids.items()),
-        )
-    summary = summarize(hist, max_fpr=opts.max_fpr)
-    if summary.undefined_reason:
-        log.warning("AUROC undefined for %s: %s", testset.root, summary.undefined_reason)
-    log.info(
-        "evaluated %d images, %d ground and %d vegetation pixels",
-        len(samples),
-        hist.n_neg,
-        hist.n_pos,
-    )
-    return EvalResult(
-        hist=hist,
-        summary=summary,
-        label_free_threshold=threshold,
-        lf_counts=lf,
-        group_pixels={n: int(c) for n, c in zip(GROUP_NAMES, groups, strict=True)},
-        unknown_ids=unknown_ids,
-        per_image=pd.DataFrame(rows, columns=list(_PER_IMAGE_COLUMNS)),
-        grid=grid,
-        n_images=len(samples),
-        palette=testset.class_map.palette(),
-    )
+    return _result(testset, tally, opts, len(samples))
 
 
 _PER_IMAGE_COLUMNS = (
@@ -317,6 +314,37 @@ _PER_IMAGE_COLUMNS = (
     "ground_mean_error",
     "vegetation_mean_error",
 )
+
+
+def _result(testset: TestSet, tally: _Tally, opts: EvalOptions, n_images: int) -> EvalResult:
+    unknown_ids = {int(i): int(tally.unknown[i]) for i in np.flatnonzero(tally.unknown)}
+    if unknown_ids:
+        log.warning(
+            "label ids not in the class map (%s) were ignored: %s",
+            testset.class_map.source,
+            ", ".join(f"{i} ({n} px)" for i, n in unknown_ids.items()),
+        )
+    summary = summarize(tally.hist, max_fpr=opts.max_fpr)
+    if summary.undefined_reason:
+        log.warning("AUROC undefined for %s: %s", testset.root, summary.undefined_reason)
+    log.info(
+        "evaluated %d images, %d ground and %d vegetation pixels",
+        n_images,
+        tally.hist.n_neg,
+        tally.hist.n_pos,
+    )
+    return EvalResult(
+        hist=tally.hist,
+        summary=summary,
+        label_free_threshold=tally.threshold,
+        lf_counts=tally.lf,
+        group_pixels={n: int(c) for n, c in zip(GROUP_NAMES, tally.groups, strict=True)},
+        unknown_ids=unknown_ids,
+        per_image=pd.DataFrame(tally.rows, columns=list(_PER_IMAGE_COLUMNS)),
+        grid=tally.grid,
+        n_images=n_images,
+        palette=testset.class_map.palette(),
+    )
 
 
 def _prefetch(items: list, fn: Callable, threads: int, depth: int) -> Iterator[tuple[Any, Any]]:

@@ -198,20 +198,29 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool = True) -> str:
-    """Table I as Markdown, then the label-free and the shadow tables, then notes."""
+_TABLE1_INTRO = (
+    "Ground % = ground pixels below theta* (low risk), Vegetation % = vegetation pixels at or "
+    "above theta* (high risk), theta* = argmin sqrt((1 - TPR)^2 + FPR^2) on the test set's "
+    "min-max normalised risk (vegetation positive, ground negative). Figures are mean ± std "
+    "over the seeds (sample std; the first seed only in the tables below)."
+)
+_HEAD = ["Model", "Architecture", "Train set"]
 
-    def base(r: pd.Series) -> list[str]:
-        bn = r["bottleneck"]
-        arch = str(r["model"]) + ("" if pd.isna(bn) else f"/{int(bn)}")
-        return [str(r["variant"]), arch, str(r["train_set"])]
 
-    head = ["Model", "Architecture", "Train set"]
-    t1 = _md_table(
-        head + ["Seeds"]
+def _row_base(r: pd.Series) -> list[str]:
+    """The three columns that name a row: variant, architecture, train set."""
+    bn = r["bottleneck"]
+    arch = str(r["model"]) + ("" if pd.isna(bn) else f"/{int(bn)}")
+    return [str(r["variant"]), arch, str(r["train_set"])]
+
+
+def _table1(df: pd.DataFrame, order: list[str], decimals: int) -> str:
+    """Ground %, Vegetation % and AUROC per test set, mean ± std over the seeds."""
+    return _md_table(
+        _HEAD + ["Seeds"]
         + [f"{t} {c}" for t in order for c in ("Ground %", "Vegetation %", "AUROC")],
         [
-            base(r)
+            _row_base(r)
             + [str(int(max((r.get(f"{t}_seeds") or 1) for t in order)))]
             + [
                 v
@@ -225,67 +234,60 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
             for _, r in df.iterrows()
         ],
     )  # fmt: skip
-    t2 = _md_table(
-        head
-        + [
-            f"{t} {c}"
-            for t in order
-            for c in ("Ground % (label-free)", "Vegetation % (label-free)", "TPR @ 5 % FPR")
-        ],
+
+
+def _columns_table(
+    df: pd.DataFrame, order: list[str], decimals: int, columns: dict[str, str]
+) -> str:
+    """One column per (test set, metric key) of ``columns`` (key -> header), first seed."""
+    return _md_table(
+        _HEAD + [f"{t} {header}" for t in order for header in columns.values()],
         [
-            base(r)
-            + [
-                _fmt(r[f"{t}_{c}"], decimals)
-                for t in order
-                for c in ("lf_ground_pct", "lf_vegetation_pct", "tpr_at_fpr_pct")
-            ]
+            _row_base(r) + [_fmt(r[f"{t}_{key}"], decimals) for t in order for key in columns]
             for _, r in df.iterrows()
         ],
     )
-    t3 = _md_table(
-        head + [f"{t} {c}" for t in order for c in ("Ground %", "shadowed ground high-risk %")],
-        [
-            base(r)
-            + [
-                _fmt(r[f"{t}_{c}"], decimals)
-                for t in order
-                for c in ("ground_pct", "shadow_ground_high_pct")
-            ]
-            for _, r in df.iterrows()
-        ],
-    )
-    t4 = _goals_table(df, order, decimals, base)
+
+
+def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool = True) -> str:
+    """Table I as Markdown, then the label-free and the shadow tables, then notes."""
+    label_free = _columns_table(df, order, decimals, {
+        "lf_ground_pct": "Ground % (label-free)",
+        "lf_vegetation_pct": "Vegetation % (label-free)",
+        "tpr_at_fpr_pct": "TPR @ 5 % FPR",
+    })  # fmt: skip
+    shadows = _columns_table(df, order, decimals, {
+        "ground_pct": "Ground %", "shadow_ground_high_pct": "shadowed ground high-risk %",
+    })  # fmt: skip
+    goals = _goals_table(df, order, decimals, _row_base)
     notes = []
     for _, r in df.iterrows():
         for t in order:
             reason = r.get(f"{t}_auroc_undefined_reason")
             if isinstance(reason, str) and reason:
-                notes.append(f"- {' '.join(base(r))} on {t}: AUROC undefined ({reason}).")
+                notes.append(f"- {' '.join(_row_base(r))} on {t}: AUROC undefined ({reason}).")
     parts = [
         "# Table I: traversability risk against semantic labels",
         "",
-        "Ground % = ground pixels below theta* (low risk), Vegetation % = vegetation pixels at or "
-        "above theta* (high risk), theta* = argmin sqrt((1 - TPR)^2 + FPR^2) on the test set's "
-        "min-max normalised risk (vegetation positive, ground negative). Figures are mean ± std "
-        "over the seeds (sample std; the first seed only in the tables below).",
+        _TABLE1_INTRO,
         "",
-        t1,
+        _table1(df, order, decimals),
         "",
         "## Without labels: the model's own calibration",
         "",
         "Ground % / Vegetation % at the label-free threshold stored in the model (a vehicle has it; "
         "theta* needs the test labels), and the TPR at 5 % FPR.",
         "",
-        t2,
+        label_free,
         "",
         "## Shadows",
         "",
         "Share of shadowed ground pixels flagged high-risk at theta* (the paper reports about 60 %), "
         "beside the overall Ground %; n/a where the test set has no shadow masks.",
         "",
-        t3,
+        shadows,
     ]
-    if t4:
+    if goals:
         parts += [
             "",
             "## Quality goals",
@@ -293,7 +295,7 @@ def markdown(df: pd.DataFrame, order: list[str], decimals: int = 1, paper: bool 
             "In-site = the test set of the site the model was trained on. Goals: AUROC >= 0.95 "
             "in-site and >= 0.85 across sites; Ground % and Vegetation % >= 88 in-site.",
             "",
-            t4,
+            goals,
         ]
     if notes:
         parts += ["", "Notes:", "", *notes]
