@@ -8,9 +8,8 @@ calibration's label-free threshold: ``risk > threshold`` is the binary high-risk
 Backends: ``eager`` (the torch model rebuilt from ``model.pt``), ``torchscript`` (``model.ts``)
 and ``onnx`` (``model.onnx`` through onnxruntime). The exported backends run no model code of
 ours: ``model.pt`` is read with torch's safe loader for its input size and calibration only, and
-neither ``terrainrisk.learn.model`` nor ``terrainrisk.learn.training`` is imported (so this module does not
-import ``terrainrisk.learn.risk`` either; its format constants and risk mapping are repeated here and a
-test keeps the two equal).
+neither ``terrainrisk.learn.model`` nor ``terrainrisk.learn.training`` is imported (the format and the
+risk mapping come from ``terrainrisk.learn.modelfile``, which imports no model code).
 
 Image size: every image is resized (area averaging) to the model's input size, and its risk map
 is resized back (bilinear) to the image's own size. An image whose size differs from the reference
@@ -35,9 +34,9 @@ from terrainrisk.learn.modelfile import (  # noqa: F401 (re-exported: part of th
     MODEL_FORMAT_VERSION,
     RISK_MAPPING,
     _first_line,
+    read_model_file,
     risk_from_error,
 )
-from terrainrisk.learn.modelfile import read_model_file as _read_header
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +64,74 @@ def _check_device(device: str, backend: str):
                 "(use the torchscript backend on CUDA, or --device cpu)"
             )
     return dev
+
+
+# One runner per backend: float32 NCHW images in [0, 1] -> raw error maps (N, H, W).
+Runner = Callable[[np.ndarray], np.ndarray]
+
+
+def _eager_runner(path: Path, dev) -> Runner:
+    import torch
+
+    from terrainrisk.learn.risk import load_model
+
+    loaded = load_model(path, dev)
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            _, error = loaded.model.inference(torch.from_numpy(x).to(dev))
+            return error.float().cpu().numpy()
+
+    return run
+
+
+def _torchscript_runner(ts: Path, model_pt: Path, dev) -> Runner:
+    import torch
+
+    if not ts.is_file():
+        raise InputError(f"TorchScript model {ts} not found beside {model_pt}")
+    try:
+        module = torch.jit.load(str(ts), map_location=dev).eval()
+    except Exception as exc:
+        raise InputError(
+            f"TorchScript model {ts} cannot be loaded ({_first_line(exc)}); re-run the train stage"
+        ) from exc
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return module(torch.from_numpy(x).to(dev))[1].float().cpu().numpy()
+
+    return run
+
+
+def _onnx_runner(onnx_path: Path, model_pt: Path, dev, threads: int | None) -> Runner:
+    if not onnx_path.is_file():
+        raise InputError(f"ONNX model {onnx_path} not found beside {model_pt}")
+    import onnxruntime as ort
+
+    providers: list = ["CPUExecutionProvider"]
+    if dev.type == "cuda":
+        providers.insert(0, ("CUDAExecutionProvider", {"device_id": dev.index or 0}))
+    try:
+        opts = ort.SessionOptions()
+        if threads is not None:
+            opts.intra_op_num_threads = threads
+        sess = ort.InferenceSession(str(onnx_path), opts, providers=providers)
+    except Exception as exc:
+        raise InputError(
+            f"ONNX model {onnx_path} cannot be loaded ({_first_line(exc)}); re-run the train stage"
+        ) from exc
+    name = sess.get_inputs()[0].name
+    out_names = [o.name for o in sess.get_outputs()]
+    if "error" not in out_names:
+        raise InputError(
+            f"ONNX model {onnx_path} has outputs {out_names}; expected one named 'error'"
+        )
+
+    def run(x: np.ndarray) -> np.ndarray:
+        return sess.run(["error"], {name: x})[0]
+
+    return run
 
 
 class RiskPredictor:
@@ -125,72 +192,22 @@ class RiskPredictor:
             raise InputError(f"backend '{backend}' unknown; expected one of {', '.join(BACKENDS)}")
         if threads is not None and threads < 1:
             raise InputError(f"threads should be >= 1, found {threads}")
-        head = _read_header(path)
+        head = read_model_file(path)
         dev = _check_device(device, backend)
         input_size = (int(head["arch"]["input_size"][0]), int(head["arch"]["input_size"][1]))
         summary = head.get("train_summary") or {}
         train_size = summary.get("image_size")
         train_size = (int(train_size[0]), int(train_size[1])) if train_size else None
-        import torch
-
         if threads is not None and backend != "onnx":
+            import torch
+
             torch.set_num_threads(threads)
         if backend == "eager":
-            from terrainrisk.learn.risk import load_model
-
-            loaded = load_model(path, dev)
-
-            def run(x: np.ndarray) -> np.ndarray:
-                with torch.inference_mode():
-                    t = torch.from_numpy(x).to(dev)
-                    _, error = loaded.model.inference(t)
-                    return error.float().cpu().numpy()
-
+            run = _eager_runner(path, dev)
         elif backend == "torchscript":
-            ts = path.with_suffix(".ts")
-            if not ts.is_file():
-                raise InputError(f"TorchScript model {ts} not found beside {path}")
-            try:
-                module = torch.jit.load(str(ts), map_location=dev).eval()
-            except Exception as exc:
-                raise InputError(
-                    f"TorchScript model {ts} cannot be loaded ({_first_line(exc)}); re-run the "
-                    "train stage"
-                ) from exc
-
-            def run(x: np.ndarray) -> np.ndarray:
-                with torch.inference_mode():
-                    return module(torch.from_numpy(x).to(dev))[1].float().cpu().numpy()
-
+            run = _torchscript_runner(path.with_suffix(".ts"), path, dev)
         else:
-            onnx_path = path.with_suffix(".onnx")
-            if not onnx_path.is_file():
-                raise InputError(f"ONNX model {onnx_path} not found beside {path}")
-            import onnxruntime as ort
-
-            providers = ["CPUExecutionProvider"]
-            if dev.type == "cuda":
-                providers.insert(0, ("CUDAExecutionProvider", {"device_id": dev.index or 0}))
-            try:
-                opts = ort.SessionOptions()
-                if threads is not None:
-                    opts.intra_op_num_threads = threads
-                sess = ort.InferenceSession(str(onnx_path), opts, providers=providers)
-            except Exception as exc:
-                raise InputError(
-                    f"ONNX model {onnx_path} cannot be loaded ({_first_line(exc)}); re-run the "
-                    "train stage"
-                ) from exc
-            name = sess.get_inputs()[0].name
-            out_names = [o.name for o in sess.get_outputs()]
-            if "error" not in out_names:
-                raise InputError(
-                    f"ONNX model {onnx_path} has outputs {out_names}; expected one named 'error'"
-                )
-
-            def run(x: np.ndarray) -> np.ndarray:
-                return sess.run(["error"], {name: x})[0]
-
+            run = _onnx_runner(path.with_suffix(".onnx"), path, dev, threads)
         log.info(
             "model %s: backend %s on %s, input %dx%d, threshold %.3f",
             path, backend, dev, input_size[1], input_size[0], head["calibration"]["threshold"],
