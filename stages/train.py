@@ -6,7 +6,7 @@
 ``--variant`` names a key of the ``model`` params section (conf/model/<file>.yaml each add one).
 Writes ``<out>/model.pt`` (first seed), ``seeds/seed_<s>/model.pt`` (the others), ``model.ts``,
 ``model.onnx``, ``metrics.json``, ``live/`` and ``checkpoints/`` (see
-terrainrisk.learn.site_training).
+terrainrisk.learn.site_training): the set is replaced as one, the folder's other entries are kept.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from stages._cli import parser, run_main
 from terrainrisk.core.config import apply_overrides, read_params, select, to_schema
 from terrainrisk.core.errors import ConfigError
 from terrainrisk.learn.model import ModelConfig, check_input_size
-from terrainrisk.learn.site_training import train_site
+from terrainrisk.learn.site_training import MODEL_FILES, train_site
 from terrainrisk.learn.training import TrainConfig
 
 log = logging.getLogger("stages.train")
@@ -47,7 +47,7 @@ def load_configs(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = parser(__doc__.splitlines()[0])
+    p = parser(__doc__.splitlines()[0], owned=MODEL_FILES)
     p.add_argument("--site", required=True, help="training site id (a key of dataset.train_sites)")
     p.add_argument("--variant", required=True, help="model variant (a key of the model section)")
     p.add_argument("--labels", required=True, help="data/labels/<site>: one folder per bag")

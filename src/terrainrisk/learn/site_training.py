@@ -5,8 +5,15 @@ Layout written (by rank 0)::
     model.pt, model.ts, model.onnx   the first seed's model (what ``predict`` uses), exported
     seeds/seed_<s>/model.pt          every further seed (the evaluate stage scores them all)
     metrics.json                     the first seed's summary, and ``seeds`` with one per seed
-    live/                            dvclive curves of the first seed (VAE only)
+    live/                            dvclive curves of the first seed
     checkpoints/seed_<s>/            resume state of the VAE (not a DVC output)
+
+The set (``MODEL_SET``: everything above but ``checkpoints/``) is replaced as one: it is written
+into a temporary folder beside ``models/<site>/<variant>`` (``.<variant>.tmp-<pid>``) that replaces
+the folder in one rename once every file, exports included, is complete; the folder's other entries
+(``checkpoints/``, DVC's ``.gitignore``, anything else) are carried over. A kill or a failing
+export leaves the previous set as it was. A folder without the train stage's marker that holds
+model files is refused (see terrainrisk.core.atomic).
 
 Seeds are ``train.seed, train.seed + 1, ...``; each seeds the split, the initial weights (VAE),
 the shuffling and noise (VAE) or the pixel sample and EM initialisation (density).
@@ -28,7 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from terrainrisk.core.atomic import atomic_dir, atomic_file, atomic_path
+from terrainrisk.core.atomic import atomic_dir
 from terrainrisk.core.errors import InputError
 from terrainrisk.learn.dataset import (
     FramesDataset,
@@ -50,6 +57,15 @@ from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
 from terrainrisk.learn.training import TrainConfig, dist_env, fit
 
 log = logging.getLogger(__name__)
+
+MODEL_SET = frozenset({"model.pt", "model.ts", "model.onnx", "seeds", "metrics.json", "live"})
+"""The entries of ``models/<site>/<variant>/`` that one training run writes, replaced together."""
+MODEL_FILES = frozenset({"model.pt", "model.ts", "model.onnx", "seeds"})
+"""Those of MODEL_SET whose presence, in a folder without the train stage's marker, refuses it."""
+
+
+class _Interrupted(Exception):
+    """Training stopped before the end (stop_after): nothing of the set is written."""
 
 
 def _git_commit() -> str | None:
@@ -191,6 +207,7 @@ def _train_one(
     out: Path,
     first: bool,
     stop_after: int | None,
+    live_dir: Path | None = None,
 ) -> tuple[nn.Module, dict[str, Any], FramesDataset] | None:
     """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0."""
     t0 = time.perf_counter()
@@ -210,7 +227,7 @@ def _train_one(
     else:
         result = fit(
             model_cfg, cfg, train_set, val_set, out / "checkpoints" / f"seed_{cfg.seed}",
-            live_dir=out / "live" if first else None,
+            live_dir=(live_dir or out / "live") if first else None,
             data_fingerprint={"tables": data.tables_sha256, "split": split_sha},
             stop_after=stop_after,
             init_state=init.state_dict() if init is not None else None,
@@ -228,7 +245,7 @@ def _train_one(
         )  # fmt: skip
     errors = driven_errors(model, val_set, cfg.batch_size)
     if first and model_cfg.kind == "density":  # the VAE's fit() logs its own curves and grids
-        _log_density(model, val_set, errors, out / "live", cfg.grid_images)
+        _log_density(model, val_set, errors, live_dir or out / "live", cfg.grid_images)
     calibration = calibrate(
         errors, list(cfg.calibration_percentiles),
         cfg.risk_scale_percentile, cfg.risk_threshold_percentile, frames=len(val_set),
@@ -301,14 +318,37 @@ def train_site(
     seeds = seeds_of(model_cfg, cfg)
     log.info("site %s, variant %s (%s): %d frames, seeds %s", site, variant, model_cfg.kind,
              len(data.frames), seeds)  # fmt: skip
+    rank = dist_env()[0]
+    try:
+        if rank != 0:  # DDP: only rank 0 writes; the others train alongside
+            _train_seeds(model_cfg, cfg, site, variant, data, input_size, seeds, out, stop_after,
+                         out / f".rank{rank}-unused", t0)  # fmt: skip
+            return None
+        with atomic_dir(out, owned=MODEL_SET, guarded=MODEL_FILES) as tmp:
+            metrics = _train_seeds(model_cfg, cfg, site, variant, data, input_size, seeds, out,
+                                   stop_after, tmp, t0)  # fmt: skip
+    except _Interrupted:
+        return None
+    log.info("site %s, variant %s: wrote %s (model.pt, exports and %d further seeds) in %.0f s",
+             site, variant, out, len(seeds) - 1, metrics["total_seconds"])  # fmt: skip
+    return metrics
+
+
+def _train_seeds(
+    model_cfg: ModelConfig, cfg: TrainConfig, site: str, variant: str, data: SiteFrames,
+    input_size: tuple[int, int], seeds: list[int], out: Path, stop_after: int | None,
+    tmp: Path, t0: float,
+) -> dict[str, Any]:  # fmt: skip
+    """Train every seed and write the whole set into ``tmp`` (checkpoints go to ``out``)."""
     per_seed: list[dict[str, Any]] = []
     extra: list[tuple[int, dict[str, Any]]] = []
     primary = None
     for k, seed in enumerate(seeds):
         seed_cfg = dataclasses.replace(cfg, seed=seed)
-        done = _train_one(model_cfg, seed_cfg, data, input_size, out, k == 0, stop_after)
+        done = _train_one(model_cfg, seed_cfg, data, input_size, out, k == 0, stop_after,
+                          live_dir=tmp / "live")  # fmt: skip
         if done is None:
-            return None
+            raise _Interrupted
         model, summary, val_set = done
         obj = _model_file(model, model_cfg, seed_cfg, site, variant, input_size, data, summary)
         per_seed.append({k2: v for k2, v in summary.items() if k2 != "history"})
@@ -319,11 +359,11 @@ def train_site(
     assert primary is not None
     model, obj, val_set = primary
     check = torch.stack([val_set[i][0] for i in range(min(2, len(val_set)))])
-    ts_diff = export_torchscript(model, out / "model.ts", check=check, tol=cfg.export_tolerance)
+    ts_diff = export_torchscript(model, tmp / "model.ts", check=check, tol=cfg.export_tolerance)
     onnx_diff = None
     if cfg.export_onnx:
         onnx_diff = export_onnx(
-            model, out / "model.onnx", check=check, tol=cfg.export_tolerance, opset=cfg.onnx_opset
+            model, tmp / "model.onnx", check=check, tol=cfg.export_tolerance, opset=cfg.onnx_opset
         )
     metrics: dict[str, Any] = {
         "site": site,
@@ -341,17 +381,13 @@ def train_site(
     }
     obj["train_summary"] = {**obj["train_summary"], **{k: v for k, v in metrics.items()
                                                        if k != "seeds"}}  # fmt: skip
-    with atomic_path(out / "model.pt") as tmp:
-        torch.save(obj, tmp)
-    with atomic_dir(out / "seeds") as tmp:
-        for seed, o in extra:
-            (tmp / f"seed_{seed}").mkdir()
-            torch.save(o, tmp / f"seed_{seed}" / "model.pt")
+    torch.save(obj, tmp / "model.pt")
+    (tmp / "seeds").mkdir()
+    for seed, o in extra:
+        (tmp / "seeds" / f"seed_{seed}").mkdir()
+        torch.save(o, tmp / "seeds" / f"seed_{seed}" / "model.pt")
     metrics["total_seconds"] = time.perf_counter() - t0
-    with atomic_file(out / "metrics.json", "w") as fh:
-        json.dump(metrics, fh, indent=2, default=float)
-    log.info("site %s, variant %s: wrote %s and %d further seeds in %.0f s", site, variant,
-             out / "model.pt", len(extra), metrics["total_seconds"])  # fmt: skip
+    (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     return metrics
 
 

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from terrainrisk.core.atomic import atomic_dir
 from terrainrisk.core.camera import CameraModel, polygon_mask
-from terrainrisk.core.config import load_section, select
+from terrainrisk.core.config import check_range, load_section, select
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.geometry import invert
 from terrainrisk.core.vehicle import VehicleConfig, VehicleGeometry
@@ -66,6 +66,9 @@ class LabelsConfig(LabelOptions):
 
     def validate(self) -> None:
         super().validate()
+        check_range("labels.min_horizon_s", self.min_horizon_s, 0)
+        check_range("labels.min_mask_share", self.min_mask_share, 0, 1)
+        check_range("labels.max_pose_gap_s", self.max_pose_gap_s, 0, lo_open=True)
         if self.without_cloud not in ("skip", "project"):
             raise ConfigError(
                 f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project"

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from terrainrisk.core.camera import CameraModel
+from terrainrisk.core.config import check_range
 from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.geometry import invert
 from terrainrisk.terrain.clouds import OBSTACLE
@@ -68,6 +69,13 @@ class LabelOptions:
             raise ConfigError(
                 f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles"
             )
+        check_range("labels.horizon_s", self.horizon_s, 0, 60, lo_open=True)
+        check_range("labels.gate_deg", self.gate_deg, 0, 10, lo_open=True)
+        if self.gate_below_deg is not None:
+            check_range("labels.gate_below_deg", self.gate_below_deg, 0, 10)
+        check_range("labels.occlusion_lift", self.occlusion_lift, 0, 2)
+        check_range("labels.cell_deg", self.cell_deg, 0, 10, lo_open=True)
+        check_range("labels.near_plane", self.near_plane, 0, 100, lo_open=True)
 
     def occluding(self, xyz: np.ndarray, cls: np.ndarray) -> np.ndarray:
         """The points of a frame cloud that may hide a contact point (``occluders``)."""
