@@ -9,7 +9,7 @@ stages:
     # labelled test region
     foreach: ${sites}
     do:
-      cmd: python -m stages.simulate --site ${key} --bag data/raw/${key}_train.bag --truth data/truth/${key}_train --testset data/testsets/${key}
+      cmd: python -m stages.simulate --site '${key}' --bag 'data/raw/${key}_train.bag' --truth 'data/truth/${key}_train' --testset 'data/testsets/${key}'
       deps:
         - stages/__init__.py
         - stages/_cli.py
@@ -31,7 +31,7 @@ stages:
   extract:
     foreach: ${dataset.bags}
     do:
-      cmd: python -m stages.extract --bag-id ${key} --out data/extracted/${key}
+      cmd: python -m stages.extract --bag-id '${key}' --out 'data/extracted/${key}'
       deps:
         - ${item.path}
         - stages/__init__.py
@@ -50,7 +50,7 @@ stages:
   poses:
     foreach: ${dataset.bags}
     do:
-      cmd: python -m stages.poses --bag-id ${key} --extracted data/extracted/${key} --out data/poses/${key}
+      cmd: python -m stages.poses --bag-id '${key}' --extracted 'data/extracted/${key}' --out 'data/poses/${key}'
       deps:
         - ${item.path}
         - data/extracted/${key}
@@ -70,7 +70,7 @@ stages:
   clouds:
     foreach: ${dataset.bags}
     do:
-      cmd: python -m stages.clouds --bag-id ${key} --extracted data/extracted/${key} --poses data/poses/${key} --out data/clouds/${key}
+      cmd: python -m stages.clouds --bag-id '${key}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --out 'data/clouds/${key}'
       deps:
         - data/extracted/${key}
         - data/poses/${key}
@@ -91,7 +91,7 @@ stages:
   labels:
     foreach: ${dataset.bags}
     do:
-      cmd: python -m stages.labels --bag-id ${key} --extracted data/extracted/${key} --poses data/poses/${key} --clouds data/clouds/${key} --out data/labels/${item.site}/${key}
+      cmd: python -m stages.labels --bag-id '${key}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --clouds 'data/clouds/${key}' --out 'data/labels/${item.site}/${key}'
       deps:
         - data/extracted/${key}
         - data/poses/${key}
@@ -115,7 +115,7 @@ stages:
     # label and cloud quality against the simulator's truth (synthetic drives only)
     foreach: ${dataset.truth}
     do:
-      cmd: python -m stages.score --bag-id ${key} --truth ${item.path} --extracted data/extracted/${key} --poses data/poses/${key} --clouds data/clouds/${key} --labels data/labels/${item.site}/${key} --out metrics/score/${key}
+      cmd: python -m stages.score --bag-id '${key}' --truth '${item.path}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --clouds 'data/clouds/${key}' --labels 'data/labels/${item.site}/${key}' --out 'metrics/score/${key}'
       deps:
         - ${item.path}
         - data/extracted/${key}
@@ -147,7 +147,7 @@ stages:
     matrix:
       site: ${dataset.train_sites}
       variant: ${model}
-    cmd: python -m stages.train --site ${item.site} --variant ${item.variant} --labels data/labels/${item.site} --out models/${item.site}/${item.variant}
+    cmd: python -m stages.train --site '${item.site}' --variant '${item.variant}' --labels 'data/labels/${item.site}' --out 'models/${item.site}/${item.variant}'
     deps:
       - data/labels/${item.site}
       - stages/__init__.py
@@ -180,7 +180,7 @@ stages:
       site: ${dataset.train_sites}
       variant: ${model}
       testset: ${dataset.testsets}
-    cmd: python -m stages.evaluate --model models/${item.site}/${item.variant}/model.pt --testset-id ${item.testset} --out eval/${item.site}_${item.variant}__${item.testset}
+    cmd: python -m stages.evaluate --model 'models/${item.site}/${item.variant}/model.pt' --testset-id '${item.testset}' --out 'eval/${item.site}_${item.variant}__${item.testset}'
     deps:
       - models/${item.site}/${item.variant}/model.pt
       - models/${item.site}/${item.variant}/seeds
@@ -212,7 +212,7 @@ stages:
     # the site adaptation curve of a (source -> new site) pair of dataset.adaptation
     foreach: ${dataset.adaptation}
     do:
-      cmd: python -m stages.adapt --pair ${key} --out eval/adaptation/${key}
+      cmd: python -m stages.adapt --pair '${key}' --out 'eval/adaptation/${key}'
       deps:
         - models/${item.source}/${adapt.variant}/model.pt
         - data/labels/${item.target}

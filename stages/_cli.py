@@ -15,15 +15,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import traceback
 from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig
 
 from terrainrisk.core.atomic import check_output, output_policy, set_force
+from terrainrisk.core.boundary import error_boundary
 from terrainrisk.core.config import apply_overrides, check_id, read_params
-from terrainrisk.core.errors import TerrainRiskError
 
 ID_FLAGS = ("bag_id", "site", "variant", "testset_id", "pair")
 """Arguments that are ids (keys of params sections): checked against the id pattern."""
@@ -80,43 +79,6 @@ def parser(description: str, owned: frozenset[str] | None = None) -> argparse.Ar
 def load_params(args: argparse.Namespace) -> DictConfig:
     """The params file of ``--params`` with the command line's ``key=value`` overrides applied."""
     return apply_overrides(read_params(args.params), args.overrides)
-
-
-def one_line(exc: BaseException) -> str:
-    """The one-line message of an expected failure."""
-    if isinstance(exc, OSError) and not isinstance(exc, TerrainRiskError):
-        name = exc.filename if exc.filename is not None else ""
-        reason = exc.strerror or str(exc)
-        text = f"{name}: {reason}" if name else reason
-    else:
-        text = str(exc)
-    return " ".join(text.split())
-
-
-def error_boundary(fn: Callable[[], object], program: str) -> int:
-    """Run ``fn``: 0, or 2 with one line for an expected failure, or a traceback and 1."""
-    try:
-        fn()
-    except TerrainRiskError as exc:
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
-    except SystemExit:
-        raise
-    except BaseException:
-        traceback.print_exc()
-        print(
-            f"error: this is a bug in {program} (an unexpected exception above); please report it "
-            "with the command line and the traceback",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
 
 
 def run_main(fn: Callable[[list[str] | None], None], argv: list[str] | None = None) -> int:

@@ -482,7 +482,7 @@ def test_cli_bad_model_and_paths(model_pt, bag, images, tmp_path, capsys) -> Non
         (["--model", str(model_pt), "--images", str(folder), "--out", str(tmp_path)],
          "holds the input"),
         (["--model", str(model_pt), "--images", str(folder), "--out", str(bag.parent)],
-         "is not an earlier 'terrainrisk predict' output"),
+         "is not an earlier 'predict' output"),
     ]  # fmt: skip
     bag_files = sorted(bag.parent.iterdir())
     for args, expected in cases:
@@ -526,3 +526,18 @@ def test_risk_overlay_legend() -> None:
     assert (bar[ty] == 255).all()
     # labels are drawn in the white margin beside the bar
     assert (ov[:, 200 + bar_w :] < 128).any()
+
+
+def test_colliding_stems_are_refused(model_pt, tmp_path, capsys) -> None:
+    """a.jpg and a.png would both be risk/a.png: refused, naming both, nothing written."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    img = np.zeros((8, 8, 3), np.uint8)
+    cv2.imwrite(str(folder / "a.jpg"), img)
+    cv2.imwrite(str(folder / "a.png"), img)
+    out = tmp_path / "o"
+    code, err = run_cli(["--model", str(model_pt), "--images", str(folder), "--out", str(out)],
+                        capsys)  # fmt: skip
+    assert code == 2
+    assert "holds a.jpg and a.png: both would be written as risk/a.*" in one_error_line(err)
+    assert not out.exists()

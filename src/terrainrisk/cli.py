@@ -18,8 +18,15 @@ Writes into ``--out`` (all or nothing: a temporary folder beside it is renamed w
   read) and ``skipped_reasons``.
 
 Names are file stems for a folder (sorted by name) and header stamps (ns) for a bag (in bag order;
-a repeated stamp gets a ``-<k>`` suffix). Errors (missing or foreign model file, missing input,
-a bag without the image topic, ...) are one line on stderr and exit status 2, as for the stages.
+a repeated stamp gets a ``-<k>`` suffix). A folder whose images share a stem (``a.jpg`` and
+``a.png``) is refused: both would be written as ``risk/a.png``; rename one.
+
+``--out`` is replaced only when it does not exist, is empty, or is an earlier ``terrainrisk
+predict`` output (it carries the marker ``.terrainrisk-output.json`` naming ``predict``); a folder
+that holds the input or the model, a file, or any other folder is refused (``--force`` replaces a
+folder anyway). Errors (missing or foreign model file, missing input, a bag without the image
+topic, an unwritable output, ...) are one line on stderr and exit status 2, as for the stages; an
+unexpected exception prints its traceback and a line saying it is a bug.
 """
 
 from __future__ import annotations
@@ -37,8 +44,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from terrainrisk.core.atomic import atomic_dir
-from terrainrisk.core.errors import InputError, TerrainRiskError
+from terrainrisk.core.atomic import atomic_dir, check_output, output_policy
+from terrainrisk.core.boundary import error_boundary
+from terrainrisk.core.errors import InputError
 
 log = logging.getLogger("terrainrisk")
 
@@ -105,6 +113,14 @@ def folder_source(folder: Path, skipped: Skipped) -> tuple[int, Iterator[tuple[s
     )
     if not files:
         raise InputError(f"image folder {folder} holds no {', '.join(IMAGE_SUFFIXES)} images")
+    by_stem: dict[str, Path] = {}
+    for p in files:
+        if p.stem in by_stem:
+            raise InputError(
+                f"image folder {folder} holds {by_stem[p.stem].name} and {p.name}: both would be "
+                f"written as risk/{p.stem}.*; rename one (outputs are named by file stem)"
+            )
+        by_stem[p.stem] = p
 
     def it() -> Iterator[tuple[str, np.ndarray]]:
         for p in files:
@@ -261,18 +277,9 @@ def _write_frame(
 
 
 def _check_out(out: Path, inputs: list[Path]) -> None:
-    """``out`` is replaced whole: refuse a folder that holds inputs or is not an earlier output."""
-    if not out.exists():
-        return
-    res = out.resolve()
-    for p in inputs:
-        if p.exists() and (p.resolve() == res or res in p.resolve().parents):
-            raise InputError(f"output folder {out} holds the input {p}; choose another --out")
-    if not out.is_dir() or (any(out.iterdir()) and not (out / "summary.json").is_file()):
-        raise InputError(
-            f"output folder {out} exists and is not an earlier 'terrainrisk predict' output (no "
-            "summary.json); it would be replaced: choose a new or empty folder"
-        )
+    """``out`` is replaced whole: refuse a folder that holds inputs or is not an earlier output
+    (the shared rule of terrainrisk.core.atomic, as the stages apply it)."""
+    check_output(out, inputs)
 
 
 def predict_command(args: argparse.Namespace) -> dict:
@@ -376,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--typestore", default="ros2_humble", help="typestore for ROS2 bags without definitions"
     )
     p.add_argument("--out", required=True, help="output folder (replaced when complete)")
+    p.add_argument(
+        "--force", action="store_true", help="replace --out even if it is not an earlier output"
+    )
     p.add_argument("--backend", default="eager", choices=["eager", "torchscript", "onnx"])
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
@@ -399,16 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; a TerrainRiskError becomes one line on stderr and exit status 2."""
+    """Entry point: expected failures are one line on stderr and exit status 2 (see module doc)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    try:
-        if args.command == "predict":
-            predict_command(args)
-    except TerrainRiskError as exc:
-        print("error: " + " ".join(str(exc).splitlines()), file=sys.stderr)
-        return 2
-    return 0
+    with output_policy("predict", force=args.force):
+        return error_boundary(lambda: predict_command(args), "terrainrisk predict")
 
 
 if __name__ == "__main__":

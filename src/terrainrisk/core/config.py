@@ -86,6 +86,14 @@ def check_params_ids(cfg: DictConfig, source: str = "params") -> None:
                 v = OmegaConf.select(cfg, f"{section}.{k}.{f}", default=None)
                 if v is not None:
                     check_id(v, f"{source}: '{section}.{k}.{f}'")
+    for section in ("dataset.bags", "dataset.truth", "dataset.testsets"):
+        for k in _keys(cfg, section):
+            p = OmegaConf.select(cfg, f"{section}.{k}.path", default=None)
+            if isinstance(p, str) and any(c in p for c in "'\"`$\n\r\0"):
+                raise ConfigError(
+                    f"{source}: '{section}.{k}.path' {p[:80]!r} holds a quote, '$', '`' or a line "
+                    "break; expected a plain path (it is a word of dvc.yaml's commands)"
+                )
     variant = OmegaConf.select(cfg, "adapt.variant", default=None)
     if variant is not None:
         check_id(variant, f"{source}: 'adapt.variant'")

@@ -42,8 +42,17 @@ def read_model_file(path: Path) -> dict[str, Any]:
     if not path.is_file():
         what = "is a folder" if path.is_dir() else "not found"
         raise InputError(f"model file {path} {what} (expected models/<site>/<variant>/model.pt)")
+    import pickle
+
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        # torch's message suggests loading it unrestricted: never do that with a file of unknown
+        # origin (unpickling can run code); a train stage model file never needs it
+        raise InputError(
+            f"model file {path} is refused: it holds Python objects other than tensors and plain "
+            "data (loading it could run code); expected a model.pt written by the train stage"
+        ) from exc
     except Exception as exc:
         raise InputError(
             f"model file {path} is not a model written by the train stage (torch cannot load it: "
