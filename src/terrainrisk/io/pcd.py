@@ -44,8 +44,23 @@ def read_pcd(path: str | Path) -> dict[str, np.ndarray]:
         types = header["TYPE"]
         counts = [int(c) for c in header.get("COUNT", ["1"] * len(names))]
         npts = int(header["POINTS"][0])
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, IndexError) as exc:
         raise InputError(f"{path}: PCD header is incomplete or malformed ({exc})") from exc
+    lengths = {"FIELDS": len(names), "SIZE": len(sizes), "TYPE": len(types), "COUNT": len(counts)}
+    if len(set(lengths.values())) != 1 or not names:
+        raise InputError(
+            f"{path}: PCD header lines FIELDS, SIZE, TYPE and COUNT must list one entry per field; "
+            f"found {', '.join(f'{k} {v}' for k, v in lengths.items())}"
+        )
+    if npts < 0:
+        raise InputError(f"{path}: PCD POINTS is {npts}; expected >= 0")
+    if "WIDTH" in header and "HEIGHT" in header:
+        try:
+            wh = int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
+        except (ValueError, IndexError) as exc:
+            raise InputError(f"{path}: PCD WIDTH/HEIGHT malformed ({exc})") from exc
+        if wh != npts:
+            raise InputError(f"{path}: PCD WIDTH x HEIGHT is {wh} but POINTS is {npts}")
     if any(c != 1 for c in counts):
         raise InputError(f"{path}: PCD fields with COUNT > 1 are not supported")
     try:
@@ -63,10 +78,23 @@ def read_pcd(path: str | Path) -> dict[str, np.ndarray]:
             )
         rec = np.frombuffer(raw, dtype, count=npts, offset=pos)
     elif kind == "ascii":
-        try:
-            table = np.loadtxt(raw[pos:].decode().splitlines(), ndmin=2)
-        except ValueError as exc:
-            raise InputError(f"{path}: malformed ascii PCD data ({exc})") from exc
+        rows = []
+        for lineno, line in enumerate(raw[pos:].decode("ascii", "replace").splitlines(), 1):
+            parts = line.split()
+            if not parts:
+                continue
+            if len(parts) != len(names):
+                raise InputError(
+                    f"{path}: ascii PCD data row {lineno} has {len(parts)} values, expected "
+                    f"{len(names)} ({' '.join(names)})"
+                )
+            try:
+                rows.append([float(v) for v in parts])
+            except ValueError as exc:
+                raise InputError(f"{path}: ascii PCD data row {lineno}: {exc}") from exc
+        if len(rows) != npts:
+            raise InputError(f"{path}: ascii PCD has {len(rows)} data rows, POINTS says {npts}")
+        table = np.asarray(rows, float).reshape(len(rows), len(names))
         rec = np.empty(len(table), dtype)
         for i, n in enumerate(names):
             rec[n] = table[:, i]

@@ -17,6 +17,7 @@ over query times, and refuses to extrapolate or to bridge gaps longer than ``max
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -280,13 +281,35 @@ def seconds_to_ns(text: str) -> int:
     """Decimal seconds (as written in a text file) to int64 ns without float rounding."""
     s = text.strip()
     if "e" in s.lower():
-        return int(round(float(s) * NS))
+        value = float(s)
+        if not math.isfinite(value) or abs(value) >= MAX_SECONDS:
+            raise ValueError(f"time out of range: {text!r}")
+        return int(round(value * NS))
     neg = s.startswith("-")
     whole, _, frac = s.lstrip("+-").partition(".")
     if not (whole or frac) or not (whole or "0").isdigit() or (frac and not frac.isdigit()):
         raise ValueError(f"not a decimal number: {text!r}")
     ns = int(whole or "0") * NS + int((frac + "000000000")[:9])
+    if ns >= MAX_SECONDS * NS:
+        raise ValueError(f"time out of range: {text!r}")
     return -ns if neg else ns
+
+
+MAX_SECONDS = 9.0e9
+"""Largest |time| in seconds that int64 nanoseconds hold (2^63 ns is 9.22e9 s)."""
+
+
+def seconds_array_to_ns(t: np.ndarray, where: str) -> np.ndarray:
+    """float seconds to int64 ns; InputError naming ``where`` for NaN, inf or out-of-range times."""
+    t = np.asarray(t, np.float64)
+    bad = ~np.isfinite(t) | (np.abs(t) >= MAX_SECONDS)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"{where}: {int(bad.sum())} time(s) are NaN, inf or beyond +-{MAX_SECONDS:g} s, first "
+            f"at row {i}: {t[i]!r}; expected seconds"
+        )
+    return np.round(t * NS).astype(np.int64)
 
 
 def _numeric_lines(path: Path, ncols: int, what: str) -> tuple[list[list[str]], list[int]]:
@@ -305,6 +328,8 @@ def _numeric_lines(path: Path, ncols: int, what: str) -> tuple[list[list[str]], 
             )
         rows.append(parts)
         linenos.append(i)
+    if not rows:
+        raise InputError(f"{what} file {path} holds no data lines (empty, or only comments)")
     return rows, linenos
 
 
@@ -359,6 +384,12 @@ def read_kitti(
             stamps.append(seconds_to_ns(t) + int(time_offset_ns))
         except ValueError:
             raise InputError(f"{times_path}:{i}: KITTI time {t!r} is not a number") from None
+    bad = ~np.isfinite(vals).all(1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"{path}:{linenos[i]}: KITTI pose line has a NaN or inf value; expected 12 numbers"
+        )
     M = vals.reshape(-1, 3, 4)
     R = M[:, :, :3]
     # project onto the nearest rotation (KITTI's text has 7 digits): SVD, no hand-made orthogonalising
@@ -383,10 +414,18 @@ def read_lio_sam_pcd(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarr
         raise InputError(
             f"{path}: not a LIO-SAM transformations.pcd; lacks field(s) {', '.join(missing)} (has {', '.join(d)})"
         )
+    if d["time"].dtype != np.float64:
+        raise InputError(
+            f"{path}: LIO-SAM field 'time' is {d['time'].dtype} (SIZE {d['time'].dtype.itemsize}); "
+            "expected float64 (TYPE F, SIZE 8): a 4-byte time cannot hold epoch seconds"
+        )
     rpy = np.stack([d["roll"], d["pitch"], d["yaw"]], 1).astype(float)
+    if not np.isfinite(rpy).all():
+        i = int(np.argmax(~np.isfinite(rpy).all(1)))
+        raise InputError(f"{path}: key frame {i} has a NaN or inf roll/pitch/yaw")
     quat = Rotation.from_euler("xyz", rpy).as_quat()
     pos = np.stack([d["x"], d["y"], d["z"]], 1).astype(float)
-    stamps = np.round(np.asarray(d["time"], np.float64) * NS).astype(np.int64)
+    stamps = seconds_array_to_ns(d["time"], f"{path}: LIO-SAM field 'time'")
     return stamps, pos, quat, {"file": str(path), "key_frames": len(stamps)}
 
 
