@@ -651,6 +651,7 @@ clouds:
   max_pose_gap_s: 0.5
 labels:
   horizon_s: 4.0
+  horizon_m: null
   step_s: 0.1
   rho: 0.25
   gate_deg: 0.25
@@ -662,6 +663,8 @@ labels:
   near_plane: 0.5
   without_cloud: skip
   min_horizon_s: 1.0
+  min_speed_mps: 0.0
+  speed_window_s: 1.0
   min_mask_share: 0.002
   max_pose_gap_s: 0.5
   overlays: true

@@ -104,7 +104,71 @@ def test_labels_stage_writes_masks_and_tables(drive, labels_out):
     assert set(contacts["wheel"]) == {"front_left", "front_right"}
     meta = json.loads((labels_out / "meta.json").read_text())
     conf = OmegaConf.to_container(OmegaConf.load(drive["params"]).labels)
+    # keys added after the paper's labels are recorded only when on (the default labels stay
+    # byte-for-byte what they were)
+    for key in ("horizon_m", "min_speed_mps", "speed_window_s"):
+        conf.pop(key)
     assert meta["params"] == conf and meta["frames"] == len(table)
+    assert "slow" not in meta["flags"]
+
+
+def _stop_for_a_second(poses_dir: Path, out: Path) -> float:
+    """The drive's poses with the vehicle standing from 1 s to 2 s (then driving on as before,
+    one second late); returns the first pose's time (s)."""
+    from terrainrisk.io.poses import PoseInterpolator
+
+    df = pd.read_parquet(poses_dir / "poses.parquet")
+    t = df["stamp_ns"].to_numpy(np.int64)
+    rel = (t - t[0]) / 1e9
+    warped = np.where(rel < 1.0, rel, np.where(rel < 2.0, 1.0, rel - 1.0))
+    T = PoseInterpolator.from_parquet(poses_dir).interpolate(
+        t[0] + np.round(warped * 1e9).astype(np.int64)
+    )
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    out.mkdir()
+    pd.DataFrame({"stamp_ns": t, "px": T[:, 0, 3], "py": T[:, 1, 3], "pz": T[:, 2, 3],
+                  "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3]}).to_parquet(
+        out / "poses.parquet", index=False)  # fmt: skip
+    return t[0] / 1e9
+
+
+def test_labels_distance_horizon_and_min_speed_on_a_drive_that_stops(drive, clouds_out, tmp_path):
+    t0 = _stop_for_a_second(drive["poses"], tmp_path / "poses")
+    from terrainrisk.io.poses import PoseInterpolator
+    from terrainrisk.terrain.labels import path_length
+
+    start = int(round(t0 * 1e9))
+    T = PoseInterpolator.from_parquet(drive["poses"]).interpolate(start + np.arange(101) * 10**7)
+    one_second = float(path_length(T)[-1])
+    params = OmegaConf.load(drive["params"])
+    params.labels.horizon_s = None
+    params.labels.horizon_m = one_second  # as far as the vehicle drove in its first second
+    params.labels.min_speed_mps = 1.0
+    params.labels.speed_window_s = 0.3
+    params.labels.min_horizon_s = 0.5
+    OmegaConf.save(params, tmp_path / "params.yaml")
+    out = tmp_path / "labels"
+    _run(labels.main, "--params", tmp_path / "params.yaml", "--bag-id", BAG, "--extracted",
+         drive["extracted"], "--poses", tmp_path / "poses", "--clouds", clouds_out,
+         "--out", out)  # fmt: skip
+    table = pd.read_parquet(out / "frames.parquet")
+    rel = table["stamp_ns"].to_numpy(np.int64) / 1e9 - t0
+    slow = table["flags"].str.contains("slow").to_numpy()
+    # standing (the 0.3 s ahead of the frame all within the stop): skipped, no mask
+    assert slow[(rel >= 1.0) & (rel <= 1.65)].all()
+    assert (table.loc[slow, "mask_file"] == "").all() and not table.loc[slow, "usable"].any()
+    assert not slow[(rel < 0.9) | (rel >= 2.0)].any()
+    # before the stop: a second of driving ahead takes two seconds (one standing)
+    before = (rel > 0.05) & (rel < 0.9)
+    assert before.any()
+    assert np.allclose(table.loc[before, "horizon_s"], 2.0, atol=0.25), table[before]
+    assert table.loc[before, "usable"].all()
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["flags"]["slow"] == int(slow.sum()) > 0
+    assert meta["params"]["horizon_m"] == pytest.approx(one_second)
+    assert meta["params"]["horizon_s"] is None and meta["params"]["min_speed_mps"] == 1.0
 
 
 def test_score_stage_scores_against_the_truth(drive, labels_out):

@@ -1,5 +1,9 @@
 # The labels stage: future wheel trajectory (paper: tau = 4 s at 10 Hz), occlusion filtering.
+# The trajectory ends after horizon_s seconds or horizon_m metres driven, whichever comes first
+# (null turns a limit off; at least one is set). 4 s suits a fast off-road vehicle; a walking-speed
+# robot or a car in traffic wants a distance: horizon_s: null, horizon_m: 15.
 horizon_s: 4.0
+horizon_m: null
 step_s: 0.1
 # rho, gate, gate_below and occlusion_lift chosen by measurement (bench/bench_occlusion_sweep.py,
 # arroyo, true poses, occluded-flag precision / recall): the paper's rho 0.35 with a round 0.5 deg
@@ -15,6 +19,8 @@ occluders: all            # all points, or obstacles only
 near_plane: 0.5           # clip quadrilaterals at this depth (m)
 without_cloud: skip       # skip, or project without occlusion filtering
 min_horizon_s: 1.0
+min_speed_mps: 0.0        # frames slower than this (mean over speed_window_s ahead) are skipped, flag slow; 0 = off
+speed_window_s: 1.0
 min_mask_share: 0.002
 max_pose_gap_s: 0.5
 overlays: true

@@ -10,8 +10,9 @@ is labelled, ``terrainrisk.terrain.labels``) plus the stage's keys. ``label_driv
     cloud_points``), ``contacts.parquet`` (one row per contact point: ``stamp_ns, k, wheel, side,
     u, v, z_cam, in_view, occluded, evidence``; side 0 = the tyre's inner edge, 1 = outer) and
     ``meta.json``.
-Flags: ``no_pose`` (the frame's time is not covered: skipped), ``horizon_short`` (the poses end
-before t + horizon: what is covered is used), ``no_cloud`` (no frame cloud), ``empty_mask``.
+Flags: ``no_pose`` (the frame's time is not covered: skipped), ``slow`` (slower than
+``min_speed_mps``: skipped), ``horizon_short`` (the poses end before the horizon, in time or
+distance, is reached: what is covered is used), ``no_cloud`` (no frame cloud), ``empty_mask``.
 """
 
 from __future__ import annotations
@@ -40,10 +41,10 @@ from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain.clouds import load_frame_cloud
 from terrainrisk.terrain.labels import (
     LabelOptions,
-    future_poses,
-    horizon_offsets_ns,
     label_frame,
     overlay,
+    speed_ahead,
+    trajectory_ahead,
 )
 
 log = logging.getLogger(__name__)
@@ -63,12 +64,19 @@ class LabelsConfig(LabelOptions):
     """poses further apart than this are a gap; the horizon stops there"""
     overlays: bool = True
     """write an overlay JPEG per frame"""
+    min_speed_mps: float = 0.0
+    """frames where the vehicle moves slower than this (m/s, mean over ``speed_window_s`` ahead)
+    are skipped with the flag ``slow``: a standing vehicle's trajectory is a point; 0 = off"""
+    speed_window_s: float = 1.0
+    """the time ahead of a frame its speed is measured over (s)"""
 
     def validate(self) -> None:
         super().validate()
         check_range("labels.min_horizon_s", self.min_horizon_s, 0)
         check_range("labels.min_mask_share", self.min_mask_share, 0, 1)
         check_range("labels.max_pose_gap_s", self.max_pose_gap_s, 0, lo_open=True)
+        check_range("labels.min_speed_mps", self.min_speed_mps, 0, 100)
+        check_range("labels.speed_window_s", self.speed_window_s, self.step_s, 60)
         if self.without_cloud not in ("skip", "project"):
             raise ConfigError(
                 f"params 'labels.without_cloud' is '{self.without_cloud}'; expected skip or project"
@@ -91,7 +99,10 @@ EMPTY_ROW = {
 }
 """A row of frames.parquet before the frame is labelled (the columns, in order)."""
 CONTACT_COLUMNS = ["stamp_ns", "k", "wheel", "side", "u", "v", "z_cam", "in_view", "occluded", "evidence"]  # fmt: skip
-FLAGS = ("no_pose", "horizon_short", "no_cloud", "empty_mask")
+FLAGS = ("no_pose", "slow", "horizon_short", "no_cloud", "empty_mask")
+# keys added after the paper's labels were made: meta.json records them (and counts the flag
+# ``slow``) only when they are on, so that the default labels stay byte-for-byte what they were
+_LATER_KEYS = {"horizon_m": None, "min_speed_mps": 0.0, "speed_window_s": None}
 
 
 @dataclass
@@ -105,7 +116,6 @@ class _Drive:
     poses: PoseInterpolator
     contacts: np.ndarray
     hood: np.ndarray
-    offsets: np.ndarray
     wheel_names: np.ndarray
 
 
@@ -130,7 +140,6 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         poses,
         vehicle.contact_points(),
         polygon_mask(hood_polygon, camera.width, camera.height),
-        horizon_offsets_ns(cfg.horizon_s, cfg.step_s),
         np.array(vehicle.projected_wheels),
     )
     return frames, drive
@@ -187,11 +196,18 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
     stamp = int(fr.stamp_ns)
     row = {**EMPTY_ROW, "stamp_ns": stamp}
     flags = []
-    T_fut = future_poses(drive.poses, stamp, drive.offsets)
+    T_fut, reached = trajectory_ahead(drive.poses, stamp, cfg.step_s, cfg.horizon_s, cfg.horizon_m)
     covered = len(T_fut)
     if covered == 0:
         return {**row, "flags": "no_pose"}, None
-    if covered < len(drive.offsets):
+    speed = (
+        speed_ahead(drive.poses, stamp, cfg.step_s, cfg.speed_window_s)
+        if cfg.min_speed_mps > 0
+        else None
+    )
+    if speed is not None and speed < cfg.min_speed_mps:
+        return {**row, "flags": "slow"}, None
+    if not reached:
         flags.append("horizon_short")
     cloud, row["cloud_points"] = _occluders(cfg, drive, stamp)
     if cloud is None or row["cloud_points"] == 0:
@@ -233,7 +249,11 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path)
         else pd.DataFrame(columns=CONTACT_COLUMNS)
     )
     contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
-    counts = {f: int(table["flags"].str.contains(f).sum()) for f in FLAGS}
+    counts = {
+        f: int(table["flags"].str.contains(f).sum())
+        for f in FLAGS
+        if f != "slow" or cfg.min_speed_mps > 0
+    }
     meta = {
         "frames": len(table),
         "usable": int(table["usable"].sum()),
@@ -241,11 +261,20 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path)
         "mean_mask_share": float(table.loc[table["usable"], "mask_share"].mean())
         if table["usable"].any()
         else 0.0,
-        "params": asdict(cfg),
+        "params": _recorded_params(cfg),
         "wheels": list(wheel_names),
     }
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
+
+
+def _recorded_params(cfg: LabelsConfig) -> dict:
+    """The params meta.json records: every key, less those of ``_LATER_KEYS`` while off."""
+    out = asdict(cfg)
+    for key, off in _LATER_KEYS.items():
+        if out[key] == off or (key == "speed_window_s" and cfg.min_speed_mps == 0):
+            del out[key]
+    return out
 
 
 def label_drive(

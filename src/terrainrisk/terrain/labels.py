@@ -31,8 +31,13 @@ class LabelOptions:
     """How one frame is labelled; the fields are the ``labels`` params keys of the same name
     (``LabelsConfig`` extends them with the stage's own keys)."""
 
-    horizon_s: float = 4.0
-    """how far ahead the trajectory is projected (s); the paper's tau"""
+    horizon_s: float | None = 4.0
+    """how far ahead the trajectory is projected, in time (s); the paper's tau. null: no time
+    limit (then horizon_m must be set)"""
+    horizon_m: float | None = None
+    """how far ahead the trajectory is projected, in distance travelled (m); null: no distance
+    limit. With both set the trajectory ends at whichever limit comes first: a slow robot or a
+    car in traffic wants a distance (e.g. 15 m) and horizon_s null"""
     step_s: float = 0.1
     """spacing of the contact lines (s); the paper samples at 10 Hz"""
     rho: float = 0.25
@@ -55,7 +60,12 @@ class LabelOptions:
     """quadrilaterals are clipped at this depth in front of the camera (m)"""
 
     def validate(self) -> None:
-        if self.step_s <= 0 or self.horizon_s < self.step_s:
+        if self.horizon_s is None and self.horizon_m is None:
+            raise ConfigError(
+                "params 'labels.horizon_s/horizon_m': both are null; set a time horizon (s), a "
+                "distance horizon (m) or both"
+            )
+        if self.step_s <= 0 or (self.horizon_s is not None and self.horizon_s < self.step_s):
             raise ConfigError(
                 f"params 'labels.horizon_s/step_s' must satisfy 0 < step <= horizon, got {self.horizon_s}, {self.step_s}"
             )
@@ -69,7 +79,10 @@ class LabelOptions:
             raise ConfigError(
                 f"params 'labels.occluders' is '{self.occluders}'; expected all or obstacles"
             )
-        check_range("labels.horizon_s", self.horizon_s, 0, 60, lo_open=True)
+        if self.horizon_s is not None:
+            check_range("labels.horizon_s", self.horizon_s, 0, 60, lo_open=True)
+        if self.horizon_m is not None:
+            check_range("labels.horizon_m", self.horizon_m, 0, 1000, lo_open=True)
         check_range("labels.gate_deg", self.gate_deg, 0, 10, lo_open=True)
         if self.gate_below_deg is not None:
             check_range("labels.gate_below_deg", self.gate_below_deg, 0, 10)
@@ -96,6 +109,56 @@ def future_poses(poses, stamp_ns: int, offsets_ns: np.ndarray) -> np.ndarray:
     T, valid = poses.interpolate(stamp_ns + offsets_ns, return_valid=True)
     covered = len(valid) if valid.all() else int(np.argmin(valid))
     return T[:covered]
+
+
+HORIZON_CHUNK = 100  # steps interpolated at a time when only a distance bounds the horizon
+
+
+def path_length(T: np.ndarray) -> np.ndarray:
+    """Distance travelled (m) along poses (K, 4, 4) from the first: (K,), starting at 0."""
+    if len(T) == 0:
+        return np.zeros(0)
+    steps = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def trajectory_ahead(
+    poses, stamp_ns: int, step_s: float, horizon_s: float | None, horizon_m: float | None
+) -> tuple[np.ndarray, bool]:
+    """Poses T_odom_base at t, t + step, ... until the vehicle has driven ``horizon_m`` metres or
+    ``horizon_s`` seconds have passed (whichever comes first; None: that limit is off), or the
+    poses end. Returns the poses (K, 4, 4; empty when t is not covered) and whether a limit was
+    reached (False: the poses ended first, the horizon is short)."""
+    if horizon_s is not None:
+        offsets = horizon_offsets_ns(horizon_s, step_s)
+        T = future_poses(poses, stamp_ns, offsets)
+        reached = len(T) == len(offsets)
+    else:  # distance only: interpolate chunk by chunk until the distance or the poses end
+        parts, k0, reached = [], 0, False
+        step_ns = step_s * 1e9
+        while True:
+            k = np.arange(k0, k0 + HORIZON_CHUNK)
+            chunk = future_poses(poses, stamp_ns, (k * step_ns).round().astype(np.int64))
+            parts.append(chunk)
+            done = sum(len(p) for p in parts)
+            if len(chunk) < HORIZON_CHUNK or path_length(np.concatenate(parts))[-1] >= horizon_m:
+                break
+            k0 = done
+        T = np.concatenate(parts) if parts else np.zeros((0, 4, 4))
+    if horizon_m is not None and len(T):
+        far = np.flatnonzero(path_length(T) >= horizon_m)
+        if len(far):
+            T, reached = T[: far[0] + 1], True
+    return T, reached
+
+
+def speed_ahead(poses, stamp_ns: int, step_s: float, window_s: float) -> float:
+    """Mean speed (m/s) over the ``window_s`` after t (what the poses cover of it, at least one
+    step); 0 when not even one step is covered."""
+    T = future_poses(poses, stamp_ns, horizon_offsets_ns(window_s, step_s))
+    if len(T) < 2:
+        return 0.0
+    return float(path_length(T)[-1] / ((len(T) - 1) * step_s))
 
 
 def contacts_in_camera(

@@ -42,7 +42,7 @@ from terrainrisk.terrain.clouds import (
     load_frame_cloud,
 )
 from terrainrisk.terrain.labelling import LabelsConfig
-from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns, label_frame
+from terrainrisk.terrain.labels import label_frame, trajectory_ahead
 from terrainrisk.terrain.scoring import (
     check_aligned,
     dust_scores,
@@ -188,14 +188,14 @@ def _relabel_with_true_poses(setup, truth, tfs, camera, scans, stamps, tframes, 
     lidar_ids = list(scans)
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     cache = ScanCache(scans, T_base_lidar, gt_poses, setup.clouds, setup.body_box)
-    offsets = horizon_offsets_ns(setup.labels.horizon_s, setup.labels.step_s)
     contacts = setup.vehicle.contact_points()
     hood = polygon_mask(setup.hood_polygon, camera.width, camera.height)
     T_base_cam = tfs["camera"]["T_base_frame"]
     T_cam_base = invert(T_base_cam)
     counts, contact_rows, reg = [], [], []
     for j, stamp in enumerate(tqdm(stamps, desc="score (true poses)", unit="frame")):
-        T_fut = future_poses(gt_poses, int(stamp), offsets)
+        lo = setup.labels
+        T_fut, _ = trajectory_ahead(gt_poses, int(stamp), lo.step_s, lo.horizon_s, lo.horizon_m)
         if len(T_fut) == 0:
             continue
         T_odom_cam = T_fut[0] @ T_base_cam
