@@ -48,7 +48,25 @@ def test_features_shapes_and_centring() -> None:
     assert (f[:, 2] >= 0).all()  # a standard deviation
 
 
-@pytest.mark.parametrize("bad", [[], ["hue"], ["L_std4"], ["L_std1"]])
+def test_illumination_invariant_features() -> None:
+    """Chromaticity of linear RGB and the texture of log luminance do not change when the light's
+    intensity does (a shadow of the same light colour, another exposure), unlike L and its std."""
+    torch.manual_seed(0)
+    lin = torch.rand(1, 3, 24, 40) * 0.5 + 0.1
+
+    def to_srgb(c):
+        return torch.where(c > 0.0031308, 1.055 * c.clamp(min=1e-8) ** (1 / 2.4) - 0.055, 12.92 * c)
+
+    names = ["r_chroma_centred", "g_chroma_centred", "logY_std5", "L_std5"]
+    bright = PixelFeatures(names)(to_srgb(lin))
+    dim = PixelFeatures(names)(to_srgb(lin * 0.4))
+    np.testing.assert_allclose(dim[:, :2], bright[:, :2], atol=2e-3)
+    # logY_std: the +1/255 floor keeps it finite at black; at these levels the change is small
+    assert (dim[:, 2] - bright[:, 2]).abs().mean() < 0.05 * bright[:, 2].abs().mean()
+    assert (dim[:, 3] - bright[:, 3]).abs().mean() > 0.2 * bright[:, 3].abs().mean()
+
+
+@pytest.mark.parametrize("bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"]])
 def test_unknown_features_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError, match="model.features"):
         check_features(bad)

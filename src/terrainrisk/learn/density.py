@@ -12,7 +12,11 @@ Features (``model.<variant>.features``), computed per image, at the model input 
   This per-image photometric normalisation removes a site's overall soil colour, exposure and
   colour cast: the dominant surface of a forward-looking drive image is ground, so what stays is
   how a pixel differs from it (grey-green shrubs against any soil);
-- ``L_std<k>``: the local standard deviation of L in a k x k window (texture; k odd).
+- ``L_std<k>``: the local standard deviation of L in a k x k window (texture; k odd);
+- ``r_chroma_centred``, ``g_chroma_centred``: (R, G) / (R + G + B) of linear RGB minus the
+  image's median, and ``logY_std<k>``: the local std of log luminance. Both are unchanged when
+  the light's intensity changes; measured on the synthetic sites they do worse than the CIELAB
+  features (README "Risk models"): a shadow there is lit by the bluish sky, not by a dimmer sun.
 
 Translation-equivariant by construction (every feature is local or per image), so which image
 columns the wheels happened to cover does not matter.
@@ -39,8 +43,10 @@ from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
-BASE_FEATURES = ("L", "a", "b", "L_centred", "a_centred", "b_centred")
-_STD_RE = re.compile(r"^L_std(\d+)$")
+BASE_FEATURES = (
+    "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
+)  # fmt: skip
+_STD_RE = re.compile(r"^(L|logY)_std(\d+)$")
 COVARIANCES = ("full", "diag")
 
 
@@ -50,17 +56,22 @@ def check_features(features: list[str], key: str = "model.features") -> None:
         raise ConfigError(f"params '{key}': expected a non-empty list of feature names")
     for name in features:
         m = _STD_RE.match(name)
-        if name in BASE_FEATURES or (m and int(m.group(1)) % 2 == 1 and int(m.group(1)) >= 3):
+        if name in BASE_FEATURES or (m and int(m.group(2)) % 2 == 1 and int(m.group(2)) >= 3):
             continue
         raise ConfigError(
             f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
-            "or L_std<k> with k odd and >= 3 (e.g. L_std5)"
+            "or L_std<k> / logY_std<k> with k odd and >= 3 (e.g. L_std5)"
         )
 
 
-def rgb_to_lab(x: torch.Tensor) -> torch.Tensor:
+def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:
+    """sRGB in [0, 1] -> linear RGB (the sRGB transfer curve undone)."""
+    return torch.where(x > 0.04045, ((x.clamp(min=0) + 0.055) / 1.055) ** 2.4, x / 12.92)
+
+
+def rgb_to_lab(x: torch.Tensor, lin: torch.Tensor | None = None) -> torch.Tensor:
     """sRGB in [0, 1] (N, 3, H, W) -> CIELAB (D65): L in [0, 100], a and b about [-128, 127]."""
-    lin = torch.where(x > 0.04045, ((x.clamp(min=0) + 0.055) / 1.055) ** 2.4, x / 12.92)
+    lin = srgb_to_linear(x) if lin is None else lin
     m = torch.tensor(
         [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169],
          [0.019334, 0.119193, 0.950227]],
@@ -93,6 +104,13 @@ def _local_std(c: torch.Tensor, k: int) -> torch.Tensor:
     return (mean_sq - mean * mean).clamp(min=0).sqrt()
 
 
+def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
+    """(r, g) = (R, G) / (R + G + B) of linear RGB, minus the image's median: unchanged when the
+    light's intensity changes (a shadow of the same light's colour, an exposure change)."""
+    rg = lin[:, :2] / (lin.sum(1, keepdim=True) + 1e-3)
+    return rg - _image_median(rg)
+
+
 class PixelFeatures(nn.Module):
     """RGB in [0, 1] (N, 3, H, W) -> features (N, D, H, W), D = len(features)."""
 
@@ -102,14 +120,26 @@ class PixelFeatures(nn.Module):
         self.features = list(features)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        lab = rgb_to_lab(x.float())
+        lin = srgb_to_linear(x.float())
+        lab = rgb_to_lab(x, lin)
         centred = lab - _image_median(lab)
+        chroma = log_y = None
         out = []
         for name in self.features:
             if name in ("L", "a", "b"):
                 out.append(lab[:, "Lab".index(name)].unsqueeze(1))
+            elif name.endswith("_chroma_centred"):
+                if chroma is None:
+                    chroma = _chromaticity(lin)
+                out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
             elif name.endswith("_centred"):
                 out.append(centred[:, "Lab".index(name[0])].unsqueeze(1))
+            elif name.startswith("logY_std"):
+                if log_y is None:
+                    # luminance (Rec. 709 weights of linear RGB), floored at the 8-bit black level
+                    y = (lin * lin.new_tensor([0.2126, 0.7152, 0.0722]).view(1, 3, 1, 1)).sum(1)
+                    log_y = torch.log(y.unsqueeze(1) + 1.0 / 255.0)
+                out.append(_local_std(log_y, int(name[len("logY_std") :])))
             else:
                 out.append(_local_std(centred[:, :1], int(name[len("L_std") :])))
         return torch.cat(out, 1)
