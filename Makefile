@@ -17,7 +17,7 @@ test-fast: setup      ## skip the slow end-to-end and remote tests
 	python -m pytest -m "not slow"
 
 params:               ## regenerate params.yaml from conf/ (as `dvc exp run` does)
-	python tools/compose_params.py
+	python tools/compose_params.py $(if $(FORCE),--force)
 
 check-params:
 	python tools/compose_params.py --check
