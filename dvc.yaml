@@ -83,6 +83,7 @@ stages:
         - src/terrainrisk/terrain
       params:
         - dataset.bags.${key}
+        - sensors.lidars      # time_field: how each LiDAR's points are timed for deskew
         - vehicle.body_box
         - clouds
       outs:

@@ -2,7 +2,7 @@
 
 python -m stages.clouds --bag-id ID --extracted data/extracted/ID --poses data/poses/ID --out data/clouds/ID
 
-Reads ``clouds`` and ``vehicle.body_box``; writes ``frames/<stamp_ns>.npz``, ``summary.parquet``,
+Reads ``clouds``, ``vehicle.body_box`` and ``sensors.lidars.<id>.time_field``; writes ``frames/<stamp_ns>.npz``, ``summary.parquet``,
 ``scans.parquet``, ``kept/<lidar>.npz`` and ``meta.json`` into ``--out`` (see
 ``terrainrisk.terrain.cloud_build``).
 """
@@ -26,8 +26,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--poses", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
-    cfg, body_box = load_config(load_params(args), args.bag_id)
-    meta = build_clouds(cfg, body_box, args.extracted, args.poses, args.out)
+    cfg, body_box, time_fields = load_config(load_params(args), args.bag_id)
+    meta = build_clouds(cfg, body_box, args.extracted, args.poses, args.out, time_fields)
     log.info(
         "wrote %d frame clouds to %s (%d of %d scans processed, each once)",
         meta["frames"],

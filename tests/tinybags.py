@@ -77,6 +77,10 @@ class DriveSpec:
     camera_info: bool = True
     lidar_fields: tuple[str, ...] = ("x", "y", "z", "intensity", "ring", "time")
     camera_stamp_jitter_ns: int = 0
+    # per-point time as a driver writes it (the `time` of lidar_fields replaced):
+    # velodyne | ouster | livox | hesai | luminar | none; clock_offset_s shifts absolute times
+    time_layout: str = "velodyne"
+    clock_offset_s: float = 0.0
     noise: bool = False  # textured images (realistic JPEG sizes, for benchmarks)
 
 
@@ -174,7 +178,29 @@ def _camera_info(store, stamp, spec: DriveSpec, ros2: bool):
     return Msg(D=D, K=K, R=np.eye(3).ravel(), P=P, **kw)
 
 
-def scan_fields(s: int, spec: DriveSpec) -> dict[str, np.ndarray]:
+def point_offsets_s(spec: DriveSpec) -> np.ndarray:
+    """Every scan's per-point times relative to its header stamp (s)."""
+    return np.linspace(0, 0.1, spec.points)
+
+
+def _time_fields(spec: DriveSpec, stamp_ns: int) -> dict[str, np.ndarray]:
+    rel = point_offsets_s(spec)
+    ns = stamp_ns + int(round(spec.clock_offset_s * NS)) + np.round(rel * NS).astype(np.int64)
+    lay = spec.time_layout
+    if lay == "velodyne":
+        return {"time": rel.astype(np.float32)}
+    if lay == "ouster":
+        return {"t": np.round(rel * NS).astype(np.uint32)}
+    if lay == "livox":
+        return {"timestamp": ns.astype(np.float64)}
+    if lay == "hesai":
+        return {"timestamp": ns // NS + (ns % NS) / 1e9}
+    if lay == "luminar":
+        return {"time_sec": (ns // NS).astype(np.uint32), "time_nsec": (ns % NS).astype(np.uint32)}
+    return {}
+
+
+def scan_fields(s: int, spec: DriveSpec, stamp_ns: int = T0) -> dict[str, np.ndarray]:
     """The points of scan s (with a NaN point and a zero point that the decoder drops)."""
     n = spec.points
     rng = np.random.default_rng(s)
@@ -188,7 +214,11 @@ def scan_fields(s: int, spec: DriveSpec) -> dict[str, np.ndarray]:
     }
     out["x"][3], out["y"][3], out["z"][3] = np.nan, np.nan, np.nan
     out["x"][5], out["y"][5], out["z"][5] = 0, 0, 0
-    return {k: v for k, v in out.items() if k in spec.lidar_fields}
+    out = {k: v for k, v in out.items() if k in spec.lidar_fields}
+    if spec.time_layout != "velodyne" and "time" in out:
+        del out["time"]
+        out.update(_time_fields(spec, stamp_ns))
+    return out
 
 
 def _odometry(store, stamp, ros2):
@@ -253,7 +283,9 @@ def write_drive(path: Path, spec: DriveSpec | None = None) -> Path:
         stamp = T0 + int(s * NS / spec.lidar_hz)
         for lid, frame in spec.lidars.items():
             m = pointcloud2.make_message(
-                store, _header(store, stamp, frame, spec.ros2), scan_fields(s * 10 + len(lid), spec)
+                store,
+                _header(store, stamp, frame, spec.ros2),
+                scan_fields(s * 10 + len(lid), spec, stamp),
             )
             msgs.append(
                 (stamp + 2000, f"/velodyne_{lid}/velodyne_points", "sensor_msgs/msg/PointCloud2", m)

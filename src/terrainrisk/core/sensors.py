@@ -14,6 +14,9 @@ from typing import Any
 
 from terrainrisk.core.errors import ConfigError
 
+TIME_FIELDS = ("auto", "none", "velodyne", "ouster", "luminar", "livox", "hesai")
+"""settings of ``sensors.lidars.<id>.time_field`` (the layouts of terrainrisk.io.point_time)"""
+
 
 def _need(cond: bool, key: str, msg: str) -> None:
     if not cond:
@@ -75,6 +78,10 @@ class LidarSensor:
     mount: Mount | None = None
     """LiDAR frame in base_link, rendered by the simulator (extract reads /tf_static); null on
     recorded drives"""
+    time_field: str | None = None
+    """per-point time for deskewing: velodyne (``time``), ouster (``t``), luminar (``time_sec`` +
+    ``time_nsec``), livox or hesai (absolute ``timestamp``), auto (detected from the fields
+    present; also what null means) or none (no deskew); see terrainrisk.io.point_time"""
 
 
 @dataclass
@@ -122,6 +129,12 @@ class SensorsConfig:
     """LiDAR model shared by all LiDARs, rendered by the simulator"""
     odometry: OdometrySensor = field(default_factory=OdometrySensor)
     """the odometry topic and the frame it gives the pose of"""
+
+    def validate(self) -> None:
+        """What every reader needs: known per-point time settings."""
+        for k, li in self.lidars.items():
+            _need(li.time_field is None or li.time_field in TIME_FIELDS, f"sensors.lidars.{k}.time_field",
+                  f"'{li.time_field}' is not known; expected one of {', '.join(TIME_FIELDS)}")  # fmt: skip
 
     def validate_renderable(self) -> None:
         """What the simulator needs to render these sensors."""

@@ -35,7 +35,7 @@ from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.config import select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.sensors import SensorsConfig
-from terrainrisk.io import pointcloud2
+from terrainrisk.io import point_time, pointcloud2
 from terrainrisk.io.bags import (
     BagEntry,
     ScanWriter,
@@ -267,6 +267,11 @@ def extract_bag(
             (tmp / "images").mkdir()
             (tmp / "scans").mkdir()
             passed = _MainPass(cfg, bag, tmp, selector, span, topics, cam.image_topic).run()
+            for lid, info in passed.scans.items():  # the configured time fields exist
+                li = sensors.lidars[lid]
+                point_time.resolve(
+                    li.time_field or "auto", info["fields"], f"sensors.lidars.{lid} ({li.topic})"
+                )
             camera = calib if calib is not None else passed.camera
             if camera is None:
                 raise InputError(

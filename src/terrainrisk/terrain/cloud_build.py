@@ -27,7 +27,7 @@ from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.config import load_section
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.vehicle import BodyBox
-from terrainrisk.io.bags import bag_entry
+from terrainrisk.io.bags import bag_config
 from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain.clouds import (
@@ -102,13 +102,20 @@ def camera_frame_cloud(
     return build_frame_cloud(cache, stamp, lidar_ids, pre, crop)
 
 
-def open_scans(extracted: Path) -> tuple[dict, list[str], dict[str, LidarScans]]:
-    """The extracted bag's transforms, its LiDAR ids and every LiDAR's scans."""
+def open_scans(
+    extracted: Path, time_fields: dict[str, str] | None = None
+) -> tuple[dict, list[str], dict[str, LidarScans]]:
+    """The extracted bag's transforms, its LiDAR ids and every LiDAR's scans (per-point time by
+    ``time_fields``, ``sensors.lidars.<id>.time_field``; auto where not given)."""
     tfs = load_transforms(extracted / "transforms.yaml")
     lidar_ids = list(tfs["lidars"])
     if not lidar_ids:
         raise InputError(f"{extracted / 'transforms.yaml'} lists no LiDARs")
-    scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    tf_ = time_fields or {}
+    scans = {
+        lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid, tf_.get(lid, "auto"))
+        for lid in lidar_ids
+    }
     return tfs, lidar_ids, scans
 
 
@@ -132,9 +139,15 @@ def _write_kept(cache: ScanCache, scans: dict[str, LidarScans], folder: Path) ->
 
 
 def build_clouds(
-    cfg: CloudsConfig, body_box: BodyBox, extracted: Path, poses_dir: Path, out: Path
+    cfg: CloudsConfig,
+    body_box: BodyBox,
+    extracted: Path,
+    poses_dir: Path,
+    out: Path,
+    time_fields: dict[str, str] | None = None,
 ) -> dict:
-    """The frame clouds of one extracted bag into ``out`` (atomically). Returns meta.json's content."""
+    """The frame clouds of one extracted bag into ``out`` (atomically). Returns meta.json's
+    content. ``time_fields``: per LiDAR id, how its points are timed (``load_config``)."""
     for path in (extracted, poses_dir):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
@@ -146,7 +159,7 @@ def build_clouds(
     poses = PoseInterpolator.from_parquet(
         poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
     )
-    tfs, lidar_ids, scans = open_scans(extracted)
+    tfs, lidar_ids, scans = open_scans(extracted, time_fields)
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     T_base_cam = tfs["camera"]["T_base_frame"]
     cache = ScanCache(scans, T_base_lidar, poses, cfg, body_box)
@@ -192,9 +205,13 @@ def build_clouds(
     return meta
 
 
-def load_config(params: DictConfig, bag_id: str) -> tuple[CloudsConfig, BodyBox]:
-    """The ``clouds`` section and ``vehicle.body_box`` (``bag_id`` must be configured)."""
-    bag_entry(params, bag_id)
-    return load_section(CloudsConfig, "clouds", params), load_section(
-        BodyBox, "vehicle.body_box", params
+def load_config(params: DictConfig, bag_id: str) -> tuple[CloudsConfig, BodyBox, dict[str, str]]:
+    """The ``clouds`` section, ``vehicle.body_box`` and each LiDAR's ``time_field`` (from the
+    bag's sensors, its overrides merged; ``bag_id`` must be configured)."""
+    _, sensors, _ = bag_config(params, bag_id)
+    time_fields = {lid: li.time_field or "auto" for lid, li in sensors.lidars.items()}
+    return (
+        load_section(CloudsConfig, "clouds", params),
+        load_section(BodyBox, "vehicle.body_box", params),
+        time_fields,
     )

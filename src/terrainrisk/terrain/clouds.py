@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from terrainrisk.core.errors import InputError
 from terrainrisk.core.geometry import invert
 from terrainrisk.core.vehicle import BodyBox
+from terrainrisk.io import point_time
 
 log = logging.getLogger(__name__)
 
@@ -42,9 +43,22 @@ class LidarScans:
     stamp_ns: np.ndarray
     offsets: np.ndarray
     fields: dict[str, np.ndarray]
+    time_field: str = "auto"
+    """``sensors.lidars.<id>.time_field`` (see terrainrisk.io.point_time)"""
+
+    def __post_init__(self) -> None:
+        self.time_layout = point_time.resolve(
+            self.time_field, self.fields, f"sensors.lidars.{self.lidar_id}"
+        )
+        self._warned: set[str] = set()
+
+    def _warn_once(self, what: str, msg: str, *args) -> None:
+        if what not in self._warned:
+            self._warned.add(what)
+            log.warning(msg, *args)
 
     @classmethod
-    def load(cls, path: str | Path, lidar_id: str) -> LidarScans:
+    def load(cls, path: str | Path, lidar_id: str, time_field: str = "auto") -> LidarScans:
         path = Path(path)
         if not path.is_file():
             raise InputError(
@@ -61,6 +75,7 @@ class LidarScans:
             data["stamp_ns"].astype(np.int64),
             data["offsets"].astype(np.int64),
             {k: v for k, v in data.items() if k not in meta},
+            time_field,
         )
 
     def __len__(self) -> int:
@@ -71,13 +86,22 @@ class LidarScans:
         return np.stack([self.fields["x"][a:b], self.fields["y"][a:b], self.fields["z"][a:b]], 1)
 
     def point_times_ns(self, i: int) -> np.ndarray | None:
-        """Per-point absolute times (ns) from the ``time`` field (seconds since the stamp)."""
-        if "time" not in self.fields:
+        """Per-point absolute times (ns) of scan ``i`` from its time field(s) (``time_layout``);
+        None without one (a warning, once per LiDAR, says the scans go without deskew)."""
+        lay = self.time_layout
+        if lay is None:
+            if self.time_field == "auto":
+                self._warn_once("none", "LiDAR '%s': scans have no per-point time field (fields %s); "
+                                "used without deskew", self.lidar_id, ", ".join(self.fields))  # fmt: skip
             return None
         a, b = self.offsets[i], self.offsets[i + 1]
-        return self.stamp_ns[i] + np.round(
-            self.fields["time"][a:b].astype(np.float64) * 1e9
-        ).astype(np.int64)
+        scan = {f: self.fields[f][a:b] for f in lay.fields}
+        times, foreign = point_time.point_times_ns(lay, scan, int(self.stamp_ns[i]))
+        if foreign:
+            self._warn_once("clock", "LiDAR '%s': %s point times are more than 1 s from the scan "
+                            "stamps (another clock); deskew uses them relative to each scan's first "
+                            "point, at the header stamp", self.lidar_id, lay.name)  # fmt: skip
+        return times
 
 
 # --------------------------------------------------------------------------------------------

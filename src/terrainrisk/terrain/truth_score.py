@@ -292,7 +292,8 @@ def score_drive(
 
 def load_config(params: DictConfig, bag_id: str) -> ScoreSetup:
     """The sections ``score_drive`` reads (``bag_id`` must be configured)."""
-    clouds, body_box = cloud_build.load_config(params, bag_id)
+    # synthetic drives only: the simulator's scans carry `time`, found by time_field auto
+    clouds, body_box, _ = cloud_build.load_config(params, bag_id)
     labels, vehicle, hood = labelling.load_config(params, bag_id)
     score = load_section(ScoreConfig, "score", params)
     return ScoreSetup(score, clouds, body_box, labels, vehicle, hood)
