@@ -198,3 +198,4 @@ def test_a_planted_checkpoint_is_not_executed(tmp_path: Path, caplog) -> None:
     assert not marker.exists()  # the planted code never ran
     assert result.resumed_from is None and result.epochs_done == 1  # trained afresh
     assert "not a plain checkpoint" in caplog.text
+    assert "weights_only=False" not in caplog.text  # torch's advice to run the file's code

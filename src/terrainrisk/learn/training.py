@@ -524,9 +524,11 @@ def _resume(run: _Run, cfg: TrainConfig, ckpt_dir: Path) -> None:
             # arbitrary unpickling (e.g. one planted to run code) is refused, never executed
             state = torch.load(ckpts[-1][1], map_location="cpu", weights_only=True)
         except Exception as exc:
+            # torch's message advises weights_only=False, i.e. running the file's code: not ours
             if run.rank == 0:
-                log.warning("checkpoint %s is not a plain checkpoint (%s): starting afresh",
-                            ckpts[-1][1], str(exc).strip().splitlines()[0][:120])  # fmt: skip
+                log.warning("checkpoint %s is not a plain checkpoint (%s: it holds more than "
+                            "tensors and plain data): ignored, starting afresh",
+                            ckpts[-1][1], type(exc).__name__)  # fmt: skip
             state = {}
         if (
             isinstance(state, dict)
