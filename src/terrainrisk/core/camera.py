@@ -16,6 +16,9 @@ import yaml
 from terrainrisk.core.errors import InputError
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+# coefficients each model takes (ROS CameraInfo): plumb_bob k1 k2 p1 p2 [k3], rational_polynomial
+# k1 k2 p1 p2 k3 k4 k5 k6, equidistant (OpenCV fisheye, Kannala-Brandt) k1 k2 k3 k4
+_D_LENGTHS = {"plumb_bob": (4, 5), "rational_polynomial": (8,), "equidistant": (4,)}
 
 
 @dataclass
@@ -39,6 +42,14 @@ class CameraModel:
             )
         if self.width <= 0 or self.height <= 0:
             raise InputError(f"camera size {self.width}x{self.height} must be positive")
+        if len(self.D) == 0:  # CameraInfo of an undistorted camera may leave D empty
+            self.D = np.zeros(4 if self.distortion_model == "equidistant" else 5)
+        lengths = _D_LENGTHS[self.distortion_model]
+        if len(self.D) not in lengths:
+            raise InputError(
+                f"camera distortion model '{self.distortion_model}' takes "
+                f"{' or '.join(map(str, lengths))} coefficients D; got {len(self.D)}"
+            )
 
     @classmethod
     def from_hfov(
@@ -68,7 +79,31 @@ class CameraModel:
     def pixel_rays(self, step: int = 1) -> np.ndarray:
         """Unit ray directions (H', W', 3) in the optical frame through pixel centres (undistorted)."""
         us, vs = np.meshgrid(np.arange(0, self.width, step), np.arange(0, self.height, step))
-        pix = np.stack([us, vs], -1).reshape(-1, 1, 2).astype(np.float64)
+        rays = self.rays_of(np.stack([us, vs], -1).reshape(-1, 2))
+        return rays.reshape(us.shape[0], us.shape[1], 3)
+
+    def half_fov(self) -> tuple[float, float]:
+        """Half the horizontal and vertical field of view (rad) around the optical axis.
+
+        The pinhole angles of K for plumb_bob (as the clouds crop always took them); for the
+        wide-angle models the largest angle of a ray through the image border, if larger."""
+        fx, fy = self.K[0, 0], self.K[1, 1]
+        half_h = float(np.arctan2(self.width / 2, fx))
+        half_v = float(np.arctan2(self.height / 2, fy))
+        if self.distortion_model == "plumb_bob":
+            return half_h, half_v
+        w, h = self.width - 1, self.height - 1
+        t = np.linspace(0, 1, 33)
+        border = np.concatenate([np.stack([t * w, 0 * t], 1), np.stack([t * w, 0 * t + h], 1),
+                                 np.stack([0 * t, t * h], 1), np.stack([0 * t + w, t * h], 1)])  # fmt: skip
+        rays = self.rays_of(border)
+        az = np.abs(np.arctan2(rays[:, 0], rays[:, 2]))
+        el = np.abs(np.arctan2(rays[:, 1], rays[:, 2]))
+        return max(half_h, float(az.max())), max(half_v, float(el.max()))
+
+    def rays_of(self, pixels: np.ndarray) -> np.ndarray:
+        """Unit rays (N, 3) in the optical frame through pixels (N, 2) (undistorted)."""
+        pix = np.asarray(pixels, np.float64).reshape(-1, 1, 2)
         if self.distortion_model == "equidistant":
             norm = cv2.fisheye.undistortPoints(pix, self.K, self.D[:4])
         else:
@@ -76,8 +111,7 @@ class CameraModel:
             norm = cv2.undistortPoints(pix, self.K, self.D, None, None, criteria=crit)
         norm = norm.reshape(-1, 2)
         rays = np.concatenate([norm, np.ones((len(norm), 1))], 1)
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        return rays.reshape(us.shape[0], us.shape[1], 3)
+        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
     # --- (de)serialisation ------------------------------------------------------------------
     def to_dict(self) -> dict:

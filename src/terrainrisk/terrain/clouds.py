@@ -518,9 +518,7 @@ def build_frame_cloud(
 def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_deg: float = 5.0):
     """A crop keeping points in front of the camera, within its field of view plus a margin."""
     T_cam_odom = invert(T_odom_cam)
-    fx, fy = camera.K[0, 0], camera.K[1, 1]
-    half_h = np.arctan2(camera.width / 2, fx) + np.radians(margin_deg)
-    half_v = np.arctan2(camera.height / 2, fy) + np.radians(margin_deg)
+    half_h, half_v = (a + np.radians(margin_deg) for a in camera.half_fov())
 
     def crop(xyz: np.ndarray) -> np.ndarray:
         pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
