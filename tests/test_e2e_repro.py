@@ -239,3 +239,34 @@ def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
     assert "resnet50" in (tiny_repo / "reports/table1.md").read_text()
     shown = run([*DVC, "exp", "show", "--json"], tiny_repo).stdout
     assert "auroc" in shown.lower()
+
+
+PER_BAG_STAGES = ("simulate", "extract", "poses", "clouds", "labels")
+
+
+def test_run_cache_shares_per_bag_stages_between_machines(tiny_repo, tmp_path):
+    """Machine A pushes its run-cache to a shared remote; machine B, a clone that has never seen
+    A's dvc.lock, pulls the run-cache and reproduces the per-bag stages without running any:
+    every one is restored from A's results, byte-identical."""
+    remote = tmp_path / "shared"
+    run([*DVC, "remote", "add", "-f", "shared", str(remote)], tiny_repo)
+    run([*DVC, "push", "-r", "shared", "--run-cache"], tiny_repo)
+    first = run(["git", "rev-list", "--max-parents=0", "HEAD"], tiny_repo).stdout.split()[0]
+    machine_b = tmp_path / "machine_b"
+    run(["git", "clone", "-q", str(tiny_repo), str(machine_b)], tmp_path)
+    run(["git", "checkout", "-q", first], machine_b)
+    assert not (machine_b / "dvc.lock").exists()  # B has only the code and params
+    run([*DVC, "remote", "add", "-f", "-d", "shared", str(remote)], machine_b)
+    # fetch, not pull: B has no dvc.lock to check out. fetch --run-cache downloads the run log
+    # only; repro --pull downloads the outputs of each stage it restores from it
+    run([*DVC, "fetch", "--run-cache"], machine_b)
+    res = run([*DVC, "repro", "--pull", *PER_BAG_STAGES], machine_b)
+    assert "Running stage" not in res.stdout, res.stdout + res.stderr
+    assert "is cached - skipping run" in res.stdout, res.stdout
+    lock = yaml.safe_load((machine_b / "dvc.lock").read_text())
+    restored = [name for name in lock["stages"] if name.split("@")[0] in PER_BAG_STAGES]
+    assert {name.split("@")[0] for name in restored} == set(PER_BAG_STAGES), restored
+    for name in restored:
+        for out in lock["stages"][name].get("outs", []):
+            got, want = machine_b / out["path"], tiny_repo / out["path"]
+            assert _digest(got) == _digest(want), f"{out['path']} differs on machine B"
