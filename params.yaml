@@ -454,6 +454,8 @@ model:
     reg_covar: 0.001
     pixels_per_frame: 2000
     max_iter: 200
+    inits: 1
+    trim: 0.05
     backbone: resnet18
     bottleneck: 256
     decoder_channels:
@@ -478,6 +480,8 @@ model:
     reg_covar: 0.001
     pixels_per_frame: 2000
     max_iter: 200
+    inits: 1
+    trim: 0.0
     backbone: resnet18
     bottleneck: 256
     decoder_channels:
@@ -513,6 +517,8 @@ model:
     reg_covar: 0.001
     pixels_per_frame: 2000
     max_iter: 200
+    inits: 1
+    trim: 0.05
 train:
   seed: 0
   seeds: 3

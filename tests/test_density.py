@@ -72,6 +72,29 @@ def test_unknown_features_are_config_errors(bad) -> None:
         check_features(bad)
 
 
+def test_trimmed_fit_ignores_the_masks_stray_pixels() -> None:
+    """5 % of the 'driven' samples are scattered far from the driven terrain (grass, the edge
+    of a bush): untrimmed, the mixture stretches a component over them and a far pixel looks
+    familiar; trimmed, it is unlikely, while the driven terrain keeps its fit."""
+    rng = np.random.default_rng(3)
+    driven = rng.normal(0.0, 1.0, size=(4750, 4))
+    stray = rng.uniform(-12.0, 12.0, size=(250, 4))
+    samples = np.concatenate([driven, stray])
+    nll = {}
+    for trim in (0.0, 0.06):
+        model = DensityModel(FEATURES, 2, (1, 2))
+        fit_mixture(model, samples, "full", 1e-3, 200, seed=0, trim=trim)
+        z_stray = (torch.full((4,), 6.0) - model.feat_mean) / model.feat_std
+        z_driven = (torch.zeros(4) - model.feat_mean) / model.feat_std
+        y = torch.stack([z_driven, z_stray])[:, None, :] - model.means[None]
+        y = torch.einsum("pkd,kde->pke", y, model.prec_chol)
+        log_det = torch.diagonal(model.prec_chol, dim1=-2, dim2=-1).log().sum(-1)
+        log_prob = -0.5 * (y * y).sum(-1) + log_det + model.log_weights
+        nll[trim] = (-torch.logsumexp(log_prob, -1)).numpy()
+    assert nll[0.06][1] > nll[0.0][1] + 20  # the stray pixels: familiar untrimmed, unlikely trimmed
+    assert abs(nll[0.06][0] - nll[0.0][0]) < 1.0  # the driven terrain: as likely as before
+
+
 def test_model_nll_equals_scikit_learn() -> None:
     rng = np.random.default_rng(1)
     model = DensityModel(FEATURES, 3, (16, 24))

@@ -1,5 +1,5 @@
 # @package model.colour
-# The floor every learned model must beat (issue 13): a Gaussian mixture (6 components, full
+# The floor every learned model must beat : a Gaussian mixture (6 components, full
 # covariance) over per-pixel CIELAB colour and the 5x5 local std of L, fitted on the driven
 # pixels, scored as negative log-likelihood. Every conf/model file has the same keys.
 kind: density
@@ -10,6 +10,8 @@ covariance: full
 reg_covar: 1.0e-3
 pixels_per_frame: 2000
 max_iter: 200
+inits: 1                        # EM runs from different seeded starts; the most likely is kept
+trim: 0.0                       # the plain fit the issue defines (density: 0.05)
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256
 decoder_channels: [256, 128, 64, 32, 16]

@@ -11,6 +11,8 @@ covariance: full                # full | diag
 reg_covar: 1.0e-3               # added to the covariance diagonal (standardised units)
 pixels_per_frame: 2000          # driven pixels drawn per training frame for the fit
 max_iter: 200                   # EM iterations at most
+inits: 1                        # EM runs from different seeded starts; the most likely is kept
+trim: 0.05                      # share of least likely training pixels dropped, then refit
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256
 decoder_channels: [256, 128, 64, 32, 16]

@@ -15,3 +15,5 @@ covariance: full
 reg_covar: 1.0e-3
 pixels_per_frame: 2000
 max_iter: 200
+inits: 1                        # EM runs from different seeded starts; the most likely is kept
+trim: 0.05                      # share of least likely training pixels dropped, then refit

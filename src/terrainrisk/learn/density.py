@@ -213,9 +213,10 @@ def sample_driven_pixels(
 
 def fit_mixture(
     model: DensityModel, samples: np.ndarray, covariance: str, reg_covar: float, max_iter: int,
-    seed: int,
+    seed: int, inits: int = 1, trim: float = 0.0,
 ) -> None:  # fmt: skip
-    """Fit the mixture (scikit-learn EM, seeded) to feature samples (P, D); set the buffers."""
+    """Fit the mixture (scikit-learn EM, seeded; the most likely of ``inits`` runs) to feature
+    samples (P, D); set the buffers."""
     from sklearn.mixture import GaussianMixture
 
     if covariance not in COVARIANCES:
@@ -231,9 +232,19 @@ def fit_mixture(
     mean = samples.mean(0)
     std = np.maximum(samples.std(0), 1e-6)
     z = (samples - mean) / std
-    gmm = GaussianMixture(
-        k, covariance_type=covariance, reg_covar=reg_covar, max_iter=max_iter, random_state=seed
-    ).fit(z)
+
+    def em(data: np.ndarray) -> GaussianMixture:
+        return GaussianMixture(
+            k, covariance_type=covariance, reg_covar=reg_covar, max_iter=max_iter,
+            random_state=seed, n_init=inits,
+        ).fit(data)  # fmt: skip
+
+    gmm = em(z)
+    if trim > 0:
+        # the masks are labels without a human: a few of their pixels are not driven terrain
+        # (grass on the track, an edge of a bush); refit without the least likely share of them
+        loglik = gmm.score_samples(z)
+        gmm = em(z[loglik > np.quantile(loglik, trim)])
     if not gmm.converged_:
         log.warning("density fit: EM did not converge in %d iterations", max_iter)
     prec = gmm.precisions_cholesky_

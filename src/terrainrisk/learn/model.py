@@ -69,6 +69,12 @@ class ModelConfig:
     """density: driven pixels drawn at random from each training frame for the fit."""
     max_iter: int = 200
     """density: EM iterations at most."""
+    inits: int = 1
+    """density: EM runs from different seeded k-means starts; the most likely fit is kept (EM
+    on these features has several optima, and one run can land in either as the data move)."""
+    trim: float = 0.05
+    """density: share of the least likely training pixels dropped before a second fit (robust to
+    the masks' own errors: pixels of a mask that are not driven terrain)."""
 
     def validate(self) -> None:
         """Raise ConfigError for impossible values."""
@@ -88,6 +94,8 @@ class ModelConfig:
                 ("reg_covar", self.reg_covar > 0, "> 0"),
                 ("pixels_per_frame", self.pixels_per_frame >= 1, ">= 1"),
                 ("max_iter", self.max_iter >= 1, ">= 1"),
+                ("inits", self.inits >= 1, ">= 1"),
+                ("trim", 0.0 <= self.trim < 0.5, "in [0, 0.5)"),
             ]
             for key, ok, expected in checks:
                 if not ok:

@@ -164,8 +164,9 @@ def fit_density(
         map_adapt(model, samples, relevance, model_cfg.reg_covar)
     else:
         fit_mixture(
-            model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed
-        )
+            model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed,
+            model_cfg.inits, model_cfg.trim,
+        )  # fmt: skip
     nll = []
     with torch.no_grad():
         for i in range(len(val_set)):
