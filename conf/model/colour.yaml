@@ -1,5 +1,5 @@
 # @package model.colour
-# The floor every learned model must beat : a Gaussian mixture (6 components, full
+# The floor every learned model must beat: a Gaussian mixture (6 components, full
 # covariance) over per-pixel CIELAB colour and the 5x5 local std of L, fitted on the driven
 # pixels, scored as negative log-likelihood. Every conf/model file has the same keys.
 kind: density
