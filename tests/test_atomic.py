@@ -135,3 +135,27 @@ def test_atomic_file_and_path(tmp_path):
     (tmp_path / "d").mkdir()
     with pytest.raises(OutputError, match="exists as a folder"), atomic_file(tmp_path / "d"):
         pass
+
+
+def test_dvc_gitignores_are_neither_foreign_nor_lost(tmp_path):
+    """A fresh clone has eval/<x>/ holding only DVC's .gitignore (the metrics are git-tracked and
+    DVC removed them before the run): the stage may write there, and the .gitignore files DVC
+    keeps beside its cached outputs (also nested, as in live/plots/) survive the swap."""
+    target = tmp_path / "eval_x"
+    (target / "live" / "plots").mkdir(parents=True)
+    (target / ".gitignore").write_text("/figures\n")
+    (target / "live" / "plots" / ".gitignore").write_text("/images\n")
+    with output_policy("evaluate"), atomic_dir(target) as tmp:
+        (tmp / "metrics.json").write_text("{}")
+        (tmp / "live" / "plots").mkdir(parents=True)
+    assert (target / ".gitignore").read_text() == "/figures\n"
+    assert (target / "live" / "plots" / ".gitignore").read_text() == "/images\n"
+    assert read_marker(target) == "evaluate"
+    # a user's file beside it still makes the folder foreign
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / ".gitignore").write_text("x\n")
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError), output_policy("evaluate"), atomic_dir(other):
+        pass
+    assert (other / "notes.txt").read_text() == "mine"

@@ -35,6 +35,10 @@ from pathlib import Path
 from terrainrisk.core.errors import TerrainRiskError
 
 MARKER = ".terrainrisk-output.json"
+DVC_GITIGNORE = ".gitignore"
+"""DVC writes one beside the cached outputs inside a stage's folder (eval/<x>/, reports/, a
+model's live/plots/): it is git's business, not data, so it neither makes a folder foreign nor
+gets lost when the folder is replaced (see :func:`_carry_gitignores`)."""
 """The marker file every folder output carries: ``{"stage": <owner>}``."""
 
 
@@ -129,7 +133,7 @@ def check_output(
         owned = set(owned)
         if stage is None and not any(e in owned for e in entries):
             return
-    elif not [e for e in entries if e != MARKER]:
+    elif not [e for e in entries if e != MARKER and not _only_gitignores(target / e)]:
         return
     what = f"an output of stage '{stage}'" if stage else f"not an earlier '{policy.owner}' output"
     raise OutputError(f"output folder {target} exists and is {what} (no {MARKER} naming "
@@ -246,6 +250,7 @@ def atomic_dir(
             for e in list(target.iterdir()):
                 if e.name not in owned and e.name != MARKER and not (tmp / e.name).exists():
                     os.replace(e, tmp / e.name)
+        _carry_gitignores(target, tmp)
         _swap(tmp, target)
     except BaseException:
         _remove(tmp)
@@ -278,6 +283,26 @@ def _exchange(a: Path, b: Path) -> bool:
     if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
         return False
     raise OSError(err, os.strerror(err), str(b))
+
+
+def _only_gitignores(path: Path) -> bool:
+    """DVC's .gitignore, or a folder holding nothing but them (left where DVC removed outputs)."""
+    if path.is_symlink() or not path.is_dir():
+        return path.name == DVC_GITIGNORE and path.is_file() and not path.is_symlink()
+    entries = list(path.iterdir())
+    return bool(entries) and all(_only_gitignores(e) for e in entries)
+
+
+def _carry_gitignores(target: Path, tmp: Path) -> None:
+    """Copy DVC's .gitignore files of the old ``target`` into the new tree where it has none of
+    its own (otherwise git would see the cached outputs beside them as new files)."""
+    if not target.is_dir():
+        return
+    for old in target.rglob(DVC_GITIGNORE):
+        new = tmp / old.relative_to(target)
+        if not new.exists():
+            new.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(old, new)
 
 
 def _swap(tmp: Path, target: Path) -> None:
