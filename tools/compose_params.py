@@ -33,8 +33,6 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def known_sections(conf: Path) -> set[str]:
     """The top-level sections conf/ composes: its config groups and config.yaml's own keys."""
-    import yaml
-
     names = {d.name for d in conf.iterdir() if d.is_dir() and not d.name.startswith((".", "_"))}
     doc = _load_yaml(conf / "config.yaml")
     for key in doc:
@@ -45,7 +43,6 @@ def known_sections(conf: Path) -> set[str]:
             for k in entry:
                 group, _, package = str(k).partition("@")
                 names.add((package or group).split(".")[0].split("/")[0])
-    del yaml
     return names
 
 

@@ -210,6 +210,17 @@ def _tmp_name(target: Path, kind: str = "tmp") -> Path:
     return target.parent / f".{target.name}.{kind}-{os.getpid()}"
 
 
+def _fresh_tmpdir(target: Path) -> Path:
+    """This process's empty temporary folder beside ``target`` (a leftover of it removed)."""
+    tmp = _tmp_name(target)
+    _remove(tmp)
+    try:
+        tmp.mkdir()
+    except OSError as exc:
+        raise OutputError(f"output {target}: cannot create {tmp}: {exc.strerror}") from exc
+    return tmp
+
+
 @contextlib.contextmanager
 def atomic_dir(
     target: str | Path,
@@ -236,12 +247,7 @@ def atomic_dir(
     check_output(target, inputs, guard)
     _mkparent(target)
     clean_stale(target, owned)
-    tmp = _tmp_name(target)
-    _remove(tmp)
-    try:
-        tmp.mkdir()
-    except OSError as exc:
-        raise OutputError(f"output {target}: cannot create {tmp}: {exc.strerror}") from exc
+    tmp = _fresh_tmpdir(target)
     try:
         write_marker(tmp)
         yield tmp
@@ -368,12 +374,7 @@ def _atomic_path(target: Path) -> Iterator[Path]:
     _check_file_target(target)
     _mkparent(target)
     clean_stale(target)
-    tmpdir = _tmp_name(target)
-    _remove(tmpdir)
-    try:
-        tmpdir.mkdir()
-    except OSError as exc:
-        raise OutputError(f"output {target}: cannot create {tmpdir}: {exc.strerror}") from exc
+    tmpdir = _fresh_tmpdir(target)
     tmp = tmpdir / target.name
     try:
         yield tmp
