@@ -33,3 +33,26 @@ def tiny_site(site: str = "arroyo") -> list[str]:
 
 def tiny_params(*extra: str, site: str = "arroyo") -> DictConfig:
     return apply_overrides(read_params(ROOT / "params.yaml"), [*TINY, *tiny_site(site), *extra])
+
+
+def run_stage(main, *argv) -> None:
+    """Run a stage's main through its error boundary, as `dvc repro` does; it must succeed."""
+    from stages._cli import run_main
+
+    assert run_main(main, [str(a) for a in argv]) == 0
+
+
+def simulate_to_poses(d: dict[str, Path], params: DictConfig, bag: str) -> None:
+    """Save ``params`` as d["params"], then simulate (site arroyo) into d["bag"], d["truth"],
+    d["testset"], and run extract and poses into d["extracted"], d["poses"]."""
+    from omegaconf import OmegaConf
+
+    from stages import extract, poses, simulate
+
+    d["params"] = d["bag"].parent / "params.yaml"
+    OmegaConf.save(params, d["params"])
+    p = ("--params", d["params"])
+    run_stage(simulate.main, *p, "--site", "arroyo", "--bag", d["bag"], "--truth", d["truth"],
+              "--testset", d["testset"])  # fmt: skip
+    run_stage(extract.main, *p, "--bag-id", bag, "--out", d["extracted"])
+    run_stage(poses.main, *p, "--bag-id", bag, "--extracted", d["extracted"], "--out", d["poses"])

@@ -15,16 +15,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from omegaconf import OmegaConf
-from simtiny import tiny_params
+from simtiny import run_stage, simulate_to_poses, tiny_params
 
-from stages import clouds, extract, labels, poses, score, simulate
+from stages import clouds, labels, score
 from stages._cli import run_main
 
 BAG = "arroyo_train"
-
-
-def _run(main, *argv) -> None:
-    assert run_main(main, [str(a) for a in argv]) == 0
 
 
 @pytest.fixture(scope="module")
@@ -37,28 +33,22 @@ def drive(tmp_path_factory) -> dict[str, Path]:
     params = tiny_params(
         f"dataset.bags.{BAG}.path={d['bag']}", f"dataset.truth.{BAG}.path={d['truth']}"
     )
-    d["params"] = tmp / "params.yaml"
-    OmegaConf.save(params, d["params"])
-    p = ("--params", d["params"])
-    _run(simulate.main, *p, "--site", "arroyo", "--bag", d["bag"], "--truth", d["truth"],
-         "--testset", d["testset"])  # fmt: skip
-    _run(extract.main, *p, "--bag-id", BAG, "--out", d["extracted"])
-    _run(poses.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--out", d["poses"])
+    simulate_to_poses(d, params, BAG)
     return d
 
 
 @pytest.fixture(scope="module")
 def clouds_out(drive) -> Path:
-    _run(clouds.main, "--params", drive["params"], "--bag-id", BAG, "--extracted",
-         drive["extracted"], "--poses", drive["poses"], "--out", drive["clouds"])  # fmt: skip
+    run_stage(clouds.main, "--params", drive["params"], "--bag-id", BAG, "--extracted",
+              drive["extracted"], "--poses", drive["poses"], "--out", drive["clouds"])  # fmt: skip
     return drive["clouds"]
 
 
 @pytest.fixture(scope="module")
 def labels_out(drive, clouds_out) -> Path:
-    _run(labels.main, "--params", drive["params"], "--bag-id", BAG, "--extracted",
-         drive["extracted"], "--poses", drive["poses"], "--clouds", clouds_out,
-         "--out", drive["labels"])  # fmt: skip
+    run_stage(labels.main, "--params", drive["params"], "--bag-id", BAG, "--extracted",
+              drive["extracted"], "--poses", drive["poses"], "--clouds", clouds_out,
+              "--out", drive["labels"])  # fmt: skip
     return drive["labels"]
 
 
@@ -150,9 +140,9 @@ def test_labels_distance_horizon_and_min_speed_on_a_drive_that_stops(drive, clou
     params.labels.min_horizon_s = 0.5
     OmegaConf.save(params, tmp_path / "params.yaml")
     out = tmp_path / "labels"
-    _run(labels.main, "--params", tmp_path / "params.yaml", "--bag-id", BAG, "--extracted",
-         drive["extracted"], "--poses", tmp_path / "poses", "--clouds", clouds_out,
-         "--out", out)  # fmt: skip
+    run_stage(labels.main, "--params", tmp_path / "params.yaml", "--bag-id", BAG, "--extracted",
+              drive["extracted"], "--poses", tmp_path / "poses", "--clouds", clouds_out,
+              "--out", out)  # fmt: skip
     table = pd.read_parquet(out / "frames.parquet")
     rel = table["stamp_ns"].to_numpy(np.int64) / 1e9 - t0
     slow = table["flags"].str.contains("slow").to_numpy()
@@ -173,9 +163,9 @@ def test_labels_distance_horizon_and_min_speed_on_a_drive_that_stops(drive, clou
 
 def test_score_stage_scores_against_the_truth(drive, labels_out):
     out = drive["score"]
-    _run(score.main, "--params", drive["params"], "--bag-id", BAG, "--truth", drive["truth"],
-         "--extracted", drive["extracted"], "--poses", drive["poses"], "--clouds", drive["clouds"],
-         "--labels", labels_out, "--out", out)  # fmt: skip
+    run_stage(score.main, "--params", drive["params"], "--bag-id", BAG, "--truth", drive["truth"],
+              "--extracted", drive["extracted"], "--poses", drive["poses"], "--clouds", drive["clouds"],
+              "--labels", labels_out, "--out", out)  # fmt: skip
     m = json.loads((out / "metrics.json").read_text())
     assert set(m) == {"clouds", "labels", "labels_true_poses", "params"}
     for group in ("labels", "labels_true_poses"):

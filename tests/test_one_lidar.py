@@ -11,17 +11,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from omegaconf import OmegaConf
-from simtiny import tiny_params
+from simtiny import run_stage, simulate_to_poses, tiny_params
 
-from stages import clouds, extract, labels, poses, simulate
-from stages._cli import run_main
+from stages import clouds, labels
 
 ROOT = Path(__file__).resolve().parent.parent
 BAG = "arroyo_train"
-
-
-def _run(main, *argv) -> None:
-    assert run_main(main, [str(a) for a in argv]) == 0
 
 
 @pytest.fixture(scope="module")
@@ -37,17 +32,12 @@ def car_drive(tmp_path_factory) -> dict[str, Path]:
     sensors.lidar_model = params.sensors.lidar_model
     params.sensors = sensors
     params.vehicle = OmegaConf.load(ROOT / "conf" / "vehicle" / "car.yaml")
-    d["params"] = tmp / "params.yaml"
-    OmegaConf.save(params, d["params"])
+    simulate_to_poses(d, params, BAG)
     p = ("--params", d["params"])
-    _run(simulate.main, *p, "--site", "arroyo", "--bag", d["bag"], "--truth", d["truth"],
-         "--testset", d["testset"])  # fmt: skip
-    _run(extract.main, *p, "--bag-id", BAG, "--out", d["extracted"])
-    _run(poses.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--out", d["poses"])
-    _run(clouds.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--poses", d["poses"],
-         "--out", d["clouds"])  # fmt: skip
-    _run(labels.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--poses", d["poses"],
-         "--clouds", d["clouds"], "--out", d["labels"])  # fmt: skip
+    run_stage(clouds.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--poses", d["poses"],
+              "--out", d["clouds"])  # fmt: skip
+    run_stage(labels.main, *p, "--bag-id", BAG, "--extracted", d["extracted"], "--poses", d["poses"],
+              "--clouds", d["clouds"], "--out", d["labels"])  # fmt: skip
     return d
 
 
