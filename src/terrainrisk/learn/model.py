@@ -58,7 +58,8 @@ class ModelConfig:
     features: list[str] = field(
         default_factory=lambda: ["a_centred", "b_centred", "L_std5", "L_std11"]
     )
-    """density: pixel features (terrainrisk.learn.density: L, a, b, *_centred, L_std<k>)."""
+    """density: pixel features (terrainrisk.learn.density: L, a, b, *_centred, *_chroma_centred,
+    L_std<k>, logY_std<k>)."""
     components: int = 6
     """density: Gaussian mixture components."""
     covariance: str = "full"
