@@ -615,6 +615,7 @@ extract:
   tf_dynamic: false
   workers: 2
   png_compression: 1
+  scan_fields: []
 poses:
   source:
     kind: odometry

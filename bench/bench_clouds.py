@@ -149,9 +149,7 @@ def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
             poses_dir / "poses.parquet", max_gap_ns=int(cfg.max_pose_gap_s * 1e9)
         )
         lidar_ids = list(tfs["lidars"])
-        scans = {
-            lid: tc.LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids
-        }
+        scans = {lid: tc.LidarScans.load(extracted / "scans" / lid, lid) for lid in lidar_ids}
     T_base_lidar = {lid: tfs["lidars"][lid]["T_base_frame"] for lid in lidar_ids}
     T_base_cam = tfs["camera"]["T_base_frame"]
     cache = TimedCache(scans, T_base_lidar, pose_i, cfg, box)

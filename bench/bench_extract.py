@@ -1,12 +1,16 @@
-"""Throughput of the `extract` stage against a bare rosbags read + deserialise loop, same bag.
+"""Throughput of the `extract` stage against a bare rosbags read and against `cp`, same bag.
 
     .venv/bin/python bench/bench_extract.py [--seconds 10] [--sizes 480x297,960x594] [--bag X.bag]
 
 Without ``--bag`` it writes a simulator-style ROS1 bag per image size (textured JPEG camera at
 10 Hz, CameraInfo, /tf_static, three VLP-32C-sized PointCloud2 topics at 10 Hz, odometry) into a
 temporary folder. The bare loop reads and deserialises exactly the messages the stage reads
-(camera, camera info, LiDARs, /tf_static); both are timed in the same run. Prints MB/s (bag
-payload bytes of those messages per second) and camera frames/s for both, and their ratio.
+(camera, camera info, LiDARs, /tf_static); `cp` copies the bag to the same disk (neither is synced
+to disk, and each reads the bag from the file cache, as the stage does in a pipeline). All are
+timed in the same run. Prints MB/s (bag bytes per second) for each, the ratios extract / cp and
+extract / bare read, and the bytes extract wrote per bag byte (images and scans: the scans keep
+only x, y, z and the point time, 16 of the simulator's 22 bytes per point, and each point is
+written once).
 """
 
 from __future__ import annotations
@@ -46,17 +50,27 @@ def bare_read(bag_path, sensors) -> tuple[float, int, int]:
     return time.perf_counter() - t0, nbytes, frames
 
 
+def _tree_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
 def bench_one(bag_path: Path, work: Path, repeats: int) -> None:
     params = read_params(params_for(str(bag_path), work))
     cfg, entry, sensors = load_config(params, "tiny")
     size = bag_path.stat().st_size / 1e6
-    best_bare, best_stage = float("inf"), float("inf")
+    best_bare, best_stage, best_cp = float("inf"), float("inf"), float("inf")
     for r in range(repeats):
         sec, nbytes, frames = bare_read(bag_path, sensors)
         best_bare = min(best_bare, sec)
         t0 = time.perf_counter()
+        shutil.copyfile(bag_path, work / "copy.bag")
+        best_cp = min(best_cp, time.perf_counter() - t0)
+        (work / "copy.bag").unlink()
+        t0 = time.perf_counter()
         m = extract_bag(cfg, entry, sensors, work / f"out{r}", "tiny")
         best_stage = min(best_stage, time.perf_counter() - t0)
+        written = _tree_bytes(work / f"out{r}")
+        scans = _tree_bytes(work / f"out{r}" / "scans")
         shutil.rmtree(work / f"out{r}")
     mb = nbytes / 1e6
     print(f"  bag {bag_path.name}: {size:.1f} MB on disk, {mb:.1f} MB payload read, {frames} camera frames, "
@@ -67,7 +81,11 @@ def bench_one(bag_path: Path, work: Path, repeats: int) -> None:
     print(
         f"  extract stage               : {best_stage:6.2f} s  {mb / best_stage:7.1f} MB/s  {frames / best_stage:7.1f} frames/s"
     )
-    print(f"  stage / bare rate           : {best_bare / best_stage:.2f} (goal >= 0.5)")
+    print(f"  cp of the bag, same disk     : {best_cp:6.2f} s  {size / best_cp:7.1f} MB/s")
+    print(f"  stage / bare rate           : {best_bare / best_stage:.2f}")
+    print(f"  stage / cp rate (bag bytes) : {best_cp / best_stage:.2f} (goal >= 0.5)")
+    print(f"  bytes written per bag byte  : {written / 1e6 / size:.2f} (scans {scans / 1e6 / size:.2f}, "
+          f"images and tables {(written - scans) / 1e6 / size:.2f})")  # fmt: skip
 
 
 def main() -> None:

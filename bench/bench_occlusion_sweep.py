@@ -67,7 +67,7 @@ def frames_to_label(
     camera = CameraModel.load(ext / "camera.yaml")
     T_base_cam = tfs["camera"]["T_base_frame"]
     lidar_ids = list(tfs["lidars"])
-    scans = {lid: LidarScans.load(ext / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    scans = {lid: LidarScans.load(ext / "scans" / lid, lid) for lid in lidar_ids}
     gap = int(clouds_cfg.max_pose_gap_s * 1e9)
     if use_true_poses:
         gt = pd.read_parquet(truth / "poses_gt.parquet")

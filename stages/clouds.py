@@ -3,7 +3,7 @@
 python -m stages.clouds --bag-id ID --extracted data/extracted/ID --poses data/poses/ID --out data/clouds/ID
 
 Reads ``clouds``, ``vehicle.body_box`` and ``sensors.lidars.<id>.time_field``; writes ``frames/<stamp_ns>.npz``, ``summary.parquet``,
-``scans.parquet``, ``kept/<lidar>.npz`` and ``meta.json`` into ``--out`` (see
+``scans.parquet``, ``kept/<lidar>_{pre_dust,kept}.npy`` and ``meta.json`` into ``--out`` (see
 ``terrainrisk.terrain.cloud_build``).
 """
 

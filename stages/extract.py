@@ -3,7 +3,7 @@
     python -m stages.extract --bag-id <id> --out data/extracted/<id> [key=value ...]
 
 Reads ``dataset.bags.<id>``, ``sensors`` (with the bag's ``overrides``) and ``extract``; writes
-``frames.parquet``, ``images/``, ``camera.yaml``, ``transforms.yaml``, ``scans/<lidar>.npz`` and
+``frames.parquet``, ``images/``, ``camera.yaml``, ``transforms.yaml``, ``scans/<lidar>/`` and
 ``manifest.json`` atomically into ``--out`` (see ``terrainrisk.io.extraction``).
 """
 

@@ -1,4 +1,4 @@
-"""Bag opening, scan files, PointCloud2 decoding through its fields, image decoding helpers."""
+"""Bag opening, PointCloud2 decoding through its fields, image decoding helpers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.io import pointcloud2
-from terrainrisk.io.bags import ScanWriter, bag_paths, load_scans
+from terrainrisk.io.bags import bag_paths
 from terrainrisk.io.images import (
     FrameSelector,
     encode_compressed,
@@ -18,53 +18,6 @@ from terrainrisk.io.images import (
     png_size,
     raw_to_array,
 )
-
-
-def _fields(n, seed):
-    rng = np.random.default_rng(seed)
-    return {
-        "x": rng.normal(size=n).astype(np.float32),
-        "y": rng.normal(size=n).astype(np.float32),
-        "z": rng.normal(size=n).astype(np.float32),
-        "ring": rng.integers(0, 32, n).astype(np.uint16),
-    }
-
-
-def test_scan_writer_sorts_scans_and_keeps_point_order(tmp_path):
-    w = ScanWriter(tmp_path / "front.npz", "front")
-    scans = {30: _fields(5, 3), 10: _fields(7, 1), 20: _fields(0, 2)}
-    for st, f in scans.items():  # out of stamp order
-        w.add(st, f, dropped=st // 10)
-    summary = w.close()
-    assert summary == {
-        "scans": 3,
-        "points": 12,
-        "dropped": 6,
-        "fields": {"x": "float32", "y": "float32", "z": "float32", "ring": "uint16"},
-    }
-    assert not (tmp_path / ".front.parts").exists()
-    ss = load_scans(tmp_path / "front.npz")
-    assert (
-        ss.stamp_ns.tolist() == [10, 20, 30]
-        and ss.offsets.tolist() == [0, 7, 7, 12]
-        and ss.dropped.tolist() == [1, 2, 3]
-    )
-    for i, st in enumerate([10, 20, 30]):
-        for k, v in scans[st].items():
-            np.testing.assert_array_equal(ss.scan(i)[k], v)
-    assert ss.nearest(24) == 1 and ss.nearest(26) == 2 and ss.nearest(-5) == 0
-
-
-def test_scan_writer_rejects_changing_fields(tmp_path):
-    w = ScanWriter(tmp_path / "a.npz", "LiDAR 'a'")
-    w.add(1, _fields(3, 0), 0)
-    f = _fields(3, 1)
-    f["ring"] = f["ring"].astype(np.uint8)
-    with pytest.raises(InputError, match="LiDAR 'a': scan 1 has fields"):
-        w.add(2, f, 0)
-    with pytest.raises(InputError, match="lacks array"):
-        np.savez(tmp_path / "b.npz", x=np.zeros(1))
-        load_scans(tmp_path / "b.npz")
 
 
 def _cloud(rec: np.ndarray, fields, height=1, row_pad=0, bigendian=False):

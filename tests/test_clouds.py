@@ -48,7 +48,7 @@ def _scans_of_point(p_odom, T_base_lidar, stamps_ns, interp, lidar_id):
         xs.append(local[:, 0]), ys.append(local[:, 1]), zs.append(local[:, 2])
         offs.append(offs[-1] + len(local))
     cat = lambda a: np.concatenate(a).astype(np.float32)  # noqa: E731
-    return LidarScans(
+    return LidarScans.from_arrays(
         lidar_id,
         np.asarray(stamps_ns, np.int64),
         np.asarray(offs, np.int64),
@@ -111,7 +111,7 @@ def test_temporal_dust_filter_on_planted_dust():
     scan0 = np.vstack([ground(15000), dust])
     scan1 = ground(15000)
     pts = np.vstack([scan0, scan1]).astype(np.float32)
-    sc = LidarScans(
+    sc = LidarScans.from_arrays(
         "a",
         np.array([S // 10, 2 * S // 10]),
         np.array([0, len(scan0), len(pts)]),
@@ -195,7 +195,7 @@ def test_scan_without_pose_is_skipped_and_counted():
     interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
     T_a = np.eye(4)
     sc = _scans_of_point(np.array([[5.0, 0, 0]]), T_a, [S // 2], interp, "a")
-    sc.stamp_ns = np.array([5 * S])  # the scan claims a time the poses do not cover
+    sc.store.stamp_ns = np.array([5 * S])  # the scan claims a time the poses do not cover
     cache = ScanCache({"a": sc}, {"a": T_a}, interp, CloudParams(dust=DustFilter(enabled=False)))
     fc = build_frame_cloud(cache, 5 * S, ["a"])
     assert fc.summary["scans_without_pose"] == 1 and fc.summary["flags"] == "empty"
@@ -211,7 +211,7 @@ def test_voxel_keeps_first_point_per_voxel():
 def test_nan_points_dropped_and_counted():
     t, pos, quat, _ = _poses(t_end_s=1.0)
     interp = PoseInterpolator(t, pos, quat, max_gap_ns=S // 2)
-    sc = LidarScans(
+    sc = LidarScans.from_arrays(
         "a",
         np.array([S // 2]),
         np.array([0, 3]),
@@ -235,16 +235,20 @@ def test_nan_points_dropped_and_counted():
 def test_scan_file_errors(tmp_path, missing):
     from terrainrisk.core.errors import InputError
 
+    folder = tmp_path / "a"
+    folder.mkdir()
     arrays = {
         "stamp_ns": np.zeros(1, np.int64),
         "offsets": np.array([0, 0]),
+        "dropped": np.zeros(1, np.int64),
         "x": np.zeros(0),
         "y": np.zeros(0),
         "z": np.zeros(0),
     }
     del arrays[missing]
-    np.savez(tmp_path / "a.npz", **arrays)
+    for k, v in arrays.items():
+        np.save(folder / f"{k}.npy", v)
     with pytest.raises(InputError, match=missing):
-        LidarScans.load(tmp_path / "a.npz", "a")
+        LidarScans.load(folder, "a")
     with pytest.raises(InputError, match="LiDAR 'b' is configured"):
-        LidarScans.load(tmp_path / "b.npz", "b")
+        LidarScans.load(tmp_path / "b", "b")

@@ -19,6 +19,8 @@ from simtiny import run_stage, tiny_drive
 
 from stages import clouds, labels, score
 from stages._cli import run_main
+from terrainrisk.io.scans import ScanStore
+from terrainrisk.terrain.cloud_build import load_kept
 
 BAG = "arroyo_train"
 
@@ -60,9 +62,13 @@ def test_clouds_stage_writes_one_segmented_cloud_per_frame(drive, clouds_out):
     assert len(z["src"]) == len(z["xyz"])
     scans = pd.read_parquet(clouds_out / "scans.parquet")
     assert {"lidar", "scan", "stamp_ns", "pose_ok", "raw", "dust"} <= set(scans.columns)
-    for lid in meta["lidars"]:
-        with np.load(clouds_out / "kept" / f"{lid}.npz") as k:
-            assert int(k["n"]) > 0
+    for lid in meta["lidars"]:  # the streamed keep flags agree with the per-scan counts
+        n = ScanStore.open(drive["extracted"] / "scans" / lid).n_points
+        flags = load_kept(clouds_out / "kept", lid, n)
+        assert not (flags["kept"] & ~flags["pre_dust"]).any()
+        rows = scans[(scans["lidar"] == lid) & scans["pose_ok"]]
+        assert flags["kept"].sum() == rows["dust"].sum() > 0
+        assert flags["pre_dust"].sum() == rows["body"].sum()
 
 
 def test_labels_stage_writes_masks_and_tables(drive, labels_out):

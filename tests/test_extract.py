@@ -26,7 +26,8 @@ from tinybags import (
 from stages import extract
 from terrainrisk.core.camera import CameraModel
 from terrainrisk.core.errors import ConfigError, InputError
-from terrainrisk.io.bags import load_scans, open_bag
+from terrainrisk.io.bags import open_bag
+from terrainrisk.io.scans import ScanStore
 from terrainrisk.io.tf import load_transforms
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -116,25 +117,25 @@ def test_outputs_of_a_simulator_style_ros1_bag(ros1_drive):
     }
 
 
-def test_scans_keep_every_field_and_the_point_order(ros1_drive):
+def test_scans_keep_the_used_fields_and_the_point_order(ros1_drive):
     _, out = ros1_drive
     spec = DriveSpec()
     for lid in LIDARS:
-        ss = load_scans(out / "scans" / f"{lid}.npz")
+        ss = ScanStore.open(out / "scans" / lid)
         assert len(ss) == 20
         assert (np.diff(ss.stamp_ns) > 0).all() and ss.stamp_ns[0] == T0
         assert ss.offsets.dtype == np.int64 and ss.offsets[-1] == 20 * 62
         assert (ss.dropped == 2).all()  # one NaN and one zero point per scan
-        assert ss.field_names == ["x", "y", "z", "intensity", "ring", "time"]
-        assert ss.fields["x"].dtype == np.float32 and ss.fields["ring"].dtype == np.uint16
+        # x, y, z and the point time; intensity and ring are not read downstream
+        assert sorted(ss.field_names) == ["time", "x", "y", "z"]
+        assert ss.dtypes["x"] == np.float32 and ss.dtypes["time"] == np.float32
         for s in (0, 7, 19):
             want = scan_fields(s * 10 + len(lid), spec)
             keep = np.ones(spec.points, bool)
             keep[[3, 5]] = False
             got = ss.scan(s)
-            for k in want:
+            for k in got:
                 np.testing.assert_array_equal(got[k], want[k][keep])
-            assert np.shares_memory(got["x"], ss.fields["x"])  # views, no copy
         assert ss.xyz(0).shape == (62, 3)
 
 
@@ -151,8 +152,9 @@ def test_manifest_describes_bag_topics_and_outputs(ros1_drive):
     assert m["topics"]["/lio_sam/mapping/odometry"]["count"] == 41
     assert m["topics"]["/velodyne_left/velodyne_points"]["first_ns"] == T0 + 2000
     assert m["frames"]["available"] == 20 and m["frames"]["selected"] == 10
-    assert m["scans"]["front"] == {"file": "scans/front.npz", "scans": 20, "points": 1240, "dropped": 40,
-        "fields": {"x": "float32", "y": "float32", "z": "float32", "intensity": "float32", "ring": "uint16", "time": "float32"}}  # fmt: skip
+    assert m["scans"]["front"] == {"folder": "scans/front/", "scans": 20, "points": 1240, "dropped": 40,
+        "fields": {"x": "float32", "y": "float32", "z": "float32", "time": "float32"},
+        "fields_not_written": ["intensity", "ring"]}  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -193,9 +195,10 @@ def test_ros2_bags_give_the_same_outputs(tmp_path, ros1_drive, storage):
         (out1 / "camera.yaml").read_text()
     )
     assert (out / "transforms.yaml").read_text() == (out1 / "transforms.yaml").read_text()
-    s1, s2 = load_scans(out1 / "scans/left.npz"), load_scans(out / "scans/left.npz")
-    for k in s1.fields:
-        np.testing.assert_array_equal(s1.fields[k], s2.fields[k])
+    s1, s2 = ScanStore.open(out1 / "scans/left"), ScanStore.open(out / "scans/left")
+    assert s1.field_names == s2.field_names
+    for k in s1.field_names:
+        np.testing.assert_array_equal(s1.column(k), s2.column(k))
     m = json.loads((out / "manifest.json").read_text())
     assert m["bag"]["storage"] == storage and m["bag"]["ros_version"] == 2
 
@@ -391,3 +394,24 @@ def test_cli_prints_one_line_error_and_exits_2(tmp_path, small_bag):
     assert (
         len(lines) == 1 and "'/camera/info' not found" in lines[0] and "Traceback" not in r.stderr
     )
+
+
+def test_scan_fields_adds_fields_and_names_a_missing_one(tmp_path):
+    bag = write_drive(tmp_path / "d.bag", DriveSpec(lidars={"front": "velodyne_front"}, points=8))
+    one = {
+        "sensors.lidars": {
+            "front": {"topic": "/velodyne_front/velodyne_points", "frame": "velodyne_front"}
+        }
+    }
+    out = run_extract(tmp_path, bag, "extract.scan_fields=[ring]", replace=one)
+    ss = ScanStore.open(out / "scans" / "front")
+    assert (
+        sorted(ss.field_names) == ["ring", "time", "x", "y", "z"] and ss.dtypes["ring"] == np.uint16
+    )
+    with pytest.raises(
+        InputError, match="'extract.scan_fields' asks for reflectivity.*its fields are x, y, z"
+    ):
+        run_extract(tmp_path, bag, "extract.scan_fields=[reflectivity]", replace=one, out="b")
+    with pytest.raises(ConfigError, match="extract.scan_fields"):
+        run_extract(tmp_path, bag, "extract.scan_fields=[x]", replace=one, out="c")
+    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()  # nothing half-written

@@ -4,6 +4,7 @@ written for each layout through extract, the real Luminar recording, and the bad
 from __future__ import annotations
 
 import logging
+import re
 
 import numpy as np
 import pytest
@@ -48,7 +49,7 @@ def test_each_layout_gives_the_written_times(tmp_path, layout, setting):
     spec = DriveSpec(duration_s=0.5, time_layout=layout)
     field = layout if setting == "preset" else None
     out = _extract(tmp_path, spec, field)
-    sc = LidarScans.load(out / "scans" / "front.npz", "front", field or "auto")
+    sc = LidarScans.load(out / "scans" / "front", "front", field or "auto")
     assert sc.time_layout is not None
     # livox and hesai share the field `timestamp`: auto finds the first (same reading)
     assert sc.time_layout.name == (layout if layout != "hesai" or field else "livox")
@@ -71,7 +72,7 @@ def test_absolute_times_in_microseconds_are_read_as_such():
 def test_a_foreign_clock_is_reanchored_at_the_stamp_with_one_warning(tmp_path, caplog):
     spec = DriveSpec(duration_s=0.5, time_layout="luminar", clock_offset_s=-3600.0)
     out = _extract(tmp_path, spec)
-    sc = LidarScans.load(out / "scans" / "front.npz", "front")
+    sc = LidarScans.load(out / "scans" / "front", "front")
     with caplog.at_level(logging.WARNING):
         for i in range(len(sc)):
             t = sc.point_times_ns(i)
@@ -85,7 +86,7 @@ def test_scans_without_a_time_field_go_without_deskew_with_one_warning_per_lidar
     out = _extract(tmp_path, spec)
     with caplog.at_level(logging.WARNING):
         for lid in spec.lidars:
-            sc = LidarScans.load(out / "scans" / f"{lid}.npz", lid)
+            sc = LidarScans.load(out / "scans" / lid, lid)
             assert sc.time_layout is None
             assert all(sc.point_times_ns(i) is None for i in range(len(sc)))
     warned = [r.getMessage() for r in caplog.records if "without deskew" in r.getMessage()]
@@ -93,7 +94,7 @@ def test_scans_without_a_time_field_go_without_deskew_with_one_warning_per_lidar
     assert all(any(f"'{lid}'" in w for w in warned) for lid in spec.lidars)
     # time_field none: the same, by choice, and silent
     caplog.clear()
-    sc = LidarScans.load(out / "scans" / "front.npz", "front", "none")
+    sc = LidarScans.load(out / "scans" / "front", "front", "none")
     assert sc.point_times_ns(0) is None and not caplog.records
 
 
@@ -114,7 +115,9 @@ def test_a_layout_whose_fields_the_scans_lack_fails_extract_naming_them(tmp_path
         _extract(tmp_path, spec, "ouster")
     msg = str(exc.value)
     assert "time_field 'ouster' needs field(s) t" in msg and "time" in msg
-    assert "sensors.lidars.front" in msg and not (tmp_path / "ext").exists()
+    # the LiDAR whose first scan comes first in the bag is named
+    assert re.search(r"sensors\.lidars\.(front|left|right) \(/velodyne_", msg)
+    assert not (tmp_path / "ext").exists()
 
 
 def _luminar_scans() -> LidarScans:
@@ -128,7 +131,9 @@ def _luminar_scans() -> LidarScans:
             parts.append(fields)
     offsets = np.concatenate([[0], np.cumsum([len(p["x"]) for p in parts])])
     fields = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    return LidarScans("luminar", np.array(stamps, np.int64), offsets.astype(np.int64), fields)
+    return LidarScans.from_arrays(
+        "luminar", np.array(stamps, np.int64), offsets.astype(np.int64), fields
+    )
 
 
 def test_real_luminar_recording_is_timed_and_deskewed():

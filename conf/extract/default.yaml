@@ -10,3 +10,4 @@ default_typestore: ros2_humble   # rosbags typestore for ROS2 bags without messa
 tf_dynamic: false         # also take sensor mounts from /tf when /tf_static lacks them
 workers: 2                # threads encoding and writing images
 png_compression: 1        # zlib level of PNGs written from raw sensor_msgs/Image (lossless)
+scan_fields: []           # LiDAR fields written beside x, y, z and the point time, e.g. [intensity, ring] (the pipeline reads none)

@@ -10,7 +10,8 @@ writes, atomically, into ``out``:
 - ``images/``: the image files.
 - ``camera.yaml``: ``CameraModel.save`` format, from CameraInfo or ``sensors.camera.calibration``.
 - ``transforms.yaml``: extrinsics in base_link (see ``terrainrisk.io.tf``).
-- ``scans/<lidar_id>.npz``: every scan of each LiDAR (see ``terrainrisk.io.bags.ScanSet``).
+- ``scans/<lidar_id>/``: every scan of each LiDAR, one raw ``.npy`` per array: x, y, z, the
+  per-point time field(s) and ``extract.scan_fields`` (see ``terrainrisk.io.scans``).
 - ``manifest.json``: the bag's identity, per-topic counts/types/time ranges, what was written.
 """
 
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -38,13 +38,13 @@ from terrainrisk.core.sensors import SensorsConfig
 from terrainrisk.io import point_time, pointcloud2
 from terrainrisk.io.bags import (
     BagEntry,
-    ScanWriter,
     bag_config,
     header_stamp_ns,
     odometry_positions,
     open_bag,
 )
 from terrainrisk.io.images import IMAGE_TYPES, FrameSelector, encode_image
+from terrainrisk.io.scans import ScanWriter
 from terrainrisk.io.tf import save_transforms, tree_from_bag
 
 log = logging.getLogger(__name__)
@@ -97,11 +97,20 @@ class ExtractConfig:
     """Threads that encode and write images."""
     png_compression: int = 1
     """zlib level (0-9) of PNGs written from raw images (lossless at any level)."""
+    scan_fields: list[str] = field(default_factory=list)
+    """PointCloud2 fields written beside x, y, z and the per-point time (e.g. [intensity, ring]);
+    the pipeline reads none of them, so by default they are not copied."""
 
     def validate(self) -> None:
         self.select.validate()
         if self.workers < 1 or not 0 <= self.png_compression <= 9:
             raise ConfigError("params 'extract': workers must be >= 1 and png_compression 0..9")
+        bad = [f for f in self.scan_fields if not isinstance(f, str) or f in ("x", "y", "z")]
+        if bad:
+            raise ConfigError(
+                f"params 'extract.scan_fields' must list PointCloud2 field names other than x, y, z "
+                f"(always written); got {bad}"
+            )
 
 
 def _calibration(sensors: SensorsConfig) -> CameraModel | None:
@@ -237,8 +246,28 @@ def _manifest(bag_id, ident, bag, sel, cam, passed, span, frames, calib, camera,
         "scans": passed.scans,
         "tf_frames": tree.frames,
         "written": ["frames.parquet", "images/", "camera.yaml", "transforms.yaml", "manifest.json"]
-        + [f"scans/{lid}.npz" for lid in passed.scans],
+        + [f"scans/{lid}/" for lid in passed.scans],
     }
+
+
+def _scan_fields(lid: str, sensors: SensorsConfig, extra: list[str]):
+    """What a LiDAR's scan writer keeps of the fields of its first scan: x, y, z, the per-point
+    time field(s) of ``sensors.lidars.<id>.time_field`` and ``extract.scan_fields``."""
+    li = sensors.lidars[lid]
+    source = f"sensors.lidars.{lid} ({li.topic})"
+
+    def select(names: list[str]) -> list[str]:
+        layout = point_time.resolve(li.time_field or "auto", names, source)
+        missing = [f for f in extra if f not in names]
+        if missing:
+            raise InputError(
+                f"params 'extract.scan_fields' asks for {', '.join(missing)}, which LiDAR '{lid}' "
+                f"({li.topic}) does not have; its fields are {', '.join(names)}"
+            )
+        wanted = {"x", "y", "z", *(layout.fields if layout else ()), *extra}
+        return [n for n in names if n in wanted]
+
+    return select
 
 
 def extract_bag(
@@ -266,12 +295,8 @@ def extract_bag(
         with atomic_dir(out) as tmp:
             (tmp / "images").mkdir()
             (tmp / "scans").mkdir()
-            passed = _MainPass(cfg, bag, tmp, selector, span, topics, cam.image_topic).run()
-            for lid, info in passed.scans.items():  # the configured time fields exist
-                li = sensors.lidars[lid]
-                point_time.resolve(
-                    li.time_field or "auto", info["fields"], f"sensors.lidars.{lid} ({li.topic})"
-                )
+            fields = {lid: _scan_fields(lid, sensors, cfg.scan_fields) for lid in topics.lidars}
+            passed = _MainPass(cfg, bag, tmp, selector, span, topics, cam.image_topic, fields).run()
             camera = calib if calib is not None else passed.camera
             if camera is None:
                 raise InputError(
@@ -323,14 +348,17 @@ class _MainPass:
     writes release the GIL); decoded scans are streamed to disk in message order per LiDAR.
     """
 
-    def __init__(self, cfg, bag, tmp: Path, selector, span, topics: _Topics, image_topic: str):
+    def __init__(self, cfg, bag, tmp: Path, selector, span, topics: _Topics, image_topic: str,
+                 scan_fields: dict):  # fmt: skip
         self.cfg, self.bag, self.tmp, self.selector, self.span = cfg, bag, tmp, selector, span
         self.topics, self.image_topic = topics, image_topic
         self.img_ids = {id(c) for c in topics.images}
         self.info_ids = {id(c) for c in topics.infos}
         self.lidar_of = {id(c): lid for lid, cs in topics.lidars.items() for c in cs}
         self.writers = {
-            lid: ScanWriter(tmp / "scans" / f"{lid}.npz", f"LiDAR '{lid}' topic {cs[0].topic}")
+            lid: ScanWriter(
+                tmp / "scans" / lid, f"LiDAR '{lid}' topic {cs[0].topic}", scan_fields[lid]
+            )
             for lid, cs in topics.lidars.items()
         }
         self.queued: dict[str, deque] = {lid: deque() for lid in topics.lidars}
@@ -397,20 +425,14 @@ class _MainPass:
             self._drain(lid, 0)
 
     def run(self) -> _Passed:
-        try:
-            with ThreadPoolExecutor(self.cfg.workers) as pool:
-                self._messages(pool)
-            if self.dup:
-                log.warning("%d camera frame(s) with a repeated header stamp skipped", self.dup)
-            for w in self.writers.values():
-                if not len(w):
-                    raise InputError(f"bag {self.bag.name}: {w.source} has no messages")
-            scans = {
-                lid: {"file": f"scans/{lid}.npz", **w.close()} for lid, w in self.writers.items()
-            }
-        finally:
-            for w in self.writers.values():
-                shutil.rmtree(w.parts, ignore_errors=True)
+        with ThreadPoolExecutor(self.cfg.workers) as pool:
+            self._messages(pool)
+        if self.dup:
+            log.warning("%d camera frame(s) with a repeated header stamp skipped", self.dup)
+        for w in self.writers.values():
+            if not len(w):
+                raise InputError(f"bag {self.bag.name}: {w.source} has no messages")
+        scans = {lid: {"folder": f"scans/{lid}/", **w.close()} for lid, w in self.writers.items()}
         if self.outside:
             log.info("%d camera frame(s) outside the odometry's time span %s skipped",
                      self.outside, self.span)  # fmt: skip

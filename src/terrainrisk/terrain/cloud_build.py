@@ -30,6 +30,7 @@ from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.vehicle import BodyBox
 from terrainrisk.io.bags import bag_config
 from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.io.scans import BitsWriter
 from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain.clouds import (
     OBSTACLE_METHODS,
@@ -142,29 +143,43 @@ def open_scans(
         raise InputError(f"{extracted / 'transforms.yaml'} lists no LiDARs")
     tf_ = time_fields or {}
     scans = {
-        lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid, tf_.get(lid, "auto"))
+        lid: LidarScans.load(extracted / "scans" / lid, lid, tf_.get(lid, "auto"))
         for lid in lidar_ids
     }
     return tfs, lidar_ids, scans
 
 
-def _write_kept(keep_flags: dict, scans: dict[str, LidarScans], folder: Path) -> None:
-    """``kept/<lidar>.npz``: per raw point of each LiDAR, kept after range and body filters
-    (``pre_dust``) and after dust removal too (``kept``), bit-packed."""
+KEPT_FLAGS = ("pre_dust", "kept")
+"""``kept/<lidar>_<flag>.npy``, bit-packed (``np.packbits``) over the LiDAR's raw points: kept
+after the range and body filters (``pre_dust``), and after dust removal too (``kept``); a scan
+that was not processed is all zeros. The bit count is the LiDAR's number of points."""
+
+
+def _write_kept(job: ScanJob, processed: set, scans: dict[str, LidarScans], folder: Path) -> None:
+    """``kept/``, streamed scan by scan from the flags pass 2 spilled (memory flat in the drive)."""
     folder.mkdir()
     for lid, sc in scans.items():
-        pre_dust = np.zeros(len(sc.fields["x"]), bool)
-        keep = np.zeros(len(sc.fields["x"]), bool)
-        for (l2, i), (pre, kept) in keep_flags.items():
-            if l2 == lid:
-                pre_dust[sc.offsets[i] : sc.offsets[i + 1]] = pre
-                keep[sc.offsets[i] : sc.offsets[i + 1]] = kept
-        np.savez(
-            folder / f"{lid}.npz",
-            pre_dust=np.packbits(pre_dust),
-            kept=np.packbits(keep),
-            n=len(keep),
-        )
+        out = {f: BitsWriter(folder / f"{lid}_{f}.npy") for f in KEPT_FLAGS}
+        for i in range(len(sc)):
+            n = int(sc.offsets[i + 1] - sc.offsets[i])
+            for what, f in zip("pq", KEPT_FLAGS, strict=True):
+                if (lid, i) in processed:
+                    out[f].append(np.unpackbits(np.load(_spill(job, what, lid, i)), count=n))
+                else:
+                    out[f].append_zeros(n)
+        for w in out.values():
+            w.close()
+
+
+def load_kept(folder: Path, lidar: str, n_points: int) -> dict[str, np.ndarray]:
+    """The ``kept/`` flags of one LiDAR as boolean arrays over its raw points."""
+    out = {}
+    for f in KEPT_FLAGS:
+        path = folder / f"{lidar}_{f}.npy"
+        if not path.is_file():
+            raise InputError(f"{path} not found; run the clouds stage first")
+        out[f] = np.unpackbits(np.load(path), count=n_points).astype(bool)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -222,7 +237,7 @@ def _transform_task(keys: list[tuple[str, int]]) -> list[tuple]:
 
 def _filter_task(items: list[tuple]) -> list[tuple]:
     """Pass 2: dust removal of some scans ``(lidar, i, counts, origin, neighbours with a pose)``;
-    returns (counts, pre_dust, kept) each and spills the processed points."""
+    returns the counts of each and spills the processed points and their keep flags."""
     job: ScanJob = pool.STATE["scans"]
     scans, out = _job_scans(), []
     for lid, i, counts, origin, nbs in items:
@@ -234,7 +249,9 @@ def _filter_task(items: list[tuple]) -> list[tuple]:
         ps = processed_scan(scans[lid], i, xyz, keep, counts)
         np.save(_spill(job, "x", lid, i), ps.xyz)
         np.save(_spill(job, "s", lid, i), ps.src)
-        out.append((counts, pre_dust, keep))
+        np.save(_spill(job, "p", lid, i), np.packbits(pre_dust))  # for kept/, read back in order
+        np.save(_spill(job, "q", lid, i), np.packbits(keep))
+        out.append(counts)
     return out
 
 
@@ -306,7 +323,8 @@ def visit_order(frame_stamps, p: CloudParams, scans: dict[str, LidarScans], lida
 @dataclass
 class ScanRun:
     stats: list[dict]
-    keep_flags: dict
+    processed_keys: set
+    """the scans pass 2 processed (their points and keep flags are in the spill)"""
     processed: int
     without_pose: int
 
@@ -345,10 +363,9 @@ def process_scans(px: pool.Pool, job: ScanJob, scans: dict[str, LidarScans], fra
             stats.append(no_pose_row(lid, i, stamp, pass1[(lid, i)][1]))
         else:
             stats.append({"lidar": lid, "scan": i, "stamp_ns": stamp, "pose_ok": True,
-                          **pass2[(lid, i)][0]})  # fmt: skip
-    keep_flags = {k: (v[1], v[2]) for k, v in pass2.items()}
+                          **pass2[(lid, i)]})  # fmt: skip
     n_scans = sum(kind == "scan" for kind, _ in events)
-    return ScanRun(stats, keep_flags, n_scans, len(events) - n_scans)
+    return ScanRun(stats, set(pass2), n_scans, len(events) - n_scans)
 
 
 @dataclass
@@ -424,11 +441,11 @@ def build_clouds(
             run = process_scans(px, sjob, scans, stamps)
             tasks = pool.chunks(len(stamps), jobs)
             rows = pool.flatten(px.map(_frames_task, tasks, "clouds"))
+        _write_kept(sjob, run.processed_keys, scans, tmp / "kept")
         shutil.rmtree(spill)
         summary = pd.DataFrame(rows)
         summary.to_parquet(tmp / "summary.parquet", index=False)
         pd.DataFrame(run.stats).to_parquet(tmp / "scans.parquet", index=False)
-        _write_kept(run.keep_flags, scans, tmp / "kept")
         meta = {
             "lidars": lidar_ids,
             "frames": len(stamps),

@@ -24,6 +24,7 @@ from terrainrisk.core.errors import InputError
 from terrainrisk.core.geometry import invert
 from terrainrisk.core.vehicle import BodyBox
 from terrainrisk.io import point_time
+from terrainrisk.io.scans import ScanStore
 
 log = logging.getLogger(__name__)
 
@@ -34,55 +35,55 @@ CLASS_NAMES = {GROUND: "ground", OBSTACLE: "obstacle"}
 # --------------------------------------------------------------------------------------------
 # scans as written by `extract`
 # --------------------------------------------------------------------------------------------
-@dataclass
 class LidarScans:
-    """All scans of one LiDAR: concatenated per-point fields and per-scan offsets."""
+    """All scans of one LiDAR (a ``ScanStore``: per-scan offsets in memory, points read on demand)
+    and how its points are timed."""
 
-    lidar_id: str
-    stamp_ns: np.ndarray
-    offsets: np.ndarray
-    fields: dict[str, np.ndarray]
-    time_field: str = "auto"
-    """``sensors.lidars.<id>.time_field`` (see terrainrisk.io.point_time)"""
-
-    def __post_init__(self) -> None:
+    def __init__(self, lidar_id: str, store: ScanStore, time_field: str = "auto") -> None:
+        self.lidar_id, self.store, self.time_field = lidar_id, store, time_field
         self.time_layout = point_time.resolve(
-            self.time_field, self.fields, f"sensors.lidars.{self.lidar_id}"
+            time_field, store.field_names, f"sensors.lidars.{lidar_id}"
         )
         self._warned: set[str] = set()
+
+    @classmethod
+    def from_arrays(cls, lidar_id: str, stamp_ns, offsets, fields: dict[str, np.ndarray],
+                    time_field: str = "auto") -> LidarScans:  # fmt: skip
+        """Scans held in memory (tests, tools)."""
+        return cls(lidar_id, ScanStore.from_arrays(stamp_ns, offsets, fields), time_field)
+
+    @classmethod
+    def load(cls, folder: str | Path, lidar_id: str, time_field: str = "auto") -> LidarScans:
+        """The scans ``extract`` wrote into ``folder`` (``scans/<lidar_id>/``)."""
+        folder = Path(folder)
+        if not folder.is_dir() and not folder.with_suffix(".npz").is_file():
+            raise InputError(
+                f"LiDAR '{lidar_id}' is configured but extract wrote no scans for it ({folder} not found)"
+            )
+        return cls(lidar_id, ScanStore.open(folder), time_field)
+
+    @property
+    def stamp_ns(self) -> np.ndarray:
+        return self.store.stamp_ns
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return self.store.offsets
+
+    @property
+    def n_points(self) -> int:
+        return self.store.n_points
 
     def _warn_once(self, what: str, msg: str, *args) -> None:
         if what not in self._warned:
             self._warned.add(what)
             log.warning(msg, *args)
 
-    @classmethod
-    def load(cls, path: str | Path, lidar_id: str, time_field: str = "auto") -> LidarScans:
-        path = Path(path)
-        if not path.is_file():
-            raise InputError(
-                f"LiDAR '{lidar_id}' is configured but extract wrote no scans for it ({path} not found)"
-            )
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files}
-        for key in ("stamp_ns", "offsets", "x", "y", "z"):
-            if key not in data:
-                raise InputError(f"{path}: scans file lacks array '{key}'")
-        meta = {"stamp_ns", "offsets", "dropped"}
-        return cls(
-            lidar_id,
-            data["stamp_ns"].astype(np.int64),
-            data["offsets"].astype(np.int64),
-            {k: v for k, v in data.items() if k not in meta},
-            time_field,
-        )
-
     def __len__(self) -> int:
-        return len(self.stamp_ns)
+        return len(self.store)
 
     def xyz(self, i: int) -> np.ndarray:
-        a, b = self.offsets[i], self.offsets[i + 1]
-        return np.stack([self.fields["x"][a:b], self.fields["y"][a:b], self.fields["z"][a:b]], 1)
+        return self.store.xyz(i)
 
     def point_times_ns(self, i: int) -> np.ndarray | None:
         """Per-point absolute times (ns) of scan ``i`` from its time field(s) (``time_layout``);
@@ -91,10 +92,9 @@ class LidarScans:
         if lay is None:
             if self.time_field == "auto":
                 self._warn_once("none", "LiDAR '%s': scans have no per-point time field (fields %s); "
-                                "used without deskew", self.lidar_id, ", ".join(self.fields))  # fmt: skip
+                                "used without deskew", self.lidar_id, ", ".join(self.store.field_names))  # fmt: skip
             return None
-        a, b = self.offsets[i], self.offsets[i + 1]
-        scan = {f: self.fields[f][a:b] for f in lay.fields}
+        scan = self.store.scan(i, lay.fields)
         times, foreign = point_time.point_times_ns(lay, scan, int(self.stamp_ns[i]))
         if foreign:
             self._warn_once("clock", "LiDAR '%s': %s point times are more than 1 s from the scan "

@@ -39,6 +39,7 @@ from terrainrisk.terrain.cloud_build import (
     ScanJob,
     SpilledScans,
     camera_frame_cloud,
+    load_kept,
     process_scans,
 )
 from terrainrisk.terrain.clouds import (
@@ -133,14 +134,6 @@ class ScoreSetup:
     hood_polygon: list[list[float]]
 
 
-def _kept_flags(clouds_dir: Path, lid: str) -> tuple[np.ndarray, np.ndarray]:
-    with np.load(clouds_dir / "kept" / f"{lid}.npz") as z:
-        n = int(z["n"])
-        pre = np.unpackbits(z["pre_dust"], count=n).astype(bool)
-        kept = np.unpackbits(z["kept"], count=n).astype(bool)
-    return pre, kept
-
-
 def _cloud_scores(truth: Path, clouds_dir: Path, scans: dict[str, LidarScans]) -> dict:
     """Dust removal and obstacle class of the stage's clouds against the per-point truth."""
     scan_stats = pd.read_parquet(clouds_dir / "scans.parquet")
@@ -149,7 +142,8 @@ def _cloud_scores(truth: Path, clouds_dir: Path, scans: dict[str, LidarScans]) -
         tr = load_lidar_truth(truth, lid)
         check_aligned(tr, sc.stamp_ns, sc.offsets, lid)
         truth_cls_by_lidar[lid] = tr["cls"]
-        pre, kept = _kept_flags(clouds_dir, lid)
+        flags = load_kept(clouds_dir / "kept", lid, sc.n_points)
+        pre, kept = flags["pre_dust"], flags["kept"]
         processed = np.zeros(len(kept), bool)
         for i in scan_stats.loc[(scan_stats["lidar"] == lid) & scan_stats["pose_ok"], "scan"]:
             processed[sc.offsets[i] : sc.offsets[i + 1]] = True
@@ -295,7 +289,7 @@ def score_drive(
     tfs = load_transforms(extracted / "transforms.yaml")
     camera = CameraModel.load(extracted / "camera.yaml")
     lidar_ids = json.loads((clouds_dir / "meta.json").read_text())["lidars"]
-    scans = {lid: LidarScans.load(extracted / "scans" / f"{lid}.npz", lid) for lid in lidar_ids}
+    scans = {lid: LidarScans.load(extracted / "scans" / lid, lid) for lid in lidar_ids}
     metrics: dict = {"clouds": _cloud_scores(truth, clouds_dir, scans), "labels": {}}
     metrics["labels_true_poses"] = {}
 
