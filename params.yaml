@@ -457,6 +457,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.05
+    threshold: all_p75
     backbone: resnet18
     bottleneck: 256
     decoder_channels:
@@ -483,6 +484,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.0
+    threshold: driven_p95
     backbone: resnet18
     bottleneck: 256
     decoder_channels:
@@ -520,6 +522,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.05
+    threshold: driven_p95
 train:
   seed: 0
   seeds: 3
@@ -556,7 +559,6 @@ train:
   - 99.0
   - 99.9
   risk_scale_percentile: 99.0
-  risk_threshold_percentile: 95.0
   export_onnx: true
   onnx_opset: 17
   export_tolerance: 0.001

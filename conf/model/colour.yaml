@@ -12,6 +12,7 @@ pixels_per_frame: 2000
 max_iter: 200
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.0                       # the plain fit the issue defines (density: 0.05)
+threshold: driven_p95           # label-free threshold: p95 of the validation driven-pixel errors (all_p75 measured worse for this model, README)
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256
 decoder_channels: [256, 128, 64, 32, 16]

@@ -14,6 +14,7 @@ pixels_per_frame: 2000          # driven pixels drawn per training frame for the
 max_iter: 200                   # EM iterations at most
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
+threshold: all_p75              # label-free threshold: p75 of the errors of ALL validation pixels (chosen on redclay/meadow, README "Risk models")
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256
 decoder_channels: [256, 128, 64, 32, 16]

@@ -17,3 +17,4 @@ pixels_per_frame: 2000
 max_iter: 200
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
+threshold: driven_p95           # label-free threshold: p95 of the validation driven-pixel errors (all_p75 not better for the VAE, README)

@@ -30,7 +30,7 @@ keep_checkpoints: 2
 grid_images: 4            # validation frames in the per-epoch input | reconstruction | error grid (dvclive)
 calibration_percentiles: [50.0, 90.0, 95.0, 99.0, 99.9]
 risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this percentile of driven val errors
-risk_threshold_percentile: 95.0  # label-free threshold = risk of this percentile
+# the label-free threshold is a model setting: model.<variant>.threshold (conf/model)
 export_onnx: true
 onnx_opset: 17
 export_tolerance: 1.0e-3  # largest |exported - eager| accepted on the [0, 1] error map (float32 kernels differ by ~1e-6 in features)

@@ -76,6 +76,10 @@ class ModelConfig:
     trim: float = 0.05
     """density: share of the least likely training pixels dropped before a second fit (robust to
     the masks' own errors: pixels of a mask that are not driven terrain)."""
+    threshold: str = "driven_p95"
+    """The label-free threshold stored in model.pt (terrainrisk.learn.risk.calibrate):
+    ``driven_p<q>`` the q-th percentile of the validation frames' driven-pixel errors, ``all_p<q>``
+    of all their pixels. Not a training setting: it does not change the weights."""
 
     def validate(self) -> None:
         """Raise ConfigError for impossible values."""
@@ -85,6 +89,9 @@ class ModelConfig:
             )
         if self.seeds < 0:
             raise ConfigError(f"params 'model.seeds': expected >= 0, found {self.seeds}")
+        from terrainrisk.learn.risk import parse_threshold_rule
+
+        parse_threshold_rule(self.threshold)
         if self.kind == "density":
             from terrainrisk.learn.density import COVARIANCES, check_features
 

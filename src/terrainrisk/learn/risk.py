@@ -8,20 +8,26 @@
     state_dict: the TerrainVAE weights
     normalization: {mean: [3], std: [3]}   applied inside the model to RGB in [0, 1]
     calibration: {percentiles: {"p50": e, ...}, driven_pixels, frames, scale, scale_percentile,
-                  threshold, threshold_percentile, mapping, threshold_rule}
+                  threshold, threshold_raw, threshold_spec, threshold_pixels, threshold_percentile,
+                  mapping, threshold_rule, [all_percentiles, all_pixels]}
     site, provenance {git_commit, params, frames_sha256, split}, train_summary {...}
 
 Risk mapping (``calibration["mapping"] == "1-exp(-raw/scale)"``): ``risk = 1 - exp(-raw / scale)``
 with ``scale`` the ``scale_percentile`` (default 99th) percentile of the per-pixel error over the
 validation frames' driven pixels. It is strictly increasing (no clipping, so no ties: a ROC of the
 risk equals a ROC of the raw error), 0 for a perfect reconstruction and about 0.63 at ``scale``.
-The label-free ``threshold`` is the risk of the ``threshold_percentile`` (default 95th) percentile of
-those errors: a pixel is called high-risk when it is reconstructed worse than 95 % of the driven
-terrain the model was validated on.
+The label-free ``threshold`` is the risk of one percentile of the validation frames' errors
+(``model.<variant>.threshold``): ``all_p75`` (the density default) the 75th percentile over *all*
+their pixels, a pixel is high-risk when it is less typical than 75 % of what the camera saw;
+``driven_p95`` (the colour floor and the VAE) the 95th percentile over their driven pixels only.
+Chosen on held-out sites (README "Risk models", ``bench/bench_threshold.py``): the driven pixels of
+the validation frames are the trail the model was fitted on, and the ground off it is less typical,
+so a percentile of them calls much of the ground high-risk.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from terrainrisk.core.errors import InputError
+from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.learn.dataset import resize_rgb
 from terrainrisk.learn.model import build_from_arch
 from terrainrisk.learn.modelfile import (  # noqa: F401 (the writer takes them from here)
@@ -145,24 +151,54 @@ def calibrated_risk(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
     return risk_from_error(raw, calibration)
 
 
+_RULE_RE = re.compile(r"^(driven|all)_p(\d+(?:\.\d+)?)$")
+
+
+def parse_threshold_rule(rule: str, key: str = "model.threshold") -> tuple[str, float]:
+    """``driven_p<q>`` or ``all_p<q>`` -> (pixels, q) with q in (0, 100).
+
+    Raises:
+        ConfigError: another form.
+    """
+    m = _RULE_RE.match(str(rule))
+    q = float(m.group(2)) if m else -1.0
+    if not m or not 0.0 < q < 100.0:
+        raise ConfigError(
+            f"params '{key}': expected driven_p<q> (the q-th percentile of the validation frames' "
+            f"driven-pixel errors) or all_p<q> (of all their pixels), 0 < q < 100; found {rule!r}"
+        )
+    return m.group(1), q
+
+
 def calibrate(
     driven_errors: np.ndarray,
     percentiles: list[float],
     scale_percentile: float = 99.0,
-    threshold_percentile: float = 95.0,
+    threshold: str = "driven_p95",
     frames: int | None = None,
+    all_errors: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """Label-free calibration from the errors of validation pixels inside the driven masks.
+    """Label-free calibration from the errors of the validation frames (no labels: the driven
+    masks are the labels stage's own).
+
+    Args:
+        driven_errors: errors of the validation pixels inside the driven masks (the risk scale,
+            the percentiles and ``driven_p<q>`` thresholds come from them).
+        threshold: the label-free threshold rule (``model.<variant>.threshold``):
+            ``driven_p<q>`` the q-th percentile of ``driven_errors``; ``all_p<q>`` the q-th
+            percentile of ``all_errors``, the errors of every pixel of the validation frames.
+        all_errors: needed by ``all_p<q>``.
 
     Raises:
-        InputError: no driven pixels.
+        InputError: no driven pixels, or ``all_p<q>`` without ``all_errors``.
+        ConfigError: an unknown threshold rule.
     """
+    pixels, q = parse_threshold_rule(threshold)
     e = np.asarray(driven_errors, dtype=np.float64).ravel()
     if e.size == 0:
         raise InputError("calibration: the validation frames have no driven pixels")
     pct = {f"p{p:g}": float(np.percentile(e, p)) for p in percentiles}
     scale = max(float(np.percentile(e, scale_percentile)), 1e-12)
-    thr_raw = float(np.percentile(e, threshold_percentile))
     cal: dict[str, Any] = {
         "percentiles": pct,
         "mean": float(e.mean()),
@@ -171,12 +207,27 @@ def calibrate(
         "mapping": RISK_MAPPING,
         "scale": scale,
         "scale_percentile": float(scale_percentile),
-        "threshold_raw": thr_raw,
-        "threshold_percentile": float(threshold_percentile),
-        "threshold_rule": (
-            f"risk of the p{threshold_percentile:g} error of validation driven pixels: higher risk "
-            f"= reconstructed worse than {threshold_percentile:g}% of driven terrain"
-        ),
     }
+    if pixels == "driven":
+        thr_raw = float(np.percentile(e, q))
+        text = (
+            f"risk of the p{q:g} error of validation driven pixels: higher risk = reconstructed "
+            f"worse than {q:g}% of driven terrain"
+        )
+    else:
+        a = np.asarray(all_errors if all_errors is not None else [], np.float64).ravel()
+        if a.size == 0:
+            raise InputError(f"calibration: threshold rule '{threshold}' needs all_errors")
+        thr_raw = float(np.percentile(a, q))
+        cal["all_percentiles"] = {f"p{p:g}": float(np.percentile(a, p)) for p in percentiles}
+        cal["all_pixels"] = int(a.size)
+        text = (
+            f"risk of the p{q:g} error of all pixels of the validation frames: higher risk = "
+            f"less typical than {q:g}% of what the camera saw"
+        )
+    cal.update(
+        threshold_raw=thr_raw, threshold_pixels=pixels, threshold_percentile=q,
+        threshold_rule=text, threshold_spec=str(threshold),
+    )  # fmt: skip
     cal["threshold"] = float(calibrated_risk(np.array([thr_raw]), cal)[0])
     return cal

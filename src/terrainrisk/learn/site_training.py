@@ -85,17 +85,28 @@ def seeds_of(model_cfg: ModelConfig, cfg: TrainConfig) -> list[int]:
 
 
 @torch.no_grad()
-def driven_errors(model: nn.Module, dataset: FramesDataset, batch_size: int = 8) -> np.ndarray:
-    """Errors (float32, flat) of the driven pixels of ``dataset`` (eval mode, deterministic)."""
+def validation_errors(
+    model: nn.Module, dataset: FramesDataset, batch_size: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
+    """Errors (float32, flat) of the driven pixels of ``dataset`` and of all its pixels (eval
+    mode, deterministic). Neither needs a label: the driven masks are the labels stage's own."""
     model.eval()
-    out = []
+    driven, every = [], []
     for i in range(0, len(dataset), max(1, batch_size)):
         items = [dataset[j] for j in range(i, min(i + batch_size, len(dataset)))]
         x = torch.stack([it[0] for it in items])
         m = torch.stack([it[1] for it in items])[:, 0] > 0
         _, err = model.inference(x)
-        out.append(err[m].float().numpy())
-    return np.concatenate(out) if out else np.zeros(0, np.float32)
+        driven.append(err[m].float().numpy())
+        every.append(err.float().numpy().ravel())
+    if not driven:
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    return np.concatenate(driven), np.concatenate(every)
+
+
+def driven_errors(model: nn.Module, dataset: FramesDataset, batch_size: int = 8) -> np.ndarray:
+    """Errors (float32, flat) of the driven pixels of ``dataset`` (eval mode, deterministic)."""
+    return validation_errors(model, dataset, batch_size)[0]
 
 
 def seconds_into_drive(frames) -> np.ndarray:
@@ -244,12 +255,12 @@ def _train_one(
             final_train_loss=result.history[-1]["train_loss"] if result.history else None,
             history=result.history,
         )  # fmt: skip
-    errors = driven_errors(model, val_set, cfg.batch_size)
+    errors, all_errors = validation_errors(model, val_set, cfg.batch_size)
     if first and model_cfg.kind == "density":  # the VAE's fit() logs its own curves and grids
         _log_density(model, val_set, errors, live_dir or out / "live", cfg.grid_images)
     calibration = calibrate(
-        errors, list(cfg.calibration_percentiles),
-        cfg.risk_scale_percentile, cfg.risk_threshold_percentile, frames=len(val_set),
+        errors, list(cfg.calibration_percentiles), cfg.risk_scale_percentile,
+        model_cfg.threshold, frames=len(val_set), all_errors=all_errors,
     )  # fmt: skip
     summary.update(
         split_sha256=split_sha, calibration_scale=calibration["scale"],

@@ -49,8 +49,9 @@ _CKPT_RE = re.compile(r"^epoch_(\d{4,})\.pt$")
 _RUNTIME_KEYS = {
     "device", "num_workers", "pin_memory", "threads", "resume", "keep_checkpoints",
     "grid_images", "cache_frames", "seeds", "calibration_percentiles", "risk_scale_percentile",
-    "risk_threshold_percentile", "export_onnx", "onnx_opset", "export_tolerance",
+    "export_onnx", "onnx_opset", "export_tolerance",
 }  # fmt: skip
+_MODEL_RUNTIME_KEYS = {"threshold"}  # the label-free threshold rule: calibration, not weights
 
 
 @dataclass
@@ -119,8 +120,6 @@ class TrainConfig:
     """Percentiles of the validation driven-pixel errors stored in model.pt."""
     risk_scale_percentile: float = 99.0
     """Percentile of the validation driven-pixel errors used as risk ``scale``."""
-    risk_threshold_percentile: float = 95.0
-    """Percentile of the validation driven-pixel errors that becomes the label-free threshold."""
     export_onnx: bool = True
     """Also export model.onnx (needs the onnx and onnxruntime packages)."""
     onnx_opset: int = 17
@@ -158,7 +157,6 @@ class TrainConfig:
             ("keep_checkpoints", self.keep_checkpoints >= 1, ">= 1"),
             ("input_size", len(self.input_size) == 2, "[H, W]"),
             ("risk_scale_percentile", 0 < self.risk_scale_percentile <= 100, "in (0, 100]"),
-            ("risk_threshold_percentile", 0 < self.risk_threshold_percentile <= 100, "in (0, 100]"),
             ("threads", 0 <= self.threads <= 1024, "in [0, 1024] (0 = torch's default)"),
             ("onnx_opset", 7 <= self.onnx_opset <= 21, "in [7, 21] (torch.onnx's opsets)"),
             ("export_tolerance", self.export_tolerance > 0, "> 0"),
@@ -234,7 +232,15 @@ def fingerprint(model_cfg: ModelConfig, cfg: TrainConfig, data: dict[str, Any]) 
     """sha256 of everything that determines the trained weights (for safe resume)."""
     train = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _RUNTIME_KEYS}
     blob = json.dumps(
-        {"model": dataclasses.asdict(model_cfg), "train": train, "data": data},
+        {
+            "model": {
+                k: v
+                for k, v in dataclasses.asdict(model_cfg).items()
+                if k not in _MODEL_RUNTIME_KEYS
+            },
+            "train": train,
+            "data": data,
+        },
         sort_keys=True,
         default=str,
     )
