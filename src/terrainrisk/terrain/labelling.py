@@ -181,24 +181,25 @@ def _write_frame(cfg: LabelsConfig, drive: _Drive, image: str, stamp: int, lab, 
     return image_file, mask_file, overlay_file
 
 
-def _contact_rows(stamp: int, lab, covered: int, wheel_names: np.ndarray) -> pd.DataFrame:
+def _contact_rows(stamp: int, lab, covered: int, wheel_names: np.ndarray) -> dict[str, np.ndarray]:
+    """One frame's rows of contacts.parquet, as columns (``wheel`` as an index into
+    ``wheel_names``: a frame's rows cost their numbers only, not a DataFrame and a string each,
+    so the stage's memory grows by ~40 bytes per contact point, not ~70 kB per frame)."""
     k, w, s = np.meshgrid(
         np.arange(covered), np.arange(len(wheel_names)), np.arange(2), indexing="ij"
     )
-    return pd.DataFrame(
-        {
-            "stamp_ns": np.full(k.size, stamp, np.int64),
-            "k": k.ravel().astype(np.int16),
-            "wheel": wheel_names[w.ravel()],
-            "side": s.ravel().astype(np.int8),
-            "u": lab.uv[..., 0].ravel(),
-            "v": lab.uv[..., 1].ravel(),
-            "z_cam": lab.p_cam[..., 2].ravel(),
-            "in_view": lab.in_view.ravel(),
-            "occluded": lab.occluded.ravel(),
-            "evidence": lab.evidence.ravel(),
-        }
-    )
+    return {
+        "stamp_ns": np.full(k.size, stamp, np.int64),
+        "k": k.ravel().astype(np.int16),
+        "wheel": w.ravel().astype(np.int16),
+        "side": s.ravel().astype(np.int8),
+        "u": lab.uv[..., 0].ravel(),
+        "v": lab.uv[..., 1].ravel(),
+        "z_cam": lab.p_cam[..., 2].ravel(),
+        "in_view": lab.in_view.ravel(),
+        "occluded": lab.occluded.ravel(),
+        "evidence": lab.evidence.ravel(),
+    }
 
 
 def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
@@ -261,11 +262,12 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path)
     """frames.parquet, contacts.parquet and meta.json; returns the meta."""
     table = pd.DataFrame(rows)
     table.to_parquet(tmp / "frames.parquet", index=False)
-    contacts_df = (
-        pd.concat(contact_rows, ignore_index=True)
-        if contact_rows
-        else pd.DataFrame(columns=CONTACT_COLUMNS)
-    )
+    if contact_rows:
+        columns = {c: np.concatenate([r[c] for r in contact_rows]) for c in CONTACT_COLUMNS}
+        columns["wheel"] = np.asarray(wheel_names)[columns["wheel"]]
+        contacts_df = pd.DataFrame(columns)
+    else:
+        contacts_df = pd.DataFrame(columns=CONTACT_COLUMNS)
     contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
     counts = {
         f: int(table["flags"].str.contains(f).sum())
