@@ -19,6 +19,13 @@ the drive's duration over the processing time (above 1: faster than real time). 
 (``stages.clouds.run``, writing its outputs into the temporary folder) is timed once as well.
 
     .venv/bin/python bench/bench_clouds.py [--quick] [--seconds 8] [--site arroyo] [--repeats 2]
+    .venv/bin/python bench/bench_clouds.py --beams 64 --lidars front --azimuths 0.17   # one 64-beam LiDAR
+
+``--beams 64`` renders every LiDAR with 64 beams evenly spaced from -22.5 to +22.5 deg (an
+Ouster OS1-64's field of view) instead of the VLP-32C's 32; with ``--azimuths 0.17`` (2118
+columns) a scan has ~120k points, the shape of a real 64-beam recording. ``--lidars`` keeps only
+the named LiDARs of ``sensors.lidars``. Both change the simulated drive only (the bench patches the
+simulator's beam table in-process; nothing in conf/ changes).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from _machine import describe  # noqa: E402
+from omegaconf import open_dict  # noqa: E402
 
 import terrainrisk.terrain.clouds as tc  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
@@ -55,11 +63,13 @@ PAPER_AZIMUTH_DEG = 0.2  # VLP-32C at 600 rpm (10 Hz)
 
 
 def make_drive(
-    work: Path, site: str, seconds: float, extra: list[str] = (), camera=(160, 99)
-) -> dict:
+    work: Path, site: str, seconds: float, extra: list[str] = (), camera=(160, 99),
+    drop_lidars: list[str] = (),
+) -> dict:  # fmt: skip
     """Simulate a short drive of ``site``, extract it and import its poses, all under ``work``.
 
-    ``camera``: (width, height) of the rendered camera, or None for ``sensors.camera.model``.
+    ``camera``: (width, height) of the rendered camera, or None for ``sensors.camera.model``;
+    ``drop_lidars``: ids of ``sensors.lidars`` left out of the drive.
     Returns the paths, the params used and timings.
     """
     work.mkdir(parents=True, exist_ok=True)
@@ -85,6 +95,9 @@ def make_drive(
             *extra,
         ],
     )
+    with open_dict(params.sensors.lidars):
+        for lid in drop_lidars:
+            del params.sensors.lidars[lid]
     t0 = time.perf_counter()
     simulate_site(params, site, paths["bag"], paths["truth"], paths["testset"])
     t1 = time.perf_counter()
@@ -210,11 +223,28 @@ def main() -> None:
         "--repeats", type=int, default=0, help="best of n core runs (default 2, quick 1)"
     )
     ap.add_argument("--azimuths", default="", help="comma list (deg); default: params' and 0.2")
+    ap.add_argument(
+        "--beams", type=int, choices=(32, 64), default=32, help="LiDAR beams (see above)"
+    )
+    ap.add_argument(
+        "--lidars", default="", help="comma list of sensors.lidars ids to keep (default: all)"
+    )
     args = ap.parse_args()
+    if args.beams == 64:
+        import terrainrisk.sim.lidar as sim_lidar
+
+        sim_lidar.VLP32C_ELEVATIONS_DEG = np.linspace(-22.5, 22.5, 64)
     logging.basicConfig(level=logging.WARNING)
     seconds = args.seconds or (5.0 if args.quick else 8.0)
     repeats = args.repeats or (1 if args.quick else 2)
     base = read_params(ROOT / "params.yaml")
+    drop = []
+    if args.lidars:
+        keep = args.lidars.split(",")
+        unknown = [k for k in keep if k not in base.sensors.lidars]
+        if unknown:
+            raise SystemExit(f"--lidars {unknown}: sensors.lidars has {list(base.sensors.lidars)}")
+        drop = [k for k in base.sensors.lidars if k not in keep]
     az_default = float(select(base, "sensors.lidar_model.azimuth_resolution_deg"))
     azimuths = (
         [float(a) for a in args.azimuths.split(",")]
@@ -224,14 +254,19 @@ def main() -> None:
     print(describe())
     cfg0, _ = clouds_config(base)
     print(f"clouds window -{cfg0.window_before_s} s .. +{cfg0.window_after_s} s, voxel {cfg0.voxel} m, "
-          f"dust temporal_radius {cfg0.dust.temporal_radius} m, deskew {cfg0.deskew}; site {args.site}, "
+          f"dust temporal_radius {cfg0.dust.temporal_radius} m, deskew {cfg0.deskew}; {args.beams}-beam LiDARs "
+          f"{args.lidars or ','.join(base.sensors.lidars)}; site {args.site}, "
           f"{seconds:.0f} s drive, core best of {repeats}; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '(unset)')}")  # fmt: skip
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_clouds_") as tmp:
         for az in azimuths:
             work = Path(tmp) / f"az{az}"
             d = make_drive(
-                work, args.site, seconds, [f"sensors.lidar_model.azimuth_resolution_deg={az}"]
+                work,
+                args.site,
+                seconds,
+                [f"sensors.lidar_model.azimuth_resolution_deg={az}"],
+                drop_lidars=drop,
             )
             cfg, box = clouds_config(d["params"])
             runs = [time_core(cfg, box, d["extracted"], d["poses"]) for _ in range(repeats)]
