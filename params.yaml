@@ -561,6 +561,8 @@ train:
   risk_scale_percentile: 99.0
   export_onnx: true
   onnx_opset: 17
+  export_onnx_int8: true
+  int8_calibration_frames: 32
   export_tolerance: 0.001
   init_from: ''
   adapt_relevance: 16.0

@@ -1,7 +1,7 @@
 """RiskPredictor (eager / TorchScript / ONNX) and ``terrainrisk predict`` on a tiny trained model.
 
 One tiny model is trained once per module by the real train stage (32x64 input, 1 epoch, on 60x96
-frames) and exported to model.ts / model.onnx as the stage does.
+frames) and exported to model.ts / model.onnx / model_int8.onnx as the stage does.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def model_pt(tmp_path_factory) -> Path:
     out = tmp / "models" / "s"
     train_main(["--site", "s", "--variant", "vae", "--labels", str(labels), "--out", str(out),
                 "--params", str(params), *TINY])  # fmt: skip
-    for name in ("model.pt", "model.ts", "model.onnx"):
+    for name in ("model.pt", "model.ts", "model.onnx", "model_int8.onnx"):
         assert (out / name).is_file(), name
     return out / "model.pt"
 
@@ -225,6 +225,63 @@ def test_bad_inputs_are_input_errors(predictors, model_pt: Path, tmp_path: Path)
         RiskPredictor.from_file(lone / "model.pt", backend="onnx")
 
 
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra = np.argsort(np.argsort(a.ravel())).astype(np.float64)
+    rb = np.argsort(np.argsort(b.ravel())).astype(np.float64)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def test_int8_backend_loads_and_stays_close_to_float32(
+    predictors, images: np.ndarray, model_pt: Path
+) -> None:
+    """model_int8.onnx (written by the train stage) through predict: the float32 model's shape,
+    range and threshold, and nearly its risk on the same (deterministic) frames."""
+    int8 = RiskPredictor.from_file(model_pt, backend="onnx-int8", threads=1)
+    assert int8.backend == "onnx-int8" and int8.threshold == predictors["onnx"].threshold
+    got = int8.predict(images)
+    want = predictors["onnx"].predict(images)
+    assert got.shape == want.shape == (3, H, W) and got.dtype == np.float32
+    assert got.min() >= 0.0 and got.max() <= 1.0 and got.std() > 0
+    assert int8.predict(images[0]).shape == (H, W)
+    d = np.abs(got.astype(np.float64) - want)
+    # measured on this tiny model: max 3e-4, mean 3e-5, Spearman 0.999999, 99.99 % of the
+    # pixels on the same side of the threshold (the trained ResNet18 VAEs of the default differ
+    # more: max 0.03-0.05, mean 0.002, README "Using a trained model")
+    assert d.max() <= 0.01 and d.mean() <= 1e-3, (d.max(), d.mean())
+    assert _spearman(got, want) >= 0.999
+    assert np.mean(int8.high_risk(got) == predictors["onnx"].high_risk(want)) >= 0.995
+    metrics = json.loads((model_pt.parent / "metrics.json").read_text())
+    assert 0 <= metrics["export_int8_diff"]["mean_rel_diff"] <= 0.05
+    # it is another model file, not the float32 one
+    assert (model_pt.parent / "model_int8.onnx").read_bytes() != model_pt.with_suffix(
+        ".onnx"
+    ).read_bytes()
+
+
+def test_int8_backend_errors(model_pt: Path, tmp_path: Path) -> None:
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    (lone / "model.pt").write_bytes(model_pt.read_bytes())
+    (lone / "model.onnx").write_bytes(model_pt.with_suffix(".onnx").read_bytes())
+    with pytest.raises(InputError, match="model_int8.onnx not found beside .*export_onnx_int8"):
+        RiskPredictor.from_file(lone / "model.pt", backend="onnx-int8")
+    with pytest.raises(InputError, match="onnx-int8 runs on the CPU"):
+        RiskPredictor.from_file(model_pt, backend="onnx-int8", device="cuda")
+
+
+def test_float32_risk_mapping_matches_the_reference(predictors, images) -> None:
+    from terrainrisk.learn.predict import _risk32
+
+    pred = predictors["onnx"]
+    raw = pred.raw_error(images)
+    raw[0, 0, :4] = [-1.0, 0.0, 1.0, 1e-9]  # negatives clip to 0, large errors to ~1
+    want = risk_from_error(raw, pred.calibration)
+    got = _risk32(raw, pred.calibration)
+    assert got.dtype == np.float32 and got.shape == raw.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-7)
+    assert got[0, 0, 0] == 0.0 and got[0, 0, 1] == 0.0
+
+
 # ---------------------------------------------------------------- CLI helpers
 
 
@@ -315,6 +372,15 @@ def test_cli_folder_writes_maps_overlays_video_summary(model_pt, images, tmp_pat
     s2 = check_outputs(out_npy, names, (H, W), fmt="npy")
     np.testing.assert_allclose(s2["_maps"], want, atol=RISK_TOL)
     assert s2["backend"] == "onnx" and s2["skipped"] == ["broken.jpg", "empty.png"]
+    # the int8 model through the CLI: the same outputs, close to the float32 risk
+    out_int8 = tmp_path / "pred_int8"
+    code, err = run_cli(["--model", str(model_pt), "--images", str(folder), "--out", str(out_int8),
+                         "--format", "npy", "--backend", "onnx-int8", "--no-video"], capsys)  # fmt: skip
+    assert code == 0, err
+    s3 = json.loads((out_int8 / "summary.json").read_text())
+    assert s3["backend"] == "onnx-int8" and s3["frames"] == len(names)
+    got = np.stack([np.load(out_int8 / "risk" / f"{n}.npy") for n in names])
+    assert got.shape == want.shape and np.abs(got - want).max() <= 0.1
     # an earlier output is replaced whole (here without the video)
     code, err = run_cli(["--model", str(model_pt), "--images", str(folder), "--out", str(out),
                          "--no-video"], capsys)  # fmt: skip

@@ -36,6 +36,8 @@ risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this 
 # the label-free threshold is a model setting: model.<variant>.threshold (conf/model)
 export_onnx: true
 onnx_opset: 17
+export_onnx_int8: true    # VAE: also model_int8.onnx (int8, calibrated on training frames; predict --backend onnx-int8)
+int8_calibration_frames: 32
 export_tolerance: 1.0e-3  # largest |exported - eager| accepted on the [0, 1] error map (float32 kernels differ by ~1e-6 in features)
 # site adaptation (README "Site adaptation"): start from another site's model and learn the new
 # site from its labels; `drive_seconds` limits the new driving used (the adaptation curve)

@@ -605,7 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="replace --out even if it is not an earlier output, and an existing --out-bag",
     )
-    p.add_argument("--backend", default="eager", choices=["eager", "torchscript", "onnx"])
+    p.add_argument(
+        "--backend", default="eager", choices=["eager", "torchscript", "onnx", "onnx-int8"]
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
         "--format",

@@ -5,8 +5,10 @@ calibration (``calibration.scale`` from the validation set's driven pixels, see
 ``terrainrisk.learn.risk``), at the resolution of the image given. ``predictor.threshold`` is the
 calibration's label-free threshold: ``risk > threshold`` is the binary high-risk mask.
 
-Backends: ``eager`` (the torch model rebuilt from ``model.pt``), ``torchscript`` (``model.ts``)
-and ``onnx`` (``model.onnx`` through onnxruntime). The exported backends run no model code of
+Backends: ``eager`` (the torch model rebuilt from ``model.pt``), ``torchscript`` (``model.ts``),
+``onnx`` (``model.onnx`` through onnxruntime) and ``onnx-int8`` (``model_int8.onnx``: the same
+graph quantised to int8 by the train stage, CPU only; see terrainrisk.learn.export). The exported
+backends run no model code of
 ours: ``model.pt`` is read with torch's safe loader for its input size and calibration only, and
 neither ``terrainrisk.learn.model`` nor ``terrainrisk.learn.training`` is imported (the format and the
 risk mapping come from ``terrainrisk.learn.modelfile``, which imports no model code).
@@ -40,7 +42,9 @@ from terrainrisk.learn.modelfile import (  # noqa: F401 (re-exported: part of th
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("eager", "torchscript", "onnx")
+BACKENDS = ("eager", "torchscript", "onnx", "onnx-int8")
+ONNX_FILES = {"onnx": "model.onnx", "onnx-int8": "model_int8.onnx"}
+"""The file each onnxruntime backend loads, beside model.pt."""
 
 
 def _check_device(device: str, backend: str):
@@ -52,6 +56,8 @@ def _check_device(device: str, backend: str):
         raise InputError(f"device '{device}' is not a torch device (expected cpu or cuda)") from exc
     if dev.type not in ("cpu", "cuda"):
         raise InputError(f"device '{device}': expected cpu or cuda[:index]")
+    if backend == "onnx-int8" and dev.type == "cuda":
+        raise InputError("backend onnx-int8 runs on the CPU (use --device cpu, or onnx on CUDA)")
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"device '{device}' asked for, but torch sees no CUDA device here")
     if backend == "onnx" and dev.type == "cuda":
@@ -106,7 +112,12 @@ def _torchscript_runner(ts: Path, model_pt: Path, dev) -> Runner:
 
 def _onnx_runner(onnx_path: Path, model_pt: Path, dev, threads: int | None) -> Runner:
     if not onnx_path.is_file():
-        raise InputError(f"ONNX model {onnx_path} not found beside {model_pt}")
+        hint = (
+            " (the train stage writes it for VAE models with train.export_onnx_int8: true)"
+            if onnx_path.name == ONNX_FILES["onnx-int8"]
+            else ""
+        )
+        raise InputError(f"ONNX model {onnx_path} not found beside {model_pt}{hint}")
     import onnxruntime as ort
 
     providers: list = ["CPUExecutionProvider"]
@@ -132,6 +143,15 @@ def _onnx_runner(onnx_path: Path, model_pt: Path, dev, threads: int | None) -> R
         return sess.run(["error"], {name: x})[0]
 
     return run
+
+
+def _risk32(raw: np.ndarray, calibration: dict[str, Any]) -> np.ndarray:
+    """:func:`risk_from_error` in float32 throughout (a tenth of its time; the same to ~1e-7)."""
+    k = np.float32(-1.0 / float(calibration["scale"]))
+    risk = np.maximum(raw, np.float32(0)) * k
+    np.expm1(risk, out=risk)
+    np.negative(risk, out=risk)
+    return risk
 
 
 class RiskPredictor:
@@ -176,10 +196,11 @@ class RiskPredictor:
         strict_size: bool = False,
         threads: int | None = None,
     ) -> RiskPredictor:
-        """Load ``model.pt`` (and, for exported backends, ``model.ts`` / ``model.onnx`` beside it).
+        """Load ``model.pt`` (and, for exported backends, ``model.ts`` / ``model.onnx`` /
+        ``model_int8.onnx`` beside it).
 
         Args:
-            threads: CPU threads for inference (None: the libraries' defaults). For ``onnx`` the
+            threads: CPU threads for inference (None: the libraries' defaults). For the onnx ones the
                 session's intra-op threads; for ``eager``/``torchscript`` ``torch.set_num_threads``,
                 which is process-wide. On a loaded machine fewer threads than cores can be faster.
 
@@ -198,7 +219,7 @@ class RiskPredictor:
         summary = head.get("train_summary") or {}
         train_size = summary.get("image_size")
         train_size = (int(train_size[0]), int(train_size[1])) if train_size else None
-        if threads is not None and backend != "onnx":
+        if threads is not None and backend not in ONNX_FILES:
             import torch
 
             torch.set_num_threads(threads)
@@ -207,7 +228,7 @@ class RiskPredictor:
         elif backend == "torchscript":
             run = _torchscript_runner(path.with_suffix(".ts"), path, dev)
         else:
-            run = _onnx_runner(path.with_suffix(".onnx"), path, dev, threads)
+            run = _onnx_runner(path.with_name(ONNX_FILES[backend]), path, dev, threads)
         log.info(
             "model %s: backend %s on %s, input %dx%d, threshold %.3f",
             path, backend, dev, input_size[1], input_size[0], head["calibration"]["threshold"],
@@ -233,7 +254,9 @@ class RiskPredictor:
             x = images
         else:
             x = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images])
-        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32) / np.float32(255)
+        x = x.transpose(0, 3, 1, 2).astype(np.float32)  # a C-contiguous copy
+        x /= np.float32(255)  # in place: as training divides (not * 1/255)
+        return x
 
     @staticmethod
     def _as_batch(images) -> tuple[np.ndarray, bool]:
@@ -258,7 +281,7 @@ class RiskPredictor:
         """Risk float32 in [0, 1] at each image's own resolution (bilinear), for uint8 RGB
         images (H, W, 3) -> (H, W) or (N, H, W, 3) -> (N, H, W)."""
         batch, single = self._as_batch(images)
-        risk = risk_from_error(self.raw_error(batch), self.calibration)
+        risk = _risk32(self.raw_error(batch), self.calibration)
         h, w = batch.shape[1:3]
         if (h, w) != risk.shape[1:]:
             risk = np.stack([cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR) for r in risk])

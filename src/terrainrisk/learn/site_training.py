@@ -3,6 +3,7 @@
 Layout written (by rank 0)::
 
     model.pt, model.ts, model.onnx   the first seed's model (what ``predict`` uses), exported
+    model_int8.onnx                  (VAE) model.onnx quantised to int8 (train.export_onnx_int8)
     seeds/seed_<s>/model.pt          every further seed (the evaluate stage scores them all)
     metrics.json                     the first seed's summary, and ``seeds`` with one per seed
     live/                            dvclive curves of the first seed
@@ -51,16 +52,23 @@ from terrainrisk.learn.density import (
     sample_driven_pixels,
     set_error_scale,
 )
-from terrainrisk.learn.export import export_onnx, export_torchscript
+from terrainrisk.learn.export import (
+    ExportError,
+    export_onnx,
+    export_onnx_int8,
+    export_torchscript,
+)
 from terrainrisk.learn.model import ModelConfig, arch_dict, check_input_size
 from terrainrisk.learn.risk import MODEL_FORMAT, MODEL_FORMAT_VERSION, calibrate
 from terrainrisk.learn.training import TrainConfig, dist_env, fit
 
 log = logging.getLogger(__name__)
 
-MODEL_SET = frozenset({"model.pt", "model.ts", "model.onnx", "seeds", "metrics.json", "live"})
+MODEL_SET = frozenset(
+    {"model.pt", "model.ts", "model.onnx", "model_int8.onnx", "seeds", "metrics.json", "live"}
+)
 """The entries of ``models/<site>/<variant>/`` that one training run writes, replaced together."""
-MODEL_FILES = frozenset({"model.pt", "model.ts", "model.onnx", "seeds"})
+MODEL_FILES = frozenset({"model.pt", "model.ts", "model.onnx", "model_int8.onnx", "seeds"})
 """Those of MODEL_SET whose presence, in a folder without the train stage's marker, refuses it."""
 
 
@@ -220,7 +228,7 @@ def _train_one(
     first: bool,
     stop_after: int | None,
     live_dir: Path | None = None,
-) -> tuple[nn.Module, dict[str, Any], FramesDataset] | None:
+) -> tuple[nn.Module, dict[str, Any], FramesDataset, FramesDataset] | None:
     """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0."""
     t0 = time.perf_counter()
     train_idx, val_idx = split_frames(
@@ -268,7 +276,7 @@ def _train_one(
         train_seconds=time.perf_counter() - t0,
     )  # fmt: skip
     summary["calibration"] = calibration
-    return model, summary, val_set
+    return model, summary, train_set, val_set
 
 
 def _model_file(
@@ -361,15 +369,15 @@ def _train_seeds(
                           live_dir=tmp / "live")  # fmt: skip
         if done is None:
             raise _Interrupted
-        model, summary, val_set = done
+        model, summary, train_set, val_set = done
         obj = _model_file(model, model_cfg, seed_cfg, site, variant, input_size, data, summary)
         per_seed.append({k2: v for k2, v in summary.items() if k2 != "history"})
         if k == 0:
-            primary = (model, obj, val_set)
+            primary = (model, obj, train_set, val_set)
         else:
             extra.append((seed, obj))
     assert primary is not None
-    model, obj, val_set = primary
+    model, obj, train_set, val_set = primary
     check = torch.stack([val_set[i][0] for i in range(min(2, len(val_set)))])
     ts_diff = export_torchscript(model, tmp / "model.ts", check=check, tol=cfg.export_tolerance)
     onnx_diff = None
@@ -377,6 +385,20 @@ def _train_seeds(
         onnx_diff = export_onnx(
             model, tmp / "model.onnx", check=check, tol=cfg.export_tolerance, opset=cfg.onnx_opset
         )
+    int8_diff = None
+    if cfg.export_onnx and cfg.export_onnx_int8 and model_cfg.kind == "vae":
+        # activation ranges from training frames, evenly spaced; checked on the validation frames
+        picks = np.linspace(0, len(train_set) - 1, min(cfg.int8_calibration_frames, len(train_set)))
+        calib = torch.stack([train_set[int(i)][0] for i in np.unique(picks.round())])
+        try:
+            int8_diff = export_onnx_int8(
+                tmp / "model.onnx", tmp / "model_int8.onnx", calib.numpy(), check=check.numpy()
+            )
+        except ExportError as exc:  # an optional file: the set is written without it
+            log.warning(
+                "%s; model_int8.onnx not written (predict --backend onnx-int8 refuses)", exc
+            )
+            int8_diff = {"skipped": str(exc)}
     metrics: dict[str, Any] = {
         "site": site,
         "variant": variant,
@@ -389,6 +411,9 @@ def _train_seeds(
         # [H, W] of the camera images trained on (predict resizes other sizes, or refuses them)
         "image_size": list(read_rgb(data.frames["image_path"].iloc[0]).shape[:2]),
         "export_max_abs_diff": {"torchscript": ts_diff, "onnx": onnx_diff},
+        # model_int8.onnx against model.onnx on the same check frames (None: not asked for;
+        # {"skipped": why} when the int8 model failed its check and was not written)
+        "export_int8_diff": int8_diff,
         "seeds": per_seed,
     }
     obj["train_summary"] = {**obj["train_summary"], **{k: v for k, v in metrics.items()
@@ -418,7 +443,7 @@ def adapt_once(
         done = _train_one(model_cfg, cfg, data, input_size, Path(tmp), False, None)
     if done is None:
         raise InputError("adaptation: training did not finish")
-    model, summary, _ = done
+    model, summary, _, _ = done
     return LoadedModel(
         model=model.eval(),
         arch=arch_dict(model_cfg, input_size),

@@ -49,7 +49,7 @@ _CKPT_RE = re.compile(r"^epoch_(\d{4,})\.pt$")
 _RUNTIME_KEYS = {
     "device", "num_workers", "pin_memory", "threads", "resume", "keep_checkpoints",
     "grid_images", "cache_frames", "seeds", "calibration_percentiles", "risk_scale_percentile",
-    "export_onnx", "onnx_opset", "export_tolerance",
+    "export_onnx", "onnx_opset", "export_tolerance", "export_onnx_int8", "int8_calibration_frames",
 }  # fmt: skip
 _MODEL_RUNTIME_KEYS = {"threshold"}  # the label-free threshold rule: calibration, not weights
 
@@ -124,6 +124,11 @@ class TrainConfig:
     """Also export model.onnx (needs the onnx and onnxruntime packages)."""
     onnx_opset: int = 17
     """ONNX opset version."""
+    export_onnx_int8: bool = True
+    """VAE with export_onnx: also write model_int8.onnx, model.onnx quantised to int8 (static QDQ,
+    activation ranges from training frames; ``terrainrisk predict --backend onnx-int8``)."""
+    int8_calibration_frames: int = 32
+    """Training frames (evenly spaced over the training split) that calibrate the int8 ranges."""
     export_tolerance: float = 1e-3
     """Largest absolute difference allowed between exported and eager error maps."""
     init_from: str = ""
@@ -159,6 +164,7 @@ class TrainConfig:
             ("risk_scale_percentile", 0 < self.risk_scale_percentile <= 100, "in (0, 100]"),
             ("threads", 0 <= self.threads <= 1024, "in [0, 1024] (0 = torch's default)"),
             ("onnx_opset", 7 <= self.onnx_opset <= 21, "in [7, 21] (torch.onnx's opsets)"),
+            ("int8_calibration_frames", self.int8_calibration_frames >= 1, ">= 1"),
             ("export_tolerance", self.export_tolerance > 0, "> 0"),
             ("grid_images", self.grid_images >= 0, ">= 0"),
         ]
