@@ -246,7 +246,7 @@ def test_int8_backend_loads_and_stays_close_to_float32(
     d = np.abs(got.astype(np.float64) - want)
     # measured on this tiny model: max 3e-4, mean 3e-5, Spearman 0.999999, 99.99 % of the
     # pixels on the same side of the threshold (the trained ResNet18 VAEs of the default differ
-    # more: max 0.03-0.05, mean 0.002, README "Using a trained model")
+    # more: max 0.02-0.13, mean 0.0004-0.0025, README "Using a trained model")
     assert d.max() <= 0.01 and d.mean() <= 1e-3, (d.max(), d.mean())
     assert _spearman(got, want) >= 0.999
     assert np.mean(int8.high_risk(got) == predictors["onnx"].high_risk(want)) >= 0.995
