@@ -44,6 +44,7 @@ from terrainrisk.terrain.clouds import (
     dust_filter,
     no_pose_row,
     processed_scan,
+    reference_tree,
     save_frame_cloud,
     scan_neighbours,
     transform_scan,
@@ -240,12 +241,20 @@ def _filter_task(items: list[tuple]) -> list[tuple]:
     returns the counts of each and spills the processed points and their keep flags."""
     job: ScanJob = pool.STATE["scans"]
     scans, out = _job_scans(), []
+    trees: dict = {}  # the dust test's reference trees, built once per scan of this chunk
     for lid, i, counts, origin, nbs in items:
         xyz = np.load(_spill(job, "t", lid, i), mmap_mode="r")
         pre_dust = np.load(_spill(job, "k", lid, i))
         refs = [(np.load(_spill(job, "t", *k), mmap_mode="r"), np.load(_spill(job, "k", *k)))
                 for k in nbs]  # fmt: skip
-        keep, counts = dust_filter(xyz, pre_dust, counts, origin, refs, job.cfg.dust)
+        for k, ref in zip(nbs, refs, strict=True):
+            if k not in trees:
+                trees[k] = reference_tree(*ref)
+        keep, counts = dust_filter(xyz, pre_dust, counts, origin, refs, job.cfg.dust,
+                                   [trees[k] for k in nbs])  # fmt: skip
+        for k in [k for k in trees if k not in nbs]:  # the chunk walks the scans in order:
+            if k[0] == lid and k[1] < i - 2 * job.cfg.dust.temporal_scans:  # older ones are done
+                del trees[k]
         ps = processed_scan(scans[lid], i, xyz, keep, counts)
         np.save(_spill(job, "x", lid, i), ps.xyz)
         np.save(_spill(job, "s", lid, i), ps.src)

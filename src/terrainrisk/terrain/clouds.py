@@ -418,6 +418,7 @@ class ScanCache:
         self.p = params
         self._cache: dict[tuple[str, int], ProcessedScan | None] = {}
         self._pre: dict[tuple[str, int], tuple | None] = {}
+        self._trees: dict[tuple[str, int], cKDTree] = {}  # the dust test's, per reference scan
         self.processed = 0  # how many scans were processed (tests check: once each)
         self.transformed = 0
         self.skipped_no_pose: list[tuple[str, int]] = []
@@ -434,7 +435,7 @@ class ScanCache:
     def evict_before(self, t_ns: int) -> None:
         # keep one scan of margin: the dust filter of the next scan still compares with it
         margin = int(0.2e9)
-        for cache in (self._cache, self._pre):
+        for cache in (self._cache, self._pre, self._trees):
             for key in [k for k in cache if self.scans[k[0]].stamp_ns[k[1]] < t_ns - margin]:
                 del cache[key]
 
@@ -463,13 +464,16 @@ class ScanCache:
             return None
         self.processed += 1
         xyz_odom, keep, counts, origin = pre
-        refs = []
+        refs, trees = [], []
         if uses_neighbours(self.p.dust):
             for key in self._neighbours(lidar, i):
                 other = self._transformed(*key)
                 if other is not None:
                     refs.append(other[:2])
-        keep, counts = dust_filter(xyz_odom, keep, counts, origin, refs, self.p.dust)
+                    if key not in self._trees:
+                        self._trees[key] = reference_tree(*other[:2])
+                    trees.append(self._trees[key])
+        keep, counts = dust_filter(xyz_odom, keep, counts, origin, refs, self.p.dust, trees)
         self.keep_flags[(lidar, i)] = (pre[1].copy(), keep)
         stamp = int(self.scans[lidar].stamp_ns[i])
         self.stats.append({"lidar": lidar, "scan": i, "stamp_ns": stamp, "pose_ok": True, **counts})
@@ -550,19 +554,40 @@ def dust_filter(
     origin: np.ndarray,
     refs: list[tuple[np.ndarray, np.ndarray]],
     d: DustFilter,
+    ref_trees: list[cKDTree] | None = None,
 ) -> tuple[np.ndarray, dict[str, int]]:
     """The keep-mask after dust removal (a new array) and the counts with ``dust``; ``refs``: the
-    (xyz_odom, keep) of the neighbouring scans that have a pose (``scan_neighbours``)."""
+    (xyz_odom, keep) of the neighbouring scans that have a pose (``scan_neighbours``).
+
+    ``ref_trees``, when given: one ``reference_tree`` per ref, built once per scan by the caller
+    and shared by every scan whose test reads it (a scan is the neighbour of ~10 others), instead
+    of one tree over the refs' near points per test. The answer is the same: a tested point is
+    within ``max_range`` of the origin, so every reference point within ``temporal_radius`` of it
+    is among the refs' points within ``max_range + 1`` that the tree per test holds (for
+    ``temporal_radius`` <= 1 m; beyond, the tree per test is used)."""
     keep = keep.copy()
     if d.enabled:
         near = keep & (np.linalg.norm(xyz_odom - origin, axis=1) < d.max_range)
-        if d.temporal_radius > 0:
-            parts = []
-            for oxyz, okeep in refs:
-                sel = okeep & (np.linalg.norm(oxyz - origin, axis=1) < d.max_range + 1.0)
-                parts.append(oxyz[sel])
-            if parts:
-                idx = np.flatnonzero(near)
+        if d.temporal_radius > 0 and refs:
+            idx = np.flatnonzero(near)
+            reach = d.max_range + 1.0
+            if ref_trees is not None and d.temporal_radius <= 1.0:
+                # the tree per test would hold the refs' points within reach of the origin:
+                # none (and so no evidence: keep) when no ref has a point that near
+                trees = [t for t in ref_trees if t.n and t.query(origin, k=1)[0] < reach]
+                if trees and len(idx):
+                    seen = np.zeros(len(idx), bool)
+                    for tree in trees:
+                        todo = np.flatnonzero(~seen)
+                        dist, _ = tree.query(xyz_odom[idx[todo]], k=1,
+                                             distance_upper_bound=d.temporal_radius)  # fmt: skip
+                        seen[todo[np.isfinite(dist)]] = True
+                    keep[idx[~seen]] = False
+            else:
+                parts = []
+                for oxyz, okeep in refs:
+                    sel = okeep & (np.linalg.norm(oxyz - origin, axis=1) < reach)
+                    parts.append(oxyz[sel])
                 keep[
                     idx[transient_mask(xyz_odom[idx], np.concatenate(parts), d.temporal_radius)]
                 ] = False
@@ -570,6 +595,11 @@ def dust_filter(
         idx = np.flatnonzero(near)
         keep[idx[~outlier_mask(xyz_odom[idx], d)]] = False
     return keep, {**counts, "dust": int(keep.sum())}
+
+
+def reference_tree(xyz_odom: np.ndarray, keep: np.ndarray) -> cKDTree:
+    """A scan's kept points as the dust test of its neighbours reads them (``dust_filter``)."""
+    return cKDTree(xyz_odom[keep])
 
 
 def processed_scan(
@@ -660,14 +690,17 @@ def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_de
     """A crop keeping points in front of the camera, within its field of view plus a margin."""
     T_cam_odom = invert(T_odom_cam)
     half_h, half_v = (a + np.radians(margin_deg) for a in camera.half_fov())
+    # |atan2(x, z)| < h for z > 0 is |x| < z tan(h) (always true from h = 90 deg): no arctan
+    # per point, which was a third of the clouds stage's time at 120k points per scan
+    tan_h, tan_v = (np.tan(a) if a < np.pi / 2 else np.inf for a in (half_h, half_v))
 
     def crop(xyz: np.ndarray) -> np.ndarray:
         pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
         z = pc[:, 2]
         return (
             (z > 0.05)
-            & (np.abs(np.arctan2(pc[:, 0], z)) < half_h)
-            & (np.abs(np.arctan2(pc[:, 1], z)) < half_v)
+            & (np.abs(pc[:, 0]) < z * tan_h)
+            & (np.abs(pc[:, 1]) < z * tan_v)
             & (np.linalg.norm(pc, axis=1) < max_range)
         )
 
