@@ -691,6 +691,19 @@ labels:
   max_pose_gap_s: 0.5
   overlays: true
   jobs: 0
+  refine_poses: none
+  icp_anchor_s: 1.0
+  icp_voxel: 0.2
+  icp_max_dist: 0.5
+  icp_iterations: 30
+  icp_min_range: 1.0
+  icp_max_range: 40.0
+  icp_min_points: 500
+  icp_min_fitness: 0.5
+  icp_max_rmse: 0.3
+  icp_min_constraint: 0.02
+  icp_max_correction_m: 0.5
+  icp_max_correction_deg: 2.0
 evaluate:
   device: cpu
   batch_size: 8

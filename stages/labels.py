@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from stages._cli import load_params, parser, run_main
-from terrainrisk.terrain.labelling import label_drive, load_config
+from terrainrisk.terrain.labelling import label_drive, lidar_time_fields, load_config
 
 log = logging.getLogger("labels")
 
@@ -27,8 +27,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--clouds", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
-    cfg, vehicle, hood = load_config(load_params(args), args.bag_id)
-    meta = label_drive(cfg, vehicle, hood, args.extracted, args.poses, args.clouds, args.out)
+    params = load_params(args)
+    cfg, vehicle, hood = load_config(params, args.bag_id)
+    meta = label_drive(cfg, vehicle, hood, args.extracted, args.poses, args.clouds, args.out,
+                       lidar_time_fields(params, args.bag_id))  # fmt: skip
     log.info("wrote %d masks (%d usable) to %s; flags %s", meta["frames"], meta["usable"],
              args.out, meta["flags"])  # fmt: skip
 

@@ -40,3 +40,20 @@ max_pose_gap_s: 0.5
 overlays: true
 jobs: 0                   # worker processes over frames (0 or null: one per usable core); outputs are
                           #   byte-identical for any value, and dvc.yaml leaves the key untracked
+# refine_poses: the relative poses over the horizon. none: the odometry's as they are. icp: each
+# corrected by scan-to-map ICP (open3d point-to-plane) of the LiDAR scans along the horizon
+# against those at the frame, initialised by the odometry; a registration that fails a test below
+# leaves the odometry in place (terrainrisk.terrain.pose_refine; bench/pose_refine.md).
+refine_poses: none
+icp_anchor_s: 1.0         # icp: a registration every this far along the horizon (s), and at its end
+icp_voxel: 0.2            # icp: scans downsampled to this voxel (m); normals from 3 voxels around
+icp_max_dist: 0.5         # icp: correspondence distance at most (m)
+icp_iterations: 30
+icp_min_range: 1.0        # icp: scan points used between these ranges from the sensor (m)
+icp_max_range: 40.0
+icp_min_points: 500       # icp: points needed on either side, and matched
+icp_min_fitness: 0.5      # icp: share of the scan's points matched, at least
+icp_max_rmse: 0.3         # icp: inlier RMSE at most (m)
+icp_min_constraint: 0.02  # icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3): below, the scene does not pin every translation (a plane, one wall)
+icp_max_correction_m: 0.5 # icp: larger corrections of the odometry are rejected
+icp_max_correction_deg: 2.0

@@ -17,6 +17,7 @@ distance, is reached: what is covered is used), ``no_cloud`` (no frame cloud), `
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shutil
@@ -34,8 +35,8 @@ from terrainrisk.core.camera import CameraModel, polygon_mask
 from terrainrisk.core.config import check_range, load_section, select
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.geometry import invert
-from terrainrisk.core.vehicle import VehicleConfig, VehicleGeometry
-from terrainrisk.io.bags import bag_entry
+from terrainrisk.core.vehicle import BodyBox, VehicleConfig, VehicleGeometry
+from terrainrisk.io.bags import bag_config, bag_entry
 from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.io.tf import load_transforms
 from terrainrisk.terrain.clouds import load_frame_cloud
@@ -46,6 +47,7 @@ from terrainrisk.terrain.labels import (
     speed_ahead,
     trajectory_ahead,
 )
+from terrainrisk.terrain.pose_refine import REFINE_METHODS, IcpParams, ScanSets, refine_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +74,61 @@ class LabelsConfig(LabelOptions):
     jobs: int | None = 0
     """worker processes (0 or null: one per usable core); the outputs do not depend on it, and
     dvc.yaml does not track it"""
+    refine_poses: str = "none"
+    """none: the odometry's relative poses over the horizon as they are; icp: corrected by
+    scan-to-map ICP of the LiDAR scans along the horizon (``pose_refine``; keys icp_*)"""
+    icp_anchor_s: float = 1.0
+    """icp: a registration every this far along the horizon (s), and one at its end"""
+    icp_voxel: float = 0.2
+    """icp: voxel (m) the scans are downsampled to; normals from 3 voxels around"""
+    icp_max_dist: float = 0.5
+    """icp: correspondences farther apart than this are not matched (m)"""
+    icp_iterations: int = 30
+    """icp: iterations at most"""
+    icp_min_range: float = 1.0
+    """icp: scan points nearer the sensor than this are left out (m)"""
+    icp_max_range: float = 40.0
+    """icp: scan points farther than this are left out (m)"""
+    icp_min_points: int = 500
+    """icp: a registration needs this many points on either side and matched"""
+    icp_min_fitness: float = 0.5
+    """icp: share of the scan's points matched, at least"""
+    icp_max_rmse: float = 0.3
+    """icp: inlier RMSE at most (m)"""
+    icp_min_constraint: float = 0.02
+    """icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3), at least: a scene
+    that does not pin down every translation (a flat plane, one wall) falls back to odometry"""
+    icp_max_correction_m: float = 0.5
+    """icp: a correction of the odometry larger than this (m) is rejected"""
+    icp_max_correction_deg: float = 2.0
+    """icp: a correction larger than this (deg) is rejected"""
+
+    def icp(self) -> IcpParams:
+        return IcpParams(
+            **{f.name: getattr(self, "icp_" + f.name) for f in dataclasses.fields(IcpParams)}
+        )
 
     def validate(self) -> None:
         super().validate()
+        if self.refine_poses not in REFINE_METHODS:
+            raise ConfigError(
+                f"params 'labels.refine_poses' is '{self.refine_poses}'; expected one of "
+                f"{', '.join(REFINE_METHODS)}"
+            )
+        check_range("labels.icp_anchor_s", self.icp_anchor_s, 0, 60, lo_open=True)
+        check_range("labels.icp_voxel", self.icp_voxel, 0, 5, lo_open=True)
+        check_range("labels.icp_max_dist", self.icp_max_dist, 0, 10, lo_open=True)
+        check_range("labels.icp_iterations", self.icp_iterations, 1, 1000)
+        check_range("labels.icp_min_range", self.icp_min_range, 0, 1000)
+        check_range(
+            "labels.icp_max_range", self.icp_max_range, self.icp_min_range, 1000, lo_open=True
+        )
+        check_range("labels.icp_min_points", self.icp_min_points, 3, 10**7)
+        check_range("labels.icp_min_fitness", self.icp_min_fitness, 0, 1)
+        check_range("labels.icp_max_rmse", self.icp_max_rmse, 0, 10, lo_open=True)
+        check_range("labels.icp_min_constraint", self.icp_min_constraint, 0, 1 / 3)
+        check_range("labels.icp_max_correction_m", self.icp_max_correction_m, 0, 100)
+        check_range("labels.icp_max_correction_deg", self.icp_max_correction_deg, 0, 180)
         pool.check_jobs(self.jobs, "labels.jobs")
         check_range("labels.min_horizon_s", self.min_horizon_s, 0)
         check_range("labels.min_mask_share", self.min_mask_share, 0, 1)
@@ -107,6 +161,9 @@ FLAGS = ("no_pose", "slow", "horizon_short", "no_cloud", "empty_mask")
 # keys added after the paper's labels were made: meta.json records them (and counts the flag
 # ``slow``) only when they are on, so that the default labels stay byte-for-byte what they were
 _LATER_KEYS = {"horizon_m": None, "min_speed_mps": 0.0, "speed_window_s": None}
+REFINE_COLUMNS = ["stamp_ns", "anchor_s", "scan_s", "accepted", "reason", "fitness", "rmse", "constraint", "dx", "dy", "dz", "droll_deg", "dpitch_deg", "dyaw_deg"]  # fmt: skip
+"""``refine.parquet`` (written with ``refine_poses`` on): one row per frame and ICP anchor; the
+correction (m, deg; base_link at the frame) is the accepted one, or the one in force on rejection."""
 RUN_KEYS = ("jobs",)
 AUTO_FRAMES_PER_JOB = 300
 """With ``jobs`` 0/null, one worker per this many frames at most (labelling a frame takes ~10 ms
@@ -126,9 +183,12 @@ class _Drive:
     contacts: np.ndarray
     hood: np.ndarray
     wheel_names: np.ndarray
+    scan_sets: ScanSets | None = None
+    """the LiDAR scans the poses are refined with (``refine_poses: icp``), else None"""
 
 
-def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, clouds_dir: Path):
+def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, clouds_dir: Path,
+                time_fields: dict[str, str] | None = None):  # fmt: skip
     for path in (extracted, poses_dir, clouds_dir):
         if not path.is_dir():
             raise InputError(f"input folder {path} not found")
@@ -151,6 +211,19 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         polygon_mask(hood_polygon, camera.width, camera.height),
         np.array(vehicle.projected_wheels),
     )
+    if cfg.refine_poses == "icp":
+        lidars = load_transforms(extracted / "transforms.yaml")["lidars"]
+        if not lidars or not (extracted / "scans").is_dir():
+            raise InputError(
+                f"params 'labels.refine_poses' is icp, but {extracted} holds no LiDAR scans"
+            )
+        drive.scan_sets = ScanSets(
+            extracted / "scans",
+            {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()},
+            time_fields or {},
+            BodyBox(vehicle.body_box_min, vehicle.body_box_max),
+            cfg.icp(),
+        )
     return frames, drive
 
 
@@ -203,28 +276,33 @@ def _contact_rows(stamp: int, lab, covered: int, wheel_names: np.ndarray) -> dic
 
 
 def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
-    """One frame: its row of frames.parquet and its contact points (None when not labelled)."""
+    """One frame: its row of frames.parquet, its contact points (None when not labelled) and its
+    pose refinement's records (None without one)."""
     stamp = int(fr.stamp_ns)
     row = {**EMPTY_ROW, "stamp_ns": stamp}
     flags = []
     T_fut, reached = trajectory_ahead(drive.poses, stamp, cfg.step_s, cfg.horizon_s, cfg.horizon_m)
     covered = len(T_fut)
     if covered == 0:
-        return {**row, "flags": "no_pose"}, None
+        return {**row, "flags": "no_pose"}, None, None
     speed = (
         speed_ahead(drive.poses, stamp, cfg.step_s, cfg.speed_window_s)
         if cfg.min_speed_mps > 0
         else None
     )
     if speed is not None and speed < cfg.min_speed_mps:
-        return {**row, "flags": "slow"}, None
+        return {**row, "flags": "slow"}, None, None
     if not reached:
         flags.append("horizon_short")
+    refine = None
+    if drive.scan_sets is not None:
+        T_fut, records = refine_trajectory(drive.scan_sets, drive.poses, stamp, T_fut, cfg.step_s)
+        refine = pd.DataFrame(records, columns=REFINE_COLUMNS[1:]).assign(stamp_ns=stamp)
     cloud, cloud_cls, row["cloud_points"] = _occluders(cfg, drive, stamp)
     if cloud is None or row["cloud_points"] == 0:
         flags.append("no_cloud")
         if cfg.without_cloud == "skip":
-            return {**row, "flags": ",".join(flags)}, None
+            return {**row, "flags": ",".join(flags)}, None, refine
     lab = label_frame(
         drive.camera,
         drive.T_cam_base,
@@ -255,11 +333,13 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
         "points_in_view": int(lab.in_view.sum()),
         "points_occluded": int((lab.occluded & lab.in_view).sum()),
     }
-    return row, _contact_rows(stamp, lab, covered, drive.wheel_names)
+    return row, _contact_rows(stamp, lab, covered, drive.wheel_names), refine
 
 
-def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path) -> dict:
-    """frames.parquet, contacts.parquet and meta.json; returns the meta."""
+def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path,
+                  refine_rows=None) -> dict:  # fmt: skip
+    """frames.parquet, contacts.parquet, refine.parquet (with ``refine_poses`` on) and meta.json;
+    returns the meta."""
     table = pd.DataFrame(rows)
     table.to_parquet(tmp / "frames.parquet", index=False)
     if contact_rows:
@@ -284,6 +364,16 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path)
         "params": _recorded_params(cfg),
         "wheels": list(wheel_names),
     }
+    if cfg.refine_poses != "none":
+        ref = (pd.concat(refine_rows, ignore_index=True)[REFINE_COLUMNS] if refine_rows
+               else pd.DataFrame(columns=REFINE_COLUMNS))  # fmt: skip
+        ref.to_parquet(tmp / "refine.parquet", index=False)
+        meta["refine"] = {
+            "anchors": len(ref),
+            "accepted": int(ref["accepted"].sum()) if len(ref) else 0,
+            "rejected": {str(k): int(v) for k, v in
+                         ref.loc[~ref["accepted"].astype(bool), "reason"].value_counts().sort_index().items()},
+        }  # fmt: skip
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
 
@@ -296,6 +386,9 @@ def _recorded_params(cfg: LabelsConfig) -> dict:
     for key, off in _LATER_KEYS.items():
         if out[key] == off or (key == "speed_window_s" and cfg.min_speed_mps == 0):
             del out[key]
+    if cfg.refine_poses == "none":  # off: the labels' meta.json as before the refinement existed
+        for key in [k for k in out if k == "refine_poses" or k.startswith("icp_")]:
+            del out[key]
     return out
 
 
@@ -307,8 +400,11 @@ def label_drive(
     poses_dir: Path,
     clouds_dir: Path,
     out: Path,
+    time_fields: dict[str, str] | None = None,
 ) -> dict:
-    """Label every extracted frame of a bag into ``out`` (atomically). Returns meta.json's content."""
+    """Label every extracted frame of a bag into ``out`` (atomically). Returns meta.json's content.
+    ``time_fields``: each LiDAR's per-point time field (``lidar_time_fields``; auto where not
+    given), read by the pose refinement's deskew."""
     jobs = pool.resolve_jobs(cfg.jobs, "labels.jobs")
     if not cfg.jobs:  # auto: a worker's start (~2 s) pays only over a few hundred frames
         n = len(pd.read_parquet(extracted / "frames.parquet", columns=["stamp_ns"])) if (
@@ -316,28 +412,37 @@ def label_drive(
         jobs = max(1, min(jobs, n // AUTO_FRAMES_PER_JOB))
     if jobs > 1:
         pool.warm_up([__name__])  # the workers' imports overlap the reading below
-    frames, drive = _open_drive(cfg, vehicle, hood_polygon, extracted, poses_dir, clouds_dir)
-    rows, contact_rows = [], []
+    frames, drive = _open_drive(cfg, vehicle, hood_polygon, extracted, poses_dir, clouds_dir,
+                                time_fields)  # fmt: skip
+    rows, contact_rows, refine_rows = [], [], []
     with atomic_dir(out) as tmp:
         for sub in ("images", "masks", "overlays"):
             (tmp / sub).mkdir()
         # contiguous chunks of frames over cfg.jobs workers, results in frame order: the files
         # and tables are those of jobs=1
         state = {"labels": (cfg, drive, frames, tmp)}
-        for row, contacts in pool.flatten(
+        for row, contacts, refine in pool.flatten(
             pool.run_chunks(jobs, state, _label_task, len(frames), "labels")
         ):
             rows.append(row)
             if contacts is not None:
                 contact_rows.append(contacts)
-        return _write_tables(cfg, rows, contact_rows, drive.wheel_names, tmp)
+            if refine is not None:
+                refine_rows.append(refine)
+        return _write_tables(cfg, rows, contact_rows, drive.wheel_names, tmp, refine_rows)
 
 
 def _label_task(chunk: range) -> list[tuple]:
-    """Some frames of ``label_drive``, labelled and written: (row, contacts) each."""
+    """Some frames of ``label_drive``, labelled and written: (row, contacts, refine) each."""
     cfg, drive, frames, tmp = pool.STATE["labels"]
     part = frames.iloc[chunk.start : chunk.stop]
     return [_label_one(cfg, drive, fr, tmp) for fr in part.itertuples(index=False)]
+
+
+def lidar_time_fields(params: DictConfig, bag_id: str) -> dict[str, str]:
+    """Each LiDAR's ``sensors.lidars.<id>.time_field`` for the bag (its overrides merged)."""
+    _, sensors, _ = bag_config(params, bag_id)
+    return {lid: li.time_field or "auto" for lid, li in sensors.lidars.items()}
 
 
 def load_config(

@@ -1,0 +1,162 @@
+"""Pose refinement over the labels horizon (``labels.refine_poses``) per site: mask IoU /
+precision against the simulator's truth (LIO-SAM poses), the relative pose error at the ICP
+anchors against the true poses, and the labels stage's time per frame, off and on in one run.
+
+For every site's bag of a pipeline checkout (``--data``, default /work/exp: data/poses,
+data/clouds, data/truth and its composed params.yaml; ``--extracted`` where extract's outputs of
+the current layout lie, default ``--data``/data/extracted) and every refinement, it runs the
+labels stage's ``label_drive`` in-process (``labels.jobs`` 1, so the time per frame is one core's;
+off and on of a site back to back) into ``--out/labels/<refine>/<bag>``, then scores the masks as
+the score stage's ``labels`` group does (``mask_scores`` / ``summarise_masks`` over the usable
+frames). With the refinement on, ``refine.parquet`` gives the correction at every anchor; the
+relative pose ``T(t)^-1 T(t + a)`` of the odometry, and corrected by it, are compared with the
+true one (RMS over frames, forward / lateral / vertical in base_link at t, cm). The table is
+printed as Markdown.
+
+    .venv/bin/python bench/bench_pose_refine.py [--data /work/exp] [--extracted DIR]
+        [--out /tmp/refine] [--bags arroyo_train,mojave_train,redclay_train,meadow_train]
+        [--set labels.key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT / "src"), str(ROOT), str(Path(__file__).parent)]
+os.environ.setdefault("TQDM_DISABLE", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from _machine import describe  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from terrainrisk.core.atomic import output_policy  # noqa: E402
+from terrainrisk.core.config import apply_overrides, read_params  # noqa: E402
+from terrainrisk.core.geometry import invert  # noqa: E402
+from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
+from terrainrisk.terrain import labelling  # noqa: E402
+from terrainrisk.terrain.scoring import mask_scores, summarise_masks  # noqa: E402
+from terrainrisk.terrain.truth_score import _true_poses  # noqa: E402
+
+BAGS = "arroyo_train,mojave_train,redclay_train,meadow_train"
+
+
+def _mask(path: Path):
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
+
+
+def mask_metrics(labels_dir: Path, truth: Path) -> dict:
+    """The score stage's ``labels`` mask figures (LIO-SAM poses) of one labels output."""
+    tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
+    lf = pd.read_parquet(labels_dir / "frames.parquet")
+    lf = lf[lf["usable"] & lf["stamp_ns"].isin(tframes.index)]
+    counts = [
+        mask_scores(_mask(labels_dir / r.mask_file), _mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]))
+        for r in lf.itertuples()
+    ]  # fmt: skip
+    return summarise_masks(counts)
+
+
+def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator) -> dict:
+    """RMS (cm) of the relative pose error t -> t + a at the last anchor of each frame, odometry
+    and corrected, forward / lateral / vertical; and the share of anchors accepted."""
+    last = refine.sort_values("anchor_s").groupby("stamp_ns").tail(1)
+    before, after = [], []
+    for r in last.itertuples():
+        t = np.array([r.stamp_ns, r.stamp_ns + int(round(r.scan_s * 1e9))], np.int64)
+        Te, ok_e = poses.interpolate(t, return_valid=True)
+        Tg, ok_g = truth.interpolate(t, return_valid=True)
+        if not (ok_e.all() and ok_g.all()):
+            continue
+        rel_e, rel_g = invert(Te[0]) @ Te[1], invert(Tg[0]) @ Tg[1]
+        C = np.eye(4)
+        C[:3, :3] = Rotation.from_euler(
+            "xyz", [r.droll_deg, r.dpitch_deg, r.dyaw_deg], degrees=True
+        ).as_matrix()
+        C[:3, 3] = [r.dx, r.dy, r.dz]  # fmt: skip
+        before.append(rel_e[:3, 3] - rel_g[:3, 3])
+        after.append((C @ rel_e)[:3, 3] - rel_g[:3, 3])
+    rms = lambda v: np.sqrt((np.asarray(v) ** 2).mean(0)) * 100 if v else np.full(3, np.nan)  # noqa: E731
+    return {"err_odometry_cm": rms(before), "err_refined_cm": rms(after),
+            "accepted": float(refine["accepted"].mean()) if len(refine) else float("nan")}  # fmt: skip
+
+
+def run_one(params, extracted: Path, data: Path, bag: str, out: Path) -> tuple[dict, float]:
+    """Label one bag; returns (meta, seconds per frame)."""
+    cfg, vehicle, hood = labelling.load_config(params, bag)
+    cfg = dataclasses.replace(cfg, jobs=1)
+    t0 = time.perf_counter()
+    with output_policy("labels"):
+        meta = labelling.label_drive(
+            cfg, vehicle, hood, extracted / bag, data / "data/poses" / bag,
+            data / "data/clouds" / bag, out, labelling.lidar_time_fields(params, bag),
+        )  # fmt: skip
+    return meta, (time.perf_counter() - t0) / max(1, meta["frames"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("/work/exp"))
+    ap.add_argument("--params", type=Path, default=None, help="default: --data/params.yaml")
+    ap.add_argument("--extracted", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=Path("/tmp/refine"))
+    ap.add_argument("--bags", default=BAGS)
+    ap.add_argument("--refine", default="none,icp")
+    ap.add_argument("--set", nargs="*", default=[], help="labels.key=value overrides for all")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    print(describe())
+    extracted = args.extracted or args.data / "data/extracted"
+    base = apply_overrides(read_params(args.params or args.data / "params.yaml"), args.set)
+    rows = []
+    for bag in args.bags.split(","):
+        truth_dir = args.data / "data/truth" / bag
+        for refine in args.refine.split(","):
+            params = apply_overrides(base, [f"labels.refine_poses={refine}"])
+            out = args.out / "labels" / refine / bag
+            meta, spf = run_one(params, extracted, args.data, bag, out)
+            row = {"bag": bag, "refine": refine, "s_per_frame": spf, **mask_metrics(out, truth_dir)}
+            if (out / "refine.parquet").is_file():
+                cfg, _, _ = labelling.load_config(params, bag)
+                poses = PoseInterpolator.from_parquet(
+                    args.data / "data/poses" / bag / "poses.parquet",
+                    max_gap_ns=int(cfg.max_pose_gap_s * 1e9),
+                )
+                row.update(pose_errors(pd.read_parquet(out / "refine.parquet"), poses,
+                                       _true_poses(truth_dir, cfg.max_pose_gap_s)))  # fmt: skip
+            rows.append(row)
+            print(f"{bag} {refine}: mask IoU/P {row['mask_iou']:.3f} / {row['mask_precision']:.3f}"
+                  f", {spf * 1e3:.0f} ms/frame", flush=True)  # fmt: skip
+
+    def err(v):
+        return "—" if v is None or not np.isfinite(v).all() else "/".join(f"{x:.1f}" for x in v)
+
+    print()
+    print("| bag | refine_poses | mask IoU / precision | rel. pose error at horizon end, odometry -> refined (fwd/lat/vert cm) | anchors accepted | labels ms/frame | time ratio |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    off = {r["bag"]: r["s_per_frame"] for r in rows if r["refine"] == "none"}
+    for r in rows:
+        e = (f"{err(r['err_odometry_cm'])} -> {err(r['err_refined_cm'])}"
+             if "err_odometry_cm" in r else "—")  # fmt: skip
+        acc = f"{r['accepted'] * 100:.0f} %" if "accepted" in r else "—"
+        ratio = f"{r['s_per_frame'] / off[r['bag']]:.1f}x" if r["bag"] in off else "—"
+        print(f"| {r['bag']} | {r['refine']} | {r['mask_iou']:.3f} / {r['mask_precision']:.3f} | "
+              f"{e} | {acc} | {r['s_per_frame'] * 1e3:.0f} | {ratio} |")  # fmt: skip
+    worst = {}
+    for r in rows:
+        score = min(r["mask_iou"] or 0, r["mask_precision"] or 0)
+        worst[r["refine"]] = min(worst.get(r["refine"], 1.0), score)
+    print()
+    print("worst site, min(IoU, precision): " + ", ".join(f"{k} {v:.3f}" for k, v in worst.items()))
+
+
+if __name__ == "__main__":
+    main()

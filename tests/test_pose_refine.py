@@ -1,0 +1,172 @@
+"""``labels.refine_poses: icp`` (terrainrisk.terrain.pose_refine): scan-to-map ICP recovers a known
+error of a relative pose on a hand-built scene (ground, a crest, a wall) and falls back to the
+odometry where the scene cannot tell (a flat plane) or has too few points."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.geometry import invert
+from terrainrisk.core.vehicle import BodyBox
+from terrainrisk.io.poses import PoseInterpolator
+from terrainrisk.terrain.clouds import LidarScans
+from terrainrisk.terrain.labelling import LabelsConfig
+from terrainrisk.terrain.pose_refine import (
+    ScanSets,
+    downsample_with_normals,
+    interpolate_corrections,
+    refine_trajectory,
+    register,
+)
+
+P = LabelsConfig().icp()
+
+
+def _T(xyz, rpy_deg) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix()
+    T[:3, 3] = xyz
+    return T
+
+
+def _apply(T, xyz):
+    return xyz @ T[:3, :3].T + T[:3, 3]
+
+
+def scene(rng: np.random.Generator, n: int = 60000, flat: bool = False, x1: float = 60.0):
+    """Points on ground (z = 0) over x in [0, x1], y in [-12, 12], with a crest (a ridge along x
+    at y = 4, 2 m high, 1.5 m wide) and walls every 10 m (x = 15, 25, .., facing the vehicle, 3 m high, y in
+    [-10, 0]); ``flat``: the ground alone."""
+    x = rng.uniform(0, x1, n)
+    y = rng.uniform(-12, 12, n)
+    z = np.zeros(n) if flat else 2.0 * np.exp(-((y - 4.0) ** 2) / (2 * 1.5**2))
+    pts = [np.column_stack([x, y, z])]
+    if not flat:
+        m = n // 4
+        for x0 in np.arange(15.0, x1, 10.0):
+            pts.append(np.column_stack([np.full(m, x0) + rng.uniform(0, 0.05, m),
+                                        rng.uniform(-10, 0, m), rng.uniform(0, 3, m)]))  # fmt: skip
+    return np.concatenate(pts)
+
+
+def _pair(flat: bool, T_err: np.ndarray, n: int = 60000):
+    """Target (map) with normals, and a source sampled anew from the same surfaces, moved by
+    ``T_err^-1``: registering it from the identity must find ``T_err``."""
+    rng = np.random.default_rng(0)
+    tgt, nrm = downsample_with_normals(scene(rng, n, flat), P.voxel)
+    src, _ = downsample_with_normals(scene(rng, n, flat), P.voxel)
+    return _apply(invert(T_err), src), tgt, nrm
+
+
+def test_register_recovers_a_known_perturbation():
+    T_err = _T([0.06, -0.10, 0.03], [0.1, -0.1, 0.3])
+    src, tgt, nrm = _pair(False, T_err)
+    r = register(src, tgt, nrm, np.eye(4), P)
+    assert r.accepted, r.reason
+    assert np.abs(r.T[:3, 3] - T_err[:3, 3]).max() < 0.01
+    ang = Rotation.from_matrix(r.T[:3, :3].T @ T_err[:3, :3]).magnitude()
+    assert np.degrees(ang) < 0.05
+    assert r.constraint > P.min_constraint
+
+
+def test_flat_plane_falls_back_to_odometry():
+    init = _T([0.01, 0.02, 0.0], [0, 0, 0.05])
+    src, tgt, nrm = _pair(True, _T([0.3, 0.2, 0.02], [0, 0, 0.5]))
+    r = register(src, tgt, nrm, init, P)
+    assert not r.accepted
+    assert r.reason == "degenerate"
+    assert r.constraint < P.min_constraint
+    np.testing.assert_array_equal(r.T, init)
+
+
+def test_too_few_points_fall_back_to_odometry():
+    src, tgt, nrm = _pair(False, np.eye(4), n=1500)
+    r = register(src[:100], tgt, nrm, np.eye(4), P)
+    assert (r.accepted, r.reason) == (False, "few_points")
+    np.testing.assert_array_equal(r.T, np.eye(4))
+
+
+def test_too_large_a_correction_is_rejected():
+    T_err = _T([0.06, -0.10, 0.03], [0, 0, 0.3])
+    src, tgt, nrm = _pair(False, T_err)
+    r = register(src, tgt, nrm, np.eye(4), dataclasses.replace(P, max_correction_m=0.05))
+    assert (r.accepted, r.reason) == (False, "too_large")
+
+
+def test_corrections_interpolate_from_identity_and_hold():
+    C1 = _T([0.1, 0.2, 0.0], [0, 0, 1.0])
+    C2 = _T([0.2, 0.4, 0.0], [0, 0, 2.0])
+    out = interpolate_corrections(np.array([1.0, 2.0]), [C1, C2], np.array([0.0, 0.5, 1.5, 3.0]))
+    np.testing.assert_allclose(out[0], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(out[1][:3, 3], [0.05, 0.1, 0.0])
+    np.testing.assert_allclose(out[2][:3, 3], [0.15, 0.3, 0.0])
+    np.testing.assert_allclose(out[3], C2, atol=1e-12)
+    yaw = Rotation.from_matrix(out[1][:3, :3]).as_euler("xyz", degrees=True)[2]
+    assert yaw == pytest.approx(0.5)
+
+
+def _drive(drift_per_s: np.ndarray, flat: bool = False):
+    """A drive along x at 5 m/s over the scene; one LiDAR (at base_link) scanning at 10 Hz what
+    lies within 40 m of it (sampled anew each scan); odometry = truth + a drift growing with time
+    (``drift_per_s`` m/s, in odom)."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 6.0, 0.05)
+    stamps = (t * 1e9).astype(np.int64)
+    pos = np.column_stack([5.0 * t, 0.3 * np.sin(0.3 * t), np.zeros_like(t)])
+    quat = Rotation.from_euler("z", 0.03 * np.sin(0.3 * t)[:, None]).as_quat()
+    truth = PoseInterpolator(stamps, pos, quat)
+    odom = PoseInterpolator(stamps, pos + t[:, None] * drift_per_s, quat)
+    scan_t = (np.arange(0, 5.5, 0.1) * 1e9).astype(np.int64)
+    parts, offsets = [], [0]
+    for st in scan_t:
+        T = truth.interpolate(np.array([st]))[0]
+        pts = scene(rng, 80000, flat, x1=70.0)
+        pts = pts[np.linalg.norm(pts[:, :2] - T[:2, 3], axis=1) < 40]
+        parts.append(_apply(invert(T), pts).astype(np.float32))
+        offsets.append(offsets[-1] + len(pts))
+    xyz = np.concatenate(parts)
+    scans = LidarScans.from_arrays("front", scan_t, offsets,
+                                   {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]})  # fmt: skip
+    sets = ScanSets(None, {"front": np.eye(4)}, {}, BodyBox([-1, -1, -1], [1, 1, 1]), P)
+    sets._scans = {"front": scans}
+    return sets, truth, odom
+
+
+def _rel(P_, stamp, K, step=0.1):
+    T = P_.interpolate(stamp + (np.arange(K) * step * 1e9).astype(np.int64))
+    return T, np.einsum("ij,kjl->kil", invert(T[0]), T)
+
+
+def test_refine_trajectory_recovers_odometry_drift():
+    sets, truth, odom = _drive(np.array([0.0, 0.03, 0.01]))  # 12 cm sideways over 4 s
+    stamp, K = int(0.5e9), 41
+    T_fut, rel_e = _rel(odom, stamp, K)
+    _, rel_g = _rel(truth, stamp, K)
+    refined, records = refine_trajectory(sets, odom, stamp, T_fut, 0.1)
+    assert [r["accepted"] for r in records] == [True] * 4
+    rel_r = np.einsum("ij,kjl->kil", invert(refined[0]), refined)
+    before = np.abs(rel_e[:, :3, 3] - rel_g[:, :3, 3]).max()
+    after = np.abs(rel_r[:, :3, 3] - rel_g[:, :3, 3]).max()
+    assert before > 0.1
+    assert after < 0.02
+    np.testing.assert_allclose(refined[0], T_fut[0])
+
+
+def test_refine_trajectory_keeps_odometry_on_a_flat_plane():
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.0]), flat=True)
+    stamp, K = int(0.5e9), 41
+    T_fut, _ = _rel(odom, stamp, K)
+    refined, records = refine_trajectory(sets, odom, stamp, T_fut, 0.1)
+    assert records and all(r["reason"] == "degenerate" for r in records)
+    np.testing.assert_array_equal(refined, T_fut)
+
+
+def test_refine_poses_is_validated():
+    with pytest.raises(ConfigError, match="refine_poses"):
+        LabelsConfig(refine_poses="gicp").validate()
+    LabelsConfig(refine_poses="icp").validate()
