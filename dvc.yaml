@@ -244,6 +244,19 @@ stages:
         - labels.min_mask_share
         - labels.max_pose_gap_s
         - labels.overlays
+        - labels.refine_poses
+        - labels.icp_anchor_s
+        - labels.icp_voxel
+        - labels.icp_max_dist
+        - labels.icp_iterations
+        - labels.icp_min_range
+        - labels.icp_max_range
+        - labels.icp_min_points
+        - labels.icp_min_fitness
+        - labels.icp_max_rmse
+        - labels.icp_min_constraint
+        - labels.icp_max_correction_m
+        - labels.icp_max_correction_deg
         # every key of 'score' but score.jobs (how many workers; the outputs do not depend on it):
         # tests/test_parallel_jobs.py checks that this list covers the section
         - score.true_pose_every
