@@ -701,7 +701,7 @@ labels:
   icp_min_points: 500
   icp_min_fitness: 0.5
   icp_max_rmse: 0.3
-  icp_min_constraint: 0.02
+  icp_min_constraint: 0.01
   icp_max_correction_m: 0.5
   icp_max_correction_deg: 2.0
 evaluate:

@@ -43,7 +43,7 @@ from terrainrisk.core.config import apply_overrides, read_params  # noqa: E402
 from terrainrisk.core.geometry import invert  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.terrain import labelling  # noqa: E402
-from terrainrisk.terrain.scoring import mask_scores, summarise_masks  # noqa: E402
+from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 from terrainrisk.terrain.truth_score import _true_poses  # noqa: E402
 
 BAGS = "arroyo_train,mojave_train,redclay_train,meadow_train"
@@ -54,7 +54,8 @@ def _mask(path: Path):
 
 
 def mask_metrics(labels_dir: Path, truth: Path) -> dict:
-    """The score stage's ``labels`` mask figures (LIO-SAM poses) of one labels output."""
+    """The score stage's ``labels`` figures (LIO-SAM poses) of one labels output: mask IoU /
+    precision / recall and occluded-flag precision / recall."""
     tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
     lf = pd.read_parquet(labels_dir / "frames.parquet")
     lf = lf[lf["usable"] & lf["stamp_ns"].isin(tframes.index)]
@@ -62,7 +63,11 @@ def mask_metrics(labels_dir: Path, truth: Path) -> dict:
         mask_scores(_mask(labels_dir / r.mask_file), _mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]))
         for r in lf.itertuples()
     ]  # fmt: skip
-    return summarise_masks(counts)
+    occ = occlusion_scores(
+        pd.read_parquet(labels_dir / "contacts.parquet"),
+        pd.read_parquet(truth / "contacts.parquet"),
+    )
+    return {**summarise_masks(counts), **occ}
 
 
 def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator) -> dict:
@@ -111,6 +116,7 @@ def main() -> None:
     ap.add_argument("--bags", default=BAGS)
     ap.add_argument("--refine", default="none,icp")
     ap.add_argument("--set", nargs="*", default=[], help="labels.key=value overrides for all")
+    ap.add_argument("--table-only", action="store_true", help="score the outputs already in --out")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print(describe())
@@ -122,7 +128,10 @@ def main() -> None:
         for refine in args.refine.split(","):
             params = apply_overrides(base, [f"labels.refine_poses={refine}"])
             out = args.out / "labels" / refine / bag
-            meta, spf = run_one(params, extracted, args.data, bag, out)
+            if args.table_only:
+                spf = float("nan")
+            else:
+                meta, spf = run_one(params, extracted, args.data, bag, out)
             row = {"bag": bag, "refine": refine, "s_per_frame": spf, **mask_metrics(out, truth_dir)}
             if (out / "refine.parquet").is_file():
                 cfg, _, _ = labelling.load_config(params, bag)
@@ -140,16 +149,17 @@ def main() -> None:
         return "—" if v is None or not np.isfinite(v).all() else "/".join(f"{x:.1f}" for x in v)
 
     print()
-    print("| bag | refine_poses | mask IoU / precision | rel. pose error at horizon end, odometry -> refined (fwd/lat/vert cm) | anchors accepted | labels ms/frame | time ratio |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+    print("| bag | refine_poses | mask IoU / precision | occluded P / R | rel. pose error at horizon end, odometry -> refined (fwd/lat/vert cm) | anchors accepted | labels ms/frame | time ratio |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
     off = {r["bag"]: r["s_per_frame"] for r in rows if r["refine"] == "none"}
     for r in rows:
         e = (f"{err(r['err_odometry_cm'])} -> {err(r['err_refined_cm'])}"
              if "err_odometry_cm" in r else "—")  # fmt: skip
         acc = f"{r['accepted'] * 100:.0f} %" if "accepted" in r else "—"
         ratio = f"{r['s_per_frame'] / off[r['bag']]:.1f}x" if r["bag"] in off else "—"
+        ratio = "—" if ratio == "nanx" else ratio
         print(f"| {r['bag']} | {r['refine']} | {r['mask_iou']:.3f} / {r['mask_precision']:.3f} | "
-              f"{e} | {acc} | {r['s_per_frame'] * 1e3:.0f} | {ratio} |")  # fmt: skip
+              f"{r['occluded_precision']:.3f} / {r['occluded_recall']:.3f} | {e} | {acc} | {r['s_per_frame'] * 1e3:.0f} | {ratio} |")  # fmt: skip
     worst = {}
     for r in rows:
         score = min(r["mask_iou"] or 0, r["mask_precision"] or 0)

@@ -54,6 +54,6 @@ icp_max_range: 40.0
 icp_min_points: 500       # icp: points needed on either side, and matched
 icp_min_fitness: 0.5      # icp: share of the scan's points matched, at least
 icp_max_rmse: 0.3         # icp: inlier RMSE at most (m)
-icp_min_constraint: 0.02  # icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3): below, the scene does not pin every translation (a plane, one wall)
+icp_min_constraint: 0.01  # icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3): below, the scene does not pin every translation (a plane: ~0; mojave, open desert: 0.00-0.035, median 0.022; 0.02 rejected 28 % of its anchors)
 icp_max_correction_m: 0.5 # icp: larger corrections of the odometry are rejected
 icp_max_correction_deg: 2.0

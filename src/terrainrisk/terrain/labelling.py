@@ -95,7 +95,7 @@ class LabelsConfig(LabelOptions):
     """icp: share of the scan's points matched, at least"""
     icp_max_rmse: float = 0.3
     """icp: inlier RMSE at most (m)"""
-    icp_min_constraint: float = 0.02
+    icp_min_constraint: float = 0.01
     """icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3), at least: a scene
     that does not pin down every translation (a flat plane, one wall) falls back to odometry"""
     icp_max_correction_m: float = 0.5
