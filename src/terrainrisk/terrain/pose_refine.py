@@ -17,8 +17,8 @@ constraint (the normals of the matched map points must pin down all three transl
 plane or a single wall does not) pass their thresholds; a rejected anchor is left out (the odometry
 stands there). The correction ``C`` (a left factor in base_link at t: ``C · T_rel``) is
 interpolated between the accepted anchors (identity at t; translation linearly, rotation by
-slerp) and held after the last one. Corrections are rounded (1e-6 m, 1e-7 rad) so that the
-labels do not depend on the threads' summation order.
+slerp) and held after the last one. Corrections are rounded (1e-6 m, 1e-7 rad), and the figures
+recorded (1e-9), so that the outputs do not depend on the threads' summation order.
 """
 
 from __future__ import annotations
@@ -132,7 +132,9 @@ def register(
     T = _round(np.asarray(res.transformation))
     corr = np.asarray(res.correspondence_set)
     constraint = translation_constraint(target_normals[corr[:, 1]]) if len(corr) else 0.0
-    out = Registration(T, False, "", float(res.fitness), float(res.inlier_rmse), constraint)
+    # the figures rounded too: open3d's threaded sums differ in the last bits from run to run
+    out = Registration(T, False, "", round(float(res.fitness), 9), round(float(res.inlier_rmse), 9),
+                       round(constraint, 9))  # fmt: skip
     angle = np.degrees(Rotation.from_matrix(T[:3, :3]).magnitude())
     if not np.isfinite(T).all():
         out.reason = "diverged"
