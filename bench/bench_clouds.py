@@ -21,6 +21,10 @@ the drive's duration over the processing time (above 1: faster than real time). 
     .venv/bin/python bench/bench_clouds.py [--quick] [--seconds 8] [--site arroyo] [--repeats 2]
     .venv/bin/python bench/bench_clouds.py --beams 64 --lidars front --azimuths 0.17   # one 64-beam LiDAR
 
+``--reference`` also times the core with the code the stage ran before (an arctan per point in
+the camera crops, a tree over the references for every scan's dust test) in the same run, checks
+that both give the same frame clouds, and prints the ratio.
+
 ``--beams 64`` renders every LiDAR with 64 beams evenly spaced from -22.5 to +22.5 deg (an
 Ouster OS1-64's field of view) instead of the VLP-32C's 32; with ``--azimuths 0.17`` (2118
 columns) a scan has ~120k points, the shape of a real 64-beam recording. ``--lidars`` keeps only
@@ -32,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import logging
 import os
 import sys
@@ -150,8 +155,23 @@ class TimedCache(tc.ScanCache):
             return super()._process(lidar, i)
 
 
-def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
-    """The loop of ``stages.clouds.run`` without writing, timed by phase."""
+def reference_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_deg: float = 5.0):
+    """The camera crop as the stage computed it before (an arctan per point), for --reference."""
+    T_cam_odom = np.linalg.inv(T_odom_cam)
+    half_h, half_v = (a + np.radians(margin_deg) for a in camera.half_fov())
+
+    def crop(xyz: np.ndarray) -> np.ndarray:
+        pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
+        z = pc[:, 2]
+        return ((z > 0.05) & (np.abs(np.arctan2(pc[:, 0], z)) < half_h)
+                & (np.abs(np.arctan2(pc[:, 1], z)) < half_v) & (np.linalg.norm(pc, axis=1) < max_range))  # fmt: skip
+
+    return crop
+
+
+def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path, reference: bool = False) -> dict:
+    """The loop of ``stages.clouds.run`` without writing, timed by phase (``reference``: with the
+    previous crop and dust-test code)."""
     tm = Timer()
     t_all = time.perf_counter()
     with tm("read"):
@@ -167,12 +187,14 @@ def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
     T_base_cam = tfs["camera"]["T_base_frame"]
     cache = TimedCache(scans, T_base_lidar, pose_i, cfg, box)
     cache.timer = tm
+    cache.share_trees = not reference
+    view_crop = reference_crop if reference else tc.camera_view_crop
     stamps = np.sort(frames["stamp_ns"].to_numpy(np.int64))
     T_cam_all, cam_ok = pose_i.interpolate(stamps, return_valid=True)
     saved = tc.voxel_keep_first, tc.segment_ground
     tc.voxel_keep_first = tm.wrap("voxel", tc.voxel_keep_first)
     tc.segment_ground = tm.wrap("segment", tc.segment_ground)
-    kept = []
+    kept, digests = [], []
     try:
         for stamp, T_odom_base, ok in zip(stamps, T_cam_all, cam_ok, strict=True):
             with tm("frame"):
@@ -180,12 +202,13 @@ def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
                 pre = crop = None
                 if cfg.crop_to_camera and ok:
                     T_odom_cam = T_odom_base @ T_base_cam
-                    pre = tm.wrap("crop", tc.camera_view_crop(T_odom_cam, camera, cfg.max_range,
-                                                              cfg.segment_margin_deg))  # fmt: skip
-                    crop = tm.wrap("crop", tc.camera_view_crop(T_odom_cam, camera, cfg.max_range,
-                                                               cfg.crop_margin_deg))  # fmt: skip
+                    pre = tm.wrap("crop", view_crop(T_odom_cam, camera, cfg.max_range,
+                                                    cfg.segment_margin_deg))  # fmt: skip
+                    crop = tm.wrap("crop", view_crop(T_odom_cam, camera, cfg.max_range,
+                                                     cfg.crop_margin_deg))  # fmt: skip
                 fc = tc.build_frame_cloud(cache, int(stamp), lidar_ids, pre, crop)
             kept.append(fc.summary)
+            digests.append(hashlib.sha1(fc.xyz.tobytes() + fc.cls.tobytes()).hexdigest())
     finally:
         tc.voxel_keep_first, tc.segment_ground = saved
     total = time.perf_counter() - t_all
@@ -211,6 +234,7 @@ def time_core(cfg, box: BodyBox, extracted: Path, poses_dir: Path) -> dict:
         "merged": float(summ["merged"].mean()) if len(summ) else 0.0,
         "kept": float(summ["kept"].mean()) if len(summ) else 0.0,
         "span_s": float((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 else 0.0,
+        "digests": digests,
     }
 
 
@@ -223,6 +247,7 @@ def main() -> None:
         "--repeats", type=int, default=0, help="best of n core runs (default 2, quick 1)"
     )
     ap.add_argument("--azimuths", default="", help="comma list (deg); default: params' and 0.2")
+    ap.add_argument("--reference", action="store_true", help="also time the previous code")
     ap.add_argument(
         "--beams", type=int, choices=(32, 64), default=32, help="LiDAR beams (see above)"
     )
@@ -269,8 +294,18 @@ def main() -> None:
                 drop_lidars=drop,
             )
             cfg, box = clouds_config(d["params"])
-            runs = [time_core(cfg, box, d["extracted"], d["poses"]) for _ in range(repeats)]
+            runs, refs = [], []
+            for _ in range(repeats):  # alternating, so a change of load hits both
+                runs.append(time_core(cfg, box, d["extracted"], d["poses"]))
+                if args.reference:
+                    refs.append(time_core(cfg, box, d["extracted"], d["poses"], reference=True))
             r = min(runs, key=lambda x: x["total"])
+            if refs:
+                ref = min(refs, key=lambda x: x["total"])
+                same = ref["digests"] == r["digests"]
+                print(f"  reference core (previous crop and dust code): {ref['total']:6.2f} s, "
+                      f"this code {r['total']:6.2f} s: ratio {ref['total'] / r['total']:.2f}; "
+                      f"frame clouds {'identical' if same else 'DIFFERENT'}")  # fmt: skip
             t0 = time.perf_counter()
             build_clouds(cfg, box, d["extracted"], d["poses"], work / "clouds")
             r["stage"] = time.perf_counter() - t0

@@ -14,7 +14,9 @@ from terrainrisk.terrain.clouds import (
     LidarScans,
     ScanCache,
     build_frame_cloud,
+    dust_filter,
     outlier_mask,
+    reference_tree,
     segment_ground,
     voxel_keep_first,
 )
@@ -252,3 +254,34 @@ def test_scan_file_errors(tmp_path, missing):
         LidarScans.load(folder, "a")
     with pytest.raises(InputError, match="LiDAR 'b' is configured"):
         LidarScans.load(tmp_path / "b", "b")
+
+
+@pytest.mark.parametrize("radius", [0.2, 0.9, 1.5])
+def test_dust_test_with_shared_trees_equals_a_tree_per_test(radius):
+    """The cached per-scan trees give the masks the per-test tree over the refs' near points
+    gives: dust clumps removed, ground seen by the neighbours kept; refs with no point in reach
+    (no evidence) and beyond-1-m radii (the per-test path) included."""
+    rng = np.random.default_rng(3)
+    origin = np.array([0.0, 0.0, 1.5])
+
+    def ground(n, shift):
+        xy = rng.uniform(-14, 14, (n, 2)) + shift
+        return np.column_stack([xy, 0.02 * rng.standard_normal(n)])
+
+    scan = np.vstack([ground(6000, 0), rng.normal([4, 1, 2.5], 0.3, (80, 3))])  # ground + a clump
+    refs = [(ground(6000, 0.1), rng.random(6000) < 0.9) for _ in range(3)]
+    refs.append((ground(500, 40.0), np.ones(500, bool)))  # nothing within reach of the origin
+    keep = rng.random(len(scan)) < 0.95
+    d = DustFilter(temporal_radius=radius)
+    want, c1 = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs, d)
+    trees = [reference_tree(*r) for r in refs]
+    got, c2 = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs, d, trees)
+    np.testing.assert_array_equal(got, want)
+    assert c1 == c2
+    if radius < 1:  # the clump is removed, the ground that neighbours saw is not
+        assert got[6000:].mean() < 0.05 and got[:6000].sum() > 0.9 * keep[:6000].sum()
+    # only a far ref: no evidence, nothing removed by the temporal test
+    alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d, trees[3:])
+    ref_alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d)
+    np.testing.assert_array_equal(alone, ref_alone)
+    assert alone.sum() == keep.sum()

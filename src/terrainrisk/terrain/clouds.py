@@ -403,6 +403,10 @@ class ScanCache:
     (dust removal, which compares a scan with its neighbours' transformed points).
     """
 
+    share_trees = True
+    """dust test against one cached tree per reference scan (False: a tree per test, the previous
+    code, which gives the same masks; bench/bench_clouds.py --reference times it)"""
+
     def __init__(
         self,
         scans: dict[str, LidarScans],
@@ -470,9 +474,10 @@ class ScanCache:
                 other = self._transformed(*key)
                 if other is not None:
                     refs.append(other[:2])
-                    if key not in self._trees:
+                    if self.share_trees and key not in self._trees:
                         self._trees[key] = reference_tree(*other[:2])
-                    trees.append(self._trees[key])
+                    trees.append(self._trees.get(key))
+        trees = trees if self.share_trees else None
         keep, counts = dust_filter(xyz_odom, keep, counts, origin, refs, self.p.dust, trees)
         self.keep_flags[(lidar, i)] = (pre[1].copy(), keep)
         stamp = int(self.scans[lidar].stamp_ns[i])
