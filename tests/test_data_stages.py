@@ -185,3 +185,36 @@ def test_stage_errors_are_one_line(drive, tmp_path, capsys):
     assert run_main(labels.main, argv) == 2
     assert "missing not found" in capsys.readouterr().err
     assert not (tmp_path / "l").exists()
+
+
+def test_contacts_table_written_in_row_groups_reads_back_whole(tmp_path, monkeypatch):
+    """contacts.parquet is written a row group per few frames (flat memory): the table read
+    back is the one the frames' blocks make, in frame order, with the wheel names."""
+    import pyarrow.parquet as pq
+
+    from terrainrisk.terrain import labelling
+
+    rng = np.random.default_rng(0)
+    wheels = np.array(["front_left", "front_right", "rear_left", "rear_right"])
+
+    def block(stamp, n):
+        return {"stamp_ns": np.full(n, stamp, np.int64), "k": np.arange(n, dtype=np.int16),
+                "wheel": rng.integers(0, 4, n).astype(np.int16), "side": (np.arange(n) % 2).astype(np.int8),
+                "u": rng.random(n), "v": rng.random(n), "z_cam": rng.random(n),
+                "in_view": rng.random(n) < 0.9, "occluded": rng.random(n) < 0.1,
+                "evidence": rng.random(n) < 0.5}  # fmt: skip
+
+    rows = [block(1000 + s, int(n)) for s, n in enumerate(rng.integers(4, 40, 11))]
+    monkeypatch.setattr(labelling, "CONTACT_FRAMES_PER_GROUP", 3)
+    labelling._write_contacts(tmp_path / "c.parquet", rows, wheels)
+    assert pq.ParquetFile(tmp_path / "c.parquet").metadata.num_row_groups == 4
+    got = pd.read_parquet(tmp_path / "c.parquet")
+    want = pd.DataFrame(
+        {c: np.concatenate([r[c] for r in rows]) for c in labelling.CONTACT_COLUMNS}
+    )
+    want["wheel"] = wheels[want["wheel"]]
+    assert list(got.columns) == labelling.CONTACT_COLUMNS
+    pd.testing.assert_frame_equal(got, want, check_dtype=False)
+    assert (got["wheel"].isin(wheels)).all() and got["k"].dtype == np.int16
+    labelling._write_contacts(tmp_path / "e.parquet", [], wheels)  # no labelled frame
+    assert list(pd.read_parquet(tmp_path / "e.parquet").columns) == labelling.CONTACT_COLUMNS

@@ -342,13 +342,7 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path,
     returns the meta."""
     table = pd.DataFrame(rows)
     table.to_parquet(tmp / "frames.parquet", index=False)
-    if contact_rows:
-        columns = {c: np.concatenate([r[c] for r in contact_rows]) for c in CONTACT_COLUMNS}
-        columns["wheel"] = np.asarray(wheel_names)[columns["wheel"]]
-        contacts_df = pd.DataFrame(columns)
-    else:
-        contacts_df = pd.DataFrame(columns=CONTACT_COLUMNS)
-    contacts_df.to_parquet(tmp / "contacts.parquet", index=False)
+    _write_contacts(tmp / "contacts.parquet", contact_rows, np.asarray(wheel_names))
     counts = {
         f: int(table["flags"].str.contains(f).sum())
         for f in FLAGS
@@ -376,6 +370,35 @@ def _write_tables(cfg: LabelsConfig, rows, contact_rows, wheel_names, tmp: Path,
         }  # fmt: skip
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
+
+
+CONTACT_FRAMES_PER_GROUP = 200
+"""contacts.parquet is written a row group per this many frames (~30k rows): converting and
+encoding the whole drive's table at once took ~300 bytes per row of memory (pandas' string
+objects, Arrow's buffers, the encoder's pages), 80 MiB for a 300 s drive."""
+
+
+def _write_contacts(path: Path, contact_rows: list[dict], wheel_names: np.ndarray) -> None:
+    """contacts.parquet from the frames' column blocks (``_contact_rows``), a row group at a time."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if not contact_rows:
+        pd.DataFrame(columns=CONTACT_COLUMNS).to_parquet(path, index=False)
+        return
+    writer = None
+    try:
+        for start in range(0, len(contact_rows), CONTACT_FRAMES_PER_GROUP):
+            part = contact_rows[start : start + CONTACT_FRAMES_PER_GROUP]
+            columns = {c: np.concatenate([r[c] for r in part]) for c in CONTACT_COLUMNS}
+            columns["wheel"] = wheel_names[columns["wheel"]]
+            table = pa.Table.from_pandas(pd.DataFrame(columns), preserve_index=False)
+            if writer is None:
+                writer = pq.ParquetWriter(path, table.schema)
+            writer.write_table(table)
+    finally:
+        if writer is not None:
+            writer.close()
 
 
 def _recorded_params(cfg: LabelsConfig) -> dict:
