@@ -84,9 +84,19 @@ def load_params(args: argparse.Namespace) -> DictConfig:
 def run_main(fn: Callable[[list[str] | None], None], argv: list[str] | None = None) -> int:
     """Run a stage's main within its output policy and the error boundary (see module doc)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    _arrow_system_memory()
     stage = fn.__module__.rpartition(".")[2] if fn.__module__ != "__main__" else _main_stage()
     with output_policy(stage):
         return error_boundary(lambda: fn(argv), f"stage {stage}")
+
+
+def _arrow_system_memory() -> None:
+    """Arrow allocates through the C library's malloc: its default pool (mimalloc or jemalloc)
+    keeps what a table freed, so a stage that writes its tables a row group at a time still grew
+    with the drive (labels: +46 MiB for a 300 s drive against +11 MiB; bench/bench_memory.py)."""
+    import pyarrow as pa
+
+    pa.set_memory_pool(pa.system_memory_pool())
 
 
 def _main_stage() -> str:

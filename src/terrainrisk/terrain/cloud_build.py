@@ -42,7 +42,6 @@ from terrainrisk.terrain.clouds import (
     build_frame_cloud,
     camera_view_crop,
     dust_filter,
-    no_pose_row,
     processed_scan,
     reference_tree,
     save_frame_cloud,
@@ -220,47 +219,62 @@ def _spill(job: ScanJob, what: str, lidar: str, i: int) -> Path:
     return job.spill / f"{what}{job.lidar_ids.index(lidar)}_{i}.npy"
 
 
-def _transform_task(keys: list[tuple[str, int]]) -> list[tuple]:
-    """Pass 1 over some scans: (pose found, counts, sensor origin) each; points to the spill."""
+COUNT_KEYS = ("raw", "finite", "range", "body")
+"""pass 1's point counts of a scan (scans.parquet's columns before ``dust``)"""
+
+
+def _transform_task(keys: list[tuple[str, int]]) -> np.ndarray:
+    """Pass 1 over some scans: one row ``[pose found, *COUNT_KEYS]`` each (a compact array: the
+    stage keeps one per scan of the drive); points, keep flags and sensor origin to the spill."""
     job: ScanJob = pool.STATE["scans"]
-    scans, out = _job_scans(), []
-    for lid, i in keys:
+    scans, out = _job_scans(), np.zeros((len(keys), 1 + len(COUNT_KEYS)), np.int64)
+    for row, (lid, i) in enumerate(keys):
         pre, counts = transform_scan(scans[lid], i, job.T_base_lidar[lid], job.poses, job.cfg,
                                      job.body_box)  # fmt: skip
+        out[row, 1:] = [counts[k] for k in COUNT_KEYS]
         if pre is None:
-            out.append((False, counts, None))
             continue
+        out[row, 0] = 1
         np.save(_spill(job, "t", lid, i), pre[0])
         np.save(_spill(job, "k", lid, i), pre[1])
-        out.append((True, counts, pre[3]))
+        np.save(_spill(job, "o", lid, i), pre[3])
     return out
 
 
-def _filter_task(items: list[tuple]) -> list[tuple]:
-    """Pass 2: dust removal of some scans ``(lidar, i, counts, origin, neighbours with a pose)``;
-    returns the counts of each and spills the processed points and their keep flags."""
+def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
+    """Pass 2: dust removal of some scans (each has a pose) against their neighbours that have
+    one (pass 1 spilled their points); returns their points left after it, spills the processed
+    points and their keep flags."""
     job: ScanJob = pool.STATE["scans"]
-    scans, out = _job_scans(), []
+    scans, out = _job_scans(), np.zeros(len(keys), np.int64)
+    dust_cfg = job.cfg.dust
     trees: dict = {}  # the dust test's reference trees, built once per scan of this chunk
-    for lid, i, counts, origin, nbs in items:
+    for row, (lid, i) in enumerate(keys):
         xyz = np.load(_spill(job, "t", lid, i), mmap_mode="r")
         pre_dust = np.load(_spill(job, "k", lid, i))
+        origin = np.load(_spill(job, "o", lid, i))
+        nbs = (
+            scan_neighbours(scans, lid, i, dust_cfg.temporal_scans)
+            if uses_neighbours(dust_cfg)
+            else []
+        )
+        nbs = [k for k in nbs if _spill(job, "t", *k).is_file()]  # those with a pose
         refs = [(np.load(_spill(job, "t", *k), mmap_mode="r"), np.load(_spill(job, "k", *k)))
                 for k in nbs]  # fmt: skip
         for k, ref in zip(nbs, refs, strict=True):
             if k not in trees:
                 trees[k] = reference_tree(*ref)
-        keep, counts = dust_filter(xyz, pre_dust, counts, origin, refs, job.cfg.dust,
+        keep, counts = dust_filter(xyz, pre_dust, {}, origin, refs, dust_cfg,
                                    [trees[k] for k in nbs])  # fmt: skip
         for k in [k for k in trees if k not in nbs]:  # the chunk walks the scans in order:
-            if k[0] == lid and k[1] < i - 2 * job.cfg.dust.temporal_scans:  # older ones are done
+            if k[0] == lid and k[1] < i - 2 * dust_cfg.temporal_scans:  # older ones are done
                 del trees[k]
         ps = processed_scan(scans[lid], i, xyz, keep, counts)
         np.save(_spill(job, "x", lid, i), ps.xyz)
         np.save(_spill(job, "s", lid, i), ps.src)
         np.save(_spill(job, "p", lid, i), np.packbits(pre_dust))  # for kept/, read back in order
         np.save(_spill(job, "q", lid, i), np.packbits(keep))
-        out.append(counts)
+        out[row] = counts["dust"]
     return out
 
 
@@ -331,16 +345,30 @@ def visit_order(frame_stamps, p: CloudParams, scans: dict[str, LidarScans], lida
 
 @dataclass
 class ScanRun:
-    stats: list[dict]
+    stats: pd.DataFrame
+    """scans.parquet: a row per scan event of ``visit_order``"""
     processed_keys: set
     """the scans pass 2 processed (their points and keep flags are in the spill)"""
     processed: int
     without_pose: int
 
 
+class _KeyFlags:
+    """``flags[(lidar, i)]`` over an array in the order of ``keys`` (a dict of bools per scan of
+    the drive costs ~100 bytes each)."""
+
+    def __init__(self, keys: list[tuple[str, int]], flags: np.ndarray) -> None:
+        self.row = {k: r for r, k in enumerate(keys)}
+        self.flags = flags
+
+    def __getitem__(self, key: tuple[str, int]) -> bool:
+        return bool(self.flags[self.row[key]])
+
+
 def process_scans(px: pool.Pool, job: ScanJob, scans: dict[str, LidarScans], frame_stamps,
                   desc: str = "clouds: scans") -> ScanRun:  # fmt: skip
-    """Passes 1 and 2 over every scan the frames at ``frame_stamps`` need, into ``job.spill``."""
+    """Passes 1 and 2 over every scan the frames at ``frame_stamps`` need, into ``job.spill``.
+    What is kept per scan of the drive is a few numbers (memory ~flat in the drive's length)."""
     p, ids = job.cfg, job.lidar_ids
     stamps = {lid: scans[lid].stamp_ns for lid in ids}
     needed = {k for st in frame_stamps for k in window_scans(int(st), p, stamps, ids)}
@@ -349,32 +377,34 @@ def process_scans(px: pool.Pool, job: ScanJob, scans: dict[str, LidarScans], fra
         for key in needed:
             wanted.update(scan_neighbours(scans, *key, p.dust.temporal_scans))
     keys = sorted(wanted, key=lambda k: (ids.index(k[0]), k[1]))
+    del needed, wanted
     tasks = [keys[r.start : r.stop] for r in pool.chunks(len(keys), px.jobs, 8)]
-    pass1 = dict(zip(keys, pool.flatten(px.map(_transform_task, tasks, desc, "scan")), strict=True))
-    ok = {k: v[0] for k, v in pass1.items()}
+    pass1 = np.concatenate([np.zeros((0, 1 + len(COUNT_KEYS)), np.int64),
+                            *px.map(_transform_task, tasks, desc, "scan")])  # fmt: skip
+    ok = _KeyFlags(keys, pass1[:, 0].astype(bool))
     events = visit_order(frame_stamps, p, scans, ids, ok)
     todo = list(dict.fromkeys(k for kind, k in events if kind == "scan"))
-    items = []
-    for lid, i in todo:
-        nbs = (
-            scan_neighbours(scans, lid, i, p.dust.temporal_scans) if uses_neighbours(p.dust) else []
-        )
-        items.append((lid, i, pass1[(lid, i)][1], pass1[(lid, i)][2], [k for k in nbs if ok[k]]))
-    tasks = [items[r.start : r.stop] for r in pool.chunks(len(items), px.jobs, 8)]
-    pass2 = dict(zip(todo, pool.flatten(px.map(_filter_task, tasks, None)), strict=True))
+    tasks = [todo[r.start : r.stop] for r in pool.chunks(len(todo), px.jobs, 8)]
+    dust = np.concatenate([np.zeros(0, np.int64), *px.map(_filter_task, tasks, None)])
     for key in keys:  # the transformed points are no longer needed
-        for what in "tk":
+        for what in "tko":
             _spill(job, what, *key).unlink(missing_ok=True)
-    stats = []
-    for kind, (lid, i) in events:
-        stamp = int(stamps[lid][i])
-        if kind == "no_pose":
-            stats.append(no_pose_row(lid, i, stamp, pass1[(lid, i)][1]))
-        else:
-            stats.append({"lidar": lid, "scan": i, "stamp_ns": stamp, "pose_ok": True,
-                          **pass2[(lid, i)]})  # fmt: skip
-    n_scans = sum(kind == "scan" for kind, _ in events)
-    return ScanRun(stats, set(pass2), n_scans, len(events) - n_scans)
+    ev_keys = [k for _, k in events]
+    is_scan = np.array([kind == "scan" for kind, _ in events], bool)
+    todo_row = {k: r for r, k in enumerate(todo)}
+    counts = pass1[[ok.row[k] for k in ev_keys], 1:].reshape(len(events), len(COUNT_KEYS))
+    dust_col = np.zeros(len(events), np.int64)
+    dust_col[is_scan] = dust[[todo_row[k] for k, s in zip(ev_keys, is_scan, strict=True) if s]]
+    stats = pd.DataFrame({
+        "lidar": np.array([k[0] for k in ev_keys], object),
+        "scan": np.array([k[1] for k in ev_keys], np.int64),
+        "stamp_ns": np.array([stamps[lid][i] for lid, i in ev_keys], np.int64),
+        "pose_ok": is_scan,
+        **{c: counts[:, j] for j, c in enumerate(COUNT_KEYS)},
+        "dust": dust_col,
+    })  # fmt: skip
+    n_scans = int(is_scan.sum())
+    return ScanRun(stats, set(todo), n_scans, len(events) - n_scans)
 
 
 @dataclass
@@ -454,7 +484,7 @@ def build_clouds(
         shutil.rmtree(spill)
         summary = pd.DataFrame(rows)
         summary.to_parquet(tmp / "summary.parquet", index=False)
-        pd.DataFrame(run.stats).to_parquet(tmp / "scans.parquet", index=False)
+        run.stats.to_parquet(tmp / "scans.parquet", index=False)
         meta = {
             "lidars": lidar_ids,
             "frames": len(stamps),

@@ -459,7 +459,13 @@ def _label_task(chunk: range) -> list[tuple]:
     """Some frames of ``label_drive``, labelled and written: (row, contacts, refine) each."""
     cfg, drive, frames, tmp = pool.STATE["labels"]
     part = frames.iloc[chunk.start : chunk.stop]
-    return [_label_one(cfg, drive, fr, tmp) for fr in part.itertuples(index=False)]
+    out = []
+    for fr in part.itertuples(index=False):
+        row, contacts, *rest = _label_one(cfg, drive, fr, tmp)
+        if contacts is not None:  # one block of numbers, not ten small arrays per frame
+            contacts = np.rec.fromarrays(list(contacts.values()), names=list(contacts))
+        out.append((row, contacts, *rest))
+    return out
 
 
 def lidar_time_fields(params: DictConfig, bag_id: str) -> dict[str, str]:
