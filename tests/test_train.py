@@ -113,6 +113,15 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path: Path) -> 
     # dvclive curves of the resumed run hold all epochs (re-logged from the checkpoint)
     tsv = pd.read_csv(tmp_path / "b_live/plots/metrics/val/loss.tsv", sep="\t")
     assert list(tsv["step"]) == [0, 1, 2]
+    # every epoch already done (a setting the checkpoints ignore changed): the stage's live/
+    # outputs are whole again, curves and the last epoch's grid
+    with_grid = tiny_cfg(epochs=3, grid_images=2)  # what is shown does not change the weights
+    again = fit(TINY_MODEL, with_grid, train, val, tmp_path / "b", live_dir=tmp_path / "c_live")
+    assert again.resumed_from == 3 and again.finished
+    tsv = pd.read_csv(tmp_path / "c_live/plots/metrics/val/loss.tsv", sep="\t")
+    assert list(tsv["step"]) == [0, 1, 2]
+    grids = sorted(p.name for p in (tmp_path / "c_live/plots/images").rglob("*.png"))
+    assert grids == ["epoch_0003.png"]
     # other params: stale checkpoints are not resumed
     other = fit(TINY_MODEL, tiny_cfg(epochs=1, lr=5e-4), train, val, tmp_path / "b")
     assert other.resumed_from is None

@@ -461,6 +461,10 @@ def fit(
                     on_epoch(epoch + 1, metrics)
             if run.distributed:
                 dist.barrier()
+        if live is not None and run.start >= end and run.history:
+            # resumed with every epoch already done (a setting the checkpoints do not depend on
+            # changed): the last epoch's grid again, or live/plots/images, a stage output, is absent
+            _log_grid(live, run.model, val_set, cfg, run.device, int(run.history[-1]["epoch"]))
     finally:
         if live is not None:
             live.end()
@@ -743,6 +747,12 @@ def _log_metrics(live, metrics: dict[str, float]) -> None:
 
 def _log_live(live, metrics, model, val_set, cfg: TrainConfig, device) -> None:
     _log_metrics(live, metrics)
+    _log_grid(live, model, val_set, cfg, device, int(metrics["epoch"]))
+    live.next_step()
+
+
+def _log_grid(live, model, val_set, cfg: TrainConfig, device, epoch: int) -> None:
+    """The input / reconstruction / error grid of ``epoch`` into live/plots/images."""
     k = min(cfg.grid_images, len(val_set))
     if k > 0:
         items = [val_set[i] for i in range(k)]
@@ -752,5 +762,4 @@ def _log_live(live, metrics, model, val_set, cfg: TrainConfig, device) -> None:
         with torch.no_grad():
             recon, _, _ = model(x.to(device))
         grid = error_grid(x, recon.float().cpu(), m)
-        live.log_image(f"reconstruction/epoch_{int(metrics['epoch']):04d}.png", grid)
-    live.next_step()
+        live.log_image(f"reconstruction/epoch_{epoch:04d}.png", grid)
