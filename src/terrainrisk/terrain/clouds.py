@@ -696,7 +696,7 @@ def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_de
     T_cam_odom = invert(T_odom_cam)
     half_h, half_v = (a + np.radians(margin_deg) for a in camera.half_fov())
     # |atan2(x, z)| < h for z > 0 is |x| < z tan(h) (always true from h = 90 deg): no arctan
-    # per point, which was a third of the clouds stage's time at 120k points per scan
+    # per point (a crop of 820k points: 56 ms against 75-94 ms; the transform is the rest)
     tan_h, tan_v = (np.tan(a) if a < np.pi / 2 else np.inf for a in (half_h, half_v))
 
     def crop(xyz: np.ndarray) -> np.ndarray:
