@@ -7,18 +7,24 @@ on the cells whose test set is a *held-out* site (``--select``, by default redcl
 the candidate with the best worst case wins, ties within the seed spread going to the simpler
 one. The arroyo and mojave test sets are printed but measure, they do not choose.
 
-The AUROC here is the evaluate stage's (vegetation positive, ground negative, the risk map
-upsampled bilinearly to the label image), on every 4th label pixel in each direction for speed,
-and from the negative log-likelihood directly (the calibration is monotone, so the ROC is the
-same); it agrees with the stage's to about 0.002.
+Each cell prints the AUROC and the share of shadowed ground flagged at theta* (the report's
+"shadowed ground high-risk %"), both as the evaluate stage computes them (``scored``): the
+model's error map (error scale from the validation split's driven pixels, ``set_error_scale``)
+upsampled bilinearly to the label image, ground (negative), vegetation (positive) and shadowed
+ground pixels (the test set's shadow masks) binned in ``roc.ScoreHistogram``, theta* (the ROC
+point nearest (0, 1); the test set's min-max normalisation is monotone, so the bins decide it)
+and the shadow share from ``roc.summarize`` / ``roc.share_at_or_above``. On every 4th label
+pixel in each direction for speed. The summary gives each candidate's worst held-out AUROC and
+worst held-out shadow share, and whether the worst AUROC is within ``--auroc-tolerance`` of the
+first candidate's (put the default first).
 
 Usage, in a clone where the four-site dataset has been built to the labels and test sets
 (``dvc exp run -S dataset=four_sites -S '+site@sites.redclay=redclay' -S '+site@sites.meadow=meadow'``,
 or ``dvc repro`` of those stages after composing it)::
 
     .venv/bin/python bench/bench_density_features.py --data . \
-        --candidate default=a_centred,b_centred,L_std5,L_std11 \
-        --candidate contrast5=a_centred,b_centred,L_std5,L_std11,L_contrast5
+        --candidate default=a_centred,b_centred,L_std5,L_std11,L_contrast21 \
+        --candidate inv=lc_inv_centred,L_std5,L_std11,L_contrast21
 
 ``--adapt redclay:meadow,...`` instead measures the site adaptation (``map_adapt``, as the adapt
 stage runs it) of the first candidate's source model with the first 5, 10 and 30 s of the new
@@ -41,11 +47,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT / "src"))
 from _machine import describe  # noqa: E402
 
-from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset  # noqa: E402
+from terrainrisk.eval.roc import ScoreHistogram, share_at_or_above, summarize  # noqa: E402
+from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
 from terrainrisk.learn.dataset import (  # noqa: E402
     FramesDataset,
     load_site_frames,
-    read_rgb,
     resize_rgb,
     split_frames,
 )
@@ -54,6 +60,7 @@ from terrainrisk.learn.density import (  # noqa: E402
     fit_mixture,
     map_adapt,
     sample_driven_pixels,
+    set_error_scale,
 )
 from terrainrisk.learn.site_training import limit_drive  # noqa: E402
 
@@ -70,13 +77,15 @@ def training_frames(data: Path, site: str, seed: int, size: tuple[int, int], sec
 
 
 def test_items(data: Path, testset: str, size: tuple[int, int]):
-    """(image at the model size, label groups at full size) of every test image."""
+    """(image at the model size, label groups at full size, shadow mask at full size or None) of
+    every test image."""
     ts = open_testset(data / "data/testsets" / testset)
     lut = ts.class_map.lut()
-    return [
-        (resize_rgb(read_rgb(s.image), size), lut[cv2.imread(str(s.label), cv2.IMREAD_GRAYSCALE)])
-        for s in ts.samples
-    ]
+    items = []
+    for s in ts.samples:
+        rgb, label, shadow = read_sample(s)  # the evaluate stage's reader (shadow: mask > 127)
+        items.append((resize_rgb(rgb, size), lut[label], shadow))
+    return items
 
 
 def auroc(model: DensityModel, items, stride: int = 4) -> float:
@@ -86,7 +95,7 @@ def auroc(model: DensityModel, items, stride: int = 4) -> float:
     with torch.no_grad():
         nll = torch.cat([model.nll(x[i : i + 16]) for i in range(0, len(x), 16)]).numpy()
     ys, scores = [], []
-    for m, (_, lab) in zip(nll, items, strict=True):
+    for m, (_, lab, _) in zip(nll, items, strict=True):
         up = cv2.resize(m, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
         up, lab = up[::stride, ::stride], lab[::stride, ::stride]
         keep = (lab == GROUND) | (lab == VEGETATION)
@@ -95,13 +104,50 @@ def auroc(model: DensityModel, items, stride: int = 4) -> float:
     return float(roc_auc_score(np.concatenate(ys), np.concatenate(scores)))
 
 
+def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | None]:
+    """(AUROC, % of shadowed ground at or above theta*) as the evaluate stage computes them: the
+    error map (``inference``, the model's error scale) upsampled bilinearly to the label image,
+    ground / vegetation / shadowed ground binned into ``roc.ScoreHistogram``, theta* and the
+    shadow share from ``roc.summarize`` and ``roc.share_at_or_above`` (theta* = the point nearest
+    (0, 1) of the test set's ROC; min-max normalisation is monotone, so the bins decide). On every
+    ``stride``-th label pixel in each direction; None when the test set has no shadow masks."""
+    x = torch.from_numpy(np.stack([i.transpose(2, 0, 1) for i, _, _ in items])).float() / 255.0
+    with torch.no_grad():
+        err = torch.cat([model.inference(x[i : i + 16])[1] for i in range(0, len(x), 16)]).numpy()
+    hist = ScoreHistogram()
+    shadows = False
+    for e, (_, lab, shadow) in zip(err, items, strict=True):
+        up = cv2.resize(e, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
+        up, lab = up[::stride, ::stride], lab[::stride, ::stride]
+        ground = lab == GROUND
+        hist.add(up[ground], up[lab == VEGETATION])
+        if shadow is not None:
+            shadows = True
+            hist.add_subset("shadow_ground", up[ground & shadow[::stride, ::stride]])
+    s = summarize(hist)
+    share = share_at_or_above(hist.subsets["shadow_ground"], s.theta_edge) if shadows else None
+    return float(s.auroc), None if share is None else 100.0 * share
+
+
 def fitted(data: Path, site: str, seed: int, feats: list[str], a) -> DensityModel:
-    frames = training_frames(data, site, seed, a.size)
+    """The train stage's fit: the mixture on the train split's driven pixels, the error scale
+    (``set_error_scale``) on the validation split's."""
+    frames = load_site_frames(data / "data/labels" / site, site, 0.01).frames
+    train_idx, val_idx = split_frames(frames, 0.2, seed, "random", 10)
+    train_set = FramesDataset(frames, train_idx, a.size, cache=False)
+    train = [train_set.load(int(r)) for r in train_set.indices]
     model = DensityModel(feats, a.components, a.size)
-    samples = sample_driven_pixels([f[0] for f in frames], [f[1] for f in frames],
+    samples = sample_driven_pixels([f[0] for f in train], [f[1] for f in train],
                                    model.featurize, 2000, seed)  # fmt: skip
     fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, a.trim)
-    return model
+    val_set = FramesDataset(frames, val_idx, a.size, cache=False)
+    nll = []
+    with torch.no_grad():
+        for i in range(len(val_set)):
+            x, m, _ = val_set[i]
+            nll.append(model.nll(x[None])[0][m[0] > 0].numpy())
+    set_error_scale(model, np.concatenate(nll))
+    return model.eval()
 
 
 def adaptation(a, feats: list[str], seeds: list[int]) -> None:
@@ -138,6 +184,9 @@ def main() -> None:
     ap.add_argument("--components", type=int, default=6)
     ap.add_argument("--trim", type=float, default=0.05)
     ap.add_argument("--size", default="96,160", help="model input H,W")
+    ap.add_argument("--auroc-tolerance", type=float, default=0.005,
+                    help="a candidate passes when its worst held-out AUROC is at most this below "
+                    "the first candidate's")  # fmt: skip
     ap.add_argument("--adapt", default="", help="source:new,... pairs: measure adaptation instead")
     ap.add_argument(
         "--relevance", type=float, default=16.0, help="MAP relevance (train.adapt_relevance)"
@@ -156,21 +205,40 @@ def main() -> None:
     for cand in a.candidate:
         name, feats = cand.split("=", 1)
         t0 = time.perf_counter()
-        cells: dict[tuple[str, str], list[float]] = {}
+        cells: dict[tuple[str, str], list[tuple[float, float | None]]] = {}
         for site in sites:
             for seed in seeds:
                 model = fitted(a.data, site, seed, feats.split(","), a)
                 for t, items in tests.items():
-                    cells.setdefault((site, t), []).append(auroc(model, items))
+                    cells.setdefault((site, t), []).append(scored(model, items))
         print(f"\n{name}: {feats} ({len(seeds)} seeds, {time.perf_counter() - t0:.0f} s)")
+        print("  cell: AUROC mean ± std; shadowed ground at or above theta* %, mean ± std")
+        auc, shad = {}, {}
         for (site, t), v in cells.items():
+            auc[site, t] = float(np.mean([r[0] for r in v]))
+            sh = [r[1] for r in v if r[1] is not None]
+            shad[site, t] = float(np.mean(sh)) if sh else None
             mark = "  (chooses)" if t in select else ""
-            print(f"  {site:>8} -> {t:<8} {np.mean(v):.3f} ± {np.std(v):.3f}{mark}")
-        held = [np.mean(v) for (_, t), v in cells.items() if t in select]
-        summary.append((name, min(held), float(np.mean(held))))
-    print("\ncandidate: worst / mean over the held-out cells (" + ", ".join(select) + ")")
-    for name, worst, mean in summary:
-        print(f"  {name:<16} {worst:.3f} / {mean:.3f}")
+            sh_txt = f"{shad[site, t]:5.1f} ± {np.std(sh):4.1f} %" if sh else "  n/a (no masks)"
+            print(f"  {site:>8} -> {t:<8} {auc[site, t]:.3f} ± {np.std([r[0] for r in v]):.3f}"
+                  f"   {sh_txt}{mark}", flush=True)  # fmt: skip
+        held = [c for c in auc if c[1] in select]
+        worst_auc = min(held, key=lambda c: auc[c])
+        held_sh = [c for c in held if shad[c] is not None]
+        worst_sh = max(held_sh, key=lambda c: shad[c]) if held_sh else None
+        summary.append((name, auc[worst_auc], worst_auc, worst_sh and shad[worst_sh], worst_sh,
+                        float(np.mean([auc[c] for c in held]))))  # fmt: skip
+    print(
+        "\ncandidate: worst / mean held-out AUROC, worst held-out shadowed ground % at theta* ("
+        + ", ".join(select)
+        + f" test sets); passes = worst AUROC within {a.auroc_tolerance} of "
+        "the first candidate's"
+    )
+    base = summary[0][1]
+    for name, worst, wc, sh, sc, mean in summary:
+        sh_txt = "n/a" if sh is None else f"{sh:5.1f} ({sc[0]} -> {sc[1]})"
+        ok = "passes" if worst >= base - a.auroc_tolerance else "FAILS"
+        print(f"  {name:<16} {worst:.3f} ({wc[0]} -> {wc[1]}) / {mean:.3f}   {sh_txt}   {ok}")
 
 
 if __name__ == "__main__":

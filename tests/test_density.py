@@ -83,9 +83,49 @@ def test_window_features_are_local_mean_and_contrast() -> None:
     assert c[4, 4] < -10 and c[0, 0].abs() < 1e-4 and c[3, 3] > 0  # beside the spot: brighter
 
 
+def _srgb(lin: torch.Tensor) -> torch.Tensor:
+    return torch.where(
+        lin > 0.0031308, 1.055 * lin.clamp(min=1e-8) ** (1 / 2.4) - 0.055, 12.92 * lin
+    )
+
+
+def test_log_chromaticity_invariant_across_a_sky_lit_shadow() -> None:
+    """A hand-built cast shadow: the same sandy surface lit by sun + bluish sky (left half) and by
+    the sky only (right half). ``lc_inv_centred`` stays (almost) the same across it; CIELAB b, the
+    log ratios and L_contrast do not; a grey-green shrub differs from the sand in ``lc_inv``."""
+    albedo = torch.tensor([0.6, 0.45, 0.3]).view(1, 3, 1, 1)
+    sky = torch.tensor([0.232, 0.273, 0.316]).view(1, 3, 1, 1)  # bluish: more blue than red
+    light = torch.ones(1, 1, 12, 24)
+    img = albedo * (sky + light * (torch.arange(24) < 12).float().view(1, 1, 1, 24))
+    names = ["lc_inv_centred", "lc_rg_centred", "lc_bg_centred", "b_centred", "L_contrast21"]
+    f = PixelFeatures(names)(_srgb(img.clamp(max=1)))[0]
+    sun, shade = f[:, 6, 3], f[:, 6, 20]  # away from the shadow's edge
+    step = (shade - sun).abs()
+    assert step[0] < 0.02  # lc_inv: the sky-for-sun change is orthogonal to it
+    assert step[1] > 0.1 and step[2] > 0.1  # each ratio moves (R/G down, B/G up)
+    assert shade[1] < sun[1] and shade[2] > sun[2]
+    assert step[3] > 5  # CIELAB b (yellow-blue) moves by several units
+    assert shade[4] < -5  # and the shadow is darker than its 21 x 21 surroundings
+    shrub = torch.tensor([0.2, 0.3, 0.2]).view(1, 3, 1, 1).expand(1, 3, 12, 24)
+    g = PixelFeatures(["lc_inv_centred"])(_srgb(torch.cat([img.clamp(max=1), shrub], 3)))[0, 0]
+    assert (g[6, 30] - g[6, 3]).abs() > 10 * step[0]
+
+
+def test_relative_and_positive_contrast() -> None:
+    """``logY_contrast<k>`` is log luminance minus its k x k mean (the same for a dark spot at any
+    exposure); ``L_contrastpos<k>`` keeps only the brighter-than-surroundings part of L's."""
+    lin = torch.full((1, 3, 9, 9), 0.4)
+    lin[..., 4, 4] = 0.1
+    a = PixelFeatures(["logY_contrast3", "L_contrastpos3", "L_contrast3"])(_srgb(lin))[0]
+    b = PixelFeatures(["logY_contrast3"])(_srgb(lin * 0.3))[0, 0]
+    # log(0.1 / 0.4) * 8 / 9 ~ -1.23; the +1/255 floor moves it a little at 0.3x the light
+    assert a[0, 4, 4] < -1 and abs(float(b[4, 4] - a[0, 4, 4])) < 0.1
+    assert a[1, 4, 4] == 0 and a[2, 4, 4] < -10 and a[1, 3, 3] == a[2, 3, 3] > 0
+
+
 @pytest.mark.parametrize(
     "bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"], ["L_contrast4"],
-            ["a_mean1"], ["Y_contrast5"]],
+            ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"]],
 )  # fmt: skip
 def test_unknown_features_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError, match="model.features"):

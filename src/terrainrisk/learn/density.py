@@ -20,7 +20,14 @@ Features (``model.<variant>.features``), computed per image, at the model input 
 - ``r_chroma_centred``, ``g_chroma_centred``: (R, G) / (R + G + B) of linear RGB minus the
   image's median, and ``logY_std<k>``: the local std of log luminance. Both are unchanged when
   the light's intensity changes; measured on the synthetic sites they do worse than the CIELAB
-  features (README "Risk models"): a shadow there is lit by the bluish sky, not by a dimmer sun.
+  features (README "Risk models"): a shadow there is lit by the bluish sky, not by a dimmer sun;
+- ``lc_rg_centred``, ``lc_bg_centred``: log(R / G), log(B / G) of linear RGB minus the image's
+  median (intensity-invariant log-chromaticity), and ``lc_inv_centred``: their sum / sqrt 2, the
+  1-D projection orthogonal to the direction sun-to-sky-only moves a pixel in, so also about
+  unchanged across a sky-lit cast shadow of the same surface (``_log_chromaticity``);
+- ``logY_contrast<k>``, ``logY_mean<k>``: as ``L_contrast<k>`` on log luminance (a ratio to the
+  surroundings, unchanged by exposure); ``<c>_contrastpos<k>``: the contrast's positive part
+  (only brighter than the surroundings counts).
 
 Translation-equivariant by construction (every feature is local or per image), so which image
 columns the wheels happened to cover does not matter.
@@ -49,9 +56,12 @@ log = logging.getLogger(__name__)
 
 BASE_FEATURES = (
     "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
+    "lc_rg_centred", "lc_bg_centred", "lc_inv_centred",
 )  # fmt: skip
 _STD_RE = re.compile(r"^(L|logY)_std(\d+)$")
-_WINDOW_RE = re.compile(r"^(L|a|b)_(mean|contrast)(\d+)$")
+_WINDOW_RE = re.compile(r"^(L|a|b|logY)_(mean|contrast|contrastpos)(\d+)$")
+# the 8-bit black level: floors linear RGB / luminance before a log
+_BLACK = 1.0 / 255.0
 COVARIANCES = ("full", "diag")
 
 
@@ -68,8 +78,8 @@ def check_features(features: list[str], key: str = "model.features") -> None:
             continue
         raise ConfigError(
             f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
-            "or L_std<k> / logY_std<k> / <L|a|b>_mean<k> / <L|a|b>_contrast<k> with k odd and "
-            ">= 3 (e.g. L_std5, L_contrast5)"
+            "or L_std<k> / logY_std<k> / <L|a|b|logY>_<mean|contrast|contrastpos><k> with k odd "
+            "and >= 3 (e.g. L_std5, L_contrast5, logY_contrast21)"
         )
 
 
@@ -120,6 +130,22 @@ def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
     return rg - _image_median(rg)
 
 
+def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
+    """(log R/G, log B/G, (log R/G + log B/G) / sqrt 2) of linear RGB, minus the image's median.
+
+    The first two are unchanged when the light's intensity changes. The third is the projection
+    orthogonal to (-1, 1) / sqrt 2, the direction a pixel moves in (log R/G, log B/G) when it
+    loses direct sun and keeps only the bluish sky (R/G falls, B/G rises, by about the same
+    amount: a light of a higher colour temperature), so it is also unchanged, to first order,
+    across a cast shadow of the same surface (Finlayson et al.'s illuminant-invariant image with
+    the direction fixed, not fitted)."""
+    log_rgb = torch.log(lin.clamp(min=0) + _BLACK)
+    rg = log_rgb[:, 0:1] - log_rgb[:, 1:2]
+    bg = log_rgb[:, 2:3] - log_rgb[:, 1:2]
+    lc = torch.cat([rg, bg, (rg + bg) / math.sqrt(2.0)], 1)
+    return lc - _image_median(lc)
+
+
 class PixelFeatures(nn.Module):
     """RGB in [0, 1] (N, 3, H, W) -> features (N, D, H, W), D = len(features)."""
 
@@ -132,7 +158,16 @@ class PixelFeatures(nn.Module):
         lin = srgb_to_linear(x.float())
         lab = rgb_to_lab(x, lin)
         centred = lab - _image_median(lab)
-        chroma = log_y = None
+        chroma = log_y = log_chroma = None
+
+        def log_lum() -> torch.Tensor:
+            nonlocal log_y
+            if log_y is None:
+                # luminance (Rec. 709 weights of linear RGB), floored at the 8-bit black level
+                y = (lin * lin.new_tensor([0.2126, 0.7152, 0.0722]).view(1, 3, 1, 1)).sum(1)
+                log_y = torch.log(y.unsqueeze(1) + _BLACK)
+            return log_y
+
         out = []
         for name in self.features:
             if name in ("L", "a", "b"):
@@ -141,19 +176,29 @@ class PixelFeatures(nn.Module):
                 if chroma is None:
                     chroma = _chromaticity(lin)
                 out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
+            elif name.startswith("lc_"):
+                if log_chroma is None:
+                    log_chroma = _log_chromaticity(lin)
+                j = ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred").index(name)
+                out.append(log_chroma[:, j : j + 1])
             elif name.endswith("_centred"):
                 out.append(centred[:, "Lab".index(name[0])].unsqueeze(1))
             elif (w := _WINDOW_RE.match(name)) is not None:
-                c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
+                if w.group(1) == "logY":
+                    c = log_lum()
+                    c = c - _image_median(c)
+                else:
+                    c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))
                 mean = F.avg_pool2d(c, k, 1, k // 2, count_include_pad=False)
-                out.append(mean if w.group(2) == "mean" else c - mean)
+                if w.group(2) == "mean":
+                    out.append(mean)
+                elif w.group(2) == "contrast":
+                    out.append(c - mean)
+                else:  # contrastpos: only brighter than the surroundings counts
+                    out.append((c - mean).clamp(min=0))
             elif name.startswith("logY_std"):
-                if log_y is None:
-                    # luminance (Rec. 709 weights of linear RGB), floored at the 8-bit black level
-                    y = (lin * lin.new_tensor([0.2126, 0.7152, 0.0722]).view(1, 3, 1, 1)).sum(1)
-                    log_y = torch.log(y.unsqueeze(1) + 1.0 / 255.0)
-                out.append(_local_std(log_y, int(name[len("logY_std") :])))
+                out.append(_local_std(log_lum(), int(name[len("logY_std") :])))
             else:
                 out.append(_local_std(centred[:, :1], int(name[len("L_std") :])))
         return torch.cat(out, 1)
