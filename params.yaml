@@ -445,8 +445,7 @@ model:
     kind: density
     seeds: 0
     features:
-    - a_centred
-    - b_centred
+    - lc_inv_centred
     - L_std5
     - L_std11
     - L_contrast21

@@ -63,7 +63,7 @@ from terrainrisk.learn.risk import calibrate  # noqa: E402
 
 SITES = "arroyo,mojave,redclay,meadow"
 VARIANTS = {  # as conf/model/<variant>.yaml
-    "density": (["a_centred", "b_centred", "L_std5", "L_std11", "L_contrast21"], 0.05),
+    "density": (["lc_inv_centred", "L_std5", "L_std11", "L_contrast21"], 0.05),
     "colour": (["L", "a", "b", "L_std5"], 0.0),
 }
 STRIDE = 4
