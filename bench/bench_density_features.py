@@ -60,9 +60,8 @@ from terrainrisk.learn.density import (  # noqa: E402
     fit_mixture,
     map_adapt,
     sample_driven_pixels,
-    set_error_scale,
 )
-from terrainrisk.learn.site_training import limit_drive  # noqa: E402
+from terrainrisk.learn.site_training import limit_drive, scale_errors_on_validation  # noqa: E402
 
 SITES = "arroyo,mojave,redclay,meadow"
 
@@ -141,12 +140,7 @@ def fitted(data: Path, site: str, seed: int, feats: list[str], a) -> DensityMode
                                    model.featurize, 2000, seed)  # fmt: skip
     fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, a.trim)
     val_set = FramesDataset(frames, val_idx, a.size, cache=False)
-    nll = []
-    with torch.no_grad():
-        for i in range(len(val_set)):
-            x, m, _ = val_set[i]
-            nll.append(model.nll(x[None])[0][m[0] > 0].numpy())
-    set_error_scale(model, np.concatenate(nll))
+    scale_errors_on_validation(model, val_set)
     return model.eval()
 
 

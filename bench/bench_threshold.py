@@ -57,9 +57,9 @@ from terrainrisk.learn.density import (  # noqa: E402
     DensityModel,
     fit_mixture,
     sample_driven_pixels,
-    set_error_scale,
 )
 from terrainrisk.learn.risk import calibrate  # noqa: E402
+from terrainrisk.learn.site_training import scale_errors_on_validation  # noqa: E402
 
 SITES = "arroyo,mojave,redclay,meadow"
 VARIANTS = {  # as conf/model/<variant>.yaml
@@ -137,12 +137,7 @@ def density_cell(a, variant: str, site: str, seed: int, tests_items) -> Path:
     samples = sample_driven_pixels([f[0] for f in frames], [f[1] for f in frames],
                                    model.featurize, 2000, seed)  # fmt: skip
     fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, trim)
-    nll = []
-    with torch.no_grad():
-        for i in range(len(val_set)):
-            x, m, _ = val_set[i]
-            nll.append(model.nll(x[None])[0][m[0] > 0].numpy())
-    set_error_scale(model, np.concatenate(nll))
+    scale_errors_on_validation(model, val_set)
     model.eval()
     err, mask = _val_errors(model, val_set)
     tests = {t: _test_errors(model, items, a.size) for t, items in tests_items.items()}

@@ -186,15 +186,21 @@ def fit_density(
             model, samples, model_cfg.covariance, model_cfg.reg_covar, model_cfg.max_iter, seed,
             model_cfg.inits, model_cfg.trim,
         )  # fmt: skip
+    scale_errors_on_validation(model, val_set)
+    log.info("density fit: %d pixels, %d components, seed %d", len(samples), model_cfg.components,
+             seed)  # fmt: skip
+    return model.eval()
+
+
+def scale_errors_on_validation(model, val_set: FramesDataset) -> None:
+    """``set_error_scale`` of a fitted density model from its errors on the driven pixels of the
+    validation frames (the train stage's; the density benches call it too)."""
     nll = []
     with torch.no_grad():
         for i in range(len(val_set)):
             x, m, _ = val_set[i]
             nll.append(model.nll(x[None])[0][m[0] > 0].numpy())
     set_error_scale(model, np.concatenate(nll))
-    log.info("density fit: %d pixels, %d components, seed %d", len(samples), model_cfg.components,
-             seed)  # fmt: skip
-    return model.eval()
 
 
 def _log_density(
