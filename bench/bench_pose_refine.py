@@ -32,10 +32,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "src"), str(ROOT), str(Path(__file__).parent)]
 os.environ.setdefault("TQDM_DISABLE", "1")
 
-import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from _machine import describe  # noqa: E402
+from bench_occlusion_methods import label_metrics  # noqa: E402  (the score stage's labels group)
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from terrainrisk.core.atomic import output_policy  # noqa: E402
@@ -43,31 +43,9 @@ from terrainrisk.core.config import apply_overrides, read_params  # noqa: E402
 from terrainrisk.core.geometry import invert  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.terrain import labelling  # noqa: E402
-from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 from terrainrisk.terrain.truth_score import _true_poses  # noqa: E402
 
 BAGS = "arroyo_train,mojave_train,redclay_train,meadow_train"
-
-
-def _mask(path: Path):
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
-
-
-def mask_metrics(labels_dir: Path, truth: Path) -> dict:
-    """The score stage's ``labels`` figures (LIO-SAM poses) of one labels output: mask IoU /
-    precision / recall and occluded-flag precision / recall."""
-    tframes = pd.read_parquet(truth / "frames.parquet").set_index("stamp_ns")
-    lf = pd.read_parquet(labels_dir / "frames.parquet")
-    lf = lf[lf["usable"] & lf["stamp_ns"].isin(tframes.index)]
-    counts = [
-        mask_scores(_mask(labels_dir / r.mask_file), _mask(truth / tframes.loc[r.stamp_ns, "trajectory_file"]))
-        for r in lf.itertuples()
-    ]  # fmt: skip
-    occ = occlusion_scores(
-        pd.read_parquet(labels_dir / "contacts.parquet"),
-        pd.read_parquet(truth / "contacts.parquet"),
-    )
-    return {**summarise_masks(counts), **occ}
 
 
 def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator) -> dict:
@@ -132,7 +110,12 @@ def main() -> None:
                 spf = float("nan")
             else:
                 meta, spf = run_one(params, extracted, args.data, bag, out)
-            row = {"bag": bag, "refine": refine, "s_per_frame": spf, **mask_metrics(out, truth_dir)}
+            row = {
+                "bag": bag,
+                "refine": refine,
+                "s_per_frame": spf,
+                **label_metrics(out, truth_dir),
+            }
             if (out / "refine.parquet").is_file():
                 cfg, _, _ = labelling.load_config(params, bag)
                 poses = PoseInterpolator.from_parquet(
