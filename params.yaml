@@ -444,6 +444,7 @@ model:
   density:
     kind: density
     seeds: 0
+    input_size: null
     features:
     - lc_inv_centred
     - L_std5
@@ -456,6 +457,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.05
+    shadows: 0.0
     threshold: all_p75
     backbone: resnet18
     bottleneck: 256
@@ -471,6 +473,7 @@ model:
   colour:
     kind: density
     seeds: 0
+    input_size: null
     features:
     - L
     - a
@@ -483,6 +486,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.0
+    shadows: 0.0
     threshold: driven_p95
     backbone: resnet18
     bottleneck: 256
@@ -498,6 +502,7 @@ model:
   vae:
     kind: vae
     seeds: 1
+    input_size: null
     backbone: resnet18
     bottleneck: 256
     decoder_channels:
@@ -521,6 +526,7 @@ model:
     max_iter: 200
     inits: 1
     trim: 0.05
+    shadows: 0.0
     threshold: driven_p95
 train:
   seed: 0

@@ -137,7 +137,7 @@ def fitted(data: Path, site: str, seed: int, feats: list[str], a) -> DensityMode
     train = [train_set.load(int(r)) for r in train_set.indices]
     model = DensityModel(feats, a.components, a.size)
     samples = sample_driven_pixels([f[0] for f in train], [f[1] for f in train],
-                                   model.featurize, 2000, seed)  # fmt: skip
+                                   model.featurize, 2000, seed, a.shadows)  # fmt: skip
     fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, a.trim)
     val_set = FramesDataset(frames, val_idx, a.size, cache=False)
     scale_errors_on_validation(model, val_set)
@@ -178,6 +178,9 @@ def main() -> None:
     ap.add_argument("--components", type=int, default=6)
     ap.add_argument("--trim", type=float, default=0.05)
     ap.add_argument("--size", default="96,160", help="model input H,W")
+    ap.add_argument("--shadows", type=float, default=0.0,
+                    help="share of the driven pixel samples drawn from copies with synthetic cast "
+                    "shadows (model.<variant>.shadows)")  # fmt: skip
     ap.add_argument("--auroc-tolerance", type=float, default=0.005,
                     help="a candidate passes when its worst held-out AUROC is at most this below "
                     "the first candidate's")  # fmt: skip

@@ -15,13 +15,14 @@ from terrainrisk.learn.dataset import FramesDataset, load_site_frames
 from terrainrisk.learn.density import (
     DensityModel,
     PixelFeatures,
+    cast_shadows,
     check_features,
     fit_mixture,
     rgb_to_lab,
     sample_driven_pixels,
 )
 from terrainrisk.learn.export import export_onnx, export_torchscript
-from terrainrisk.learn.model import ModelConfig
+from terrainrisk.learn.model import ModelConfig, check_input_size
 from terrainrisk.learn.risk import error_maps, load_model
 from terrainrisk.learn.site_training import fit_density, seeds_of, train_site
 from terrainrisk.learn.training import TrainConfig
@@ -188,6 +189,43 @@ def test_fit_draws_only_driven_pixels() -> None:
         sample_driven_pixels([img], [np.zeros_like(mask)], featurize, 50, seed=0)
 
 
+def test_cast_shadows_darken_and_blue_only_the_shadow_keeping_lc_inv() -> None:
+    # one flat surface: the shadow is darker and bluer inside, unchanged far from it, and the
+    # shadow-invariant chromaticity of the surface barely moves (8-bit rounding only)
+    img = np.full((60, 100, 3), (150, 120, 90), np.uint8)
+    mask = np.zeros((60, 100), bool)
+    mask[40:50, 45:55] = True
+    out = cast_shadows(img, mask, np.random.default_rng(3))
+    assert out.shape == img.shape and out.dtype == np.uint8
+    lum = out.astype(float).sum(-1)
+    dark = lum < 0.8 * lum.max()
+    assert dark[40:50, 45:55].mean() > 0.5  # centred on the driven area
+    assert dark.mean() < 0.5  # a few soft ellipses, not the whole frame
+    assert (out[dark][:, 2] / out[dark][:, 0]).min() >= 90 / 150 - 0.02  # bluer (or as blue)
+    feats = PixelFeatures(["lc_inv_centred"])
+    before = feats(torch.from_numpy(img.transpose(2, 0, 1))[None].float() / 255)
+    after = feats(torch.from_numpy(out.transpose(2, 0, 1))[None].float() / 255)
+    assert (after - before).abs().max() < 0.05
+    assert np.array_equal(out, cast_shadows(img, mask, np.random.default_rng(3)))  # seeded
+    assert np.array_equal(cast_shadows(img, np.zeros_like(mask), np.random.default_rng(3)), img)
+
+
+def test_shadow_share_replaces_that_share_of_samples_with_shadowed_ones() -> None:
+    # a flat grey drive: without shadows every sample has the same L; with shadows = 0.5 about
+    # half of them (those inside a synthetic shadow) are darker, and none is brighter
+    img = np.full((40, 60, 3), 160, np.uint8)
+    mask = np.zeros((40, 60), bool)
+    mask[20:, 20:40] = True
+    featurize = PixelFeatures(["L"])
+    plain = sample_driven_pixels([img] * 4, [mask] * 4, featurize, 200, seed=0)
+    shaded = sample_driven_pixels([img] * 4, [mask] * 4, featurize, 200, seed=0, shadows=0.5)
+    assert plain.shape == shaded.shape == (800, 1)
+    assert np.ptp(plain) < 1e-4
+    darker = shaded[:, 0] < plain[0, 0] - 1.0
+    assert 0.05 < darker.mean() <= 0.5
+    assert shaded.max() <= plain.max() + 1e-4
+
+
 def _cfgs(tmp_path, seeds: int = 2):
     model_cfg = ModelConfig(kind="density", features=FEATURES, components=2, pixels_per_frame=300)
     cfg = TrainConfig(input_size=[32, 64], seeds=seeds, grid_images=1)
@@ -225,6 +263,24 @@ def test_train_site_writes_every_seed_and_seeds_differ(tmp_path) -> None:
     img = np.full((40, 80, 3), 120, np.uint8)
     e = error_maps(loaded, img[None])
     assert e.shape == (1, 32, 64) and np.isfinite(e).all()
+
+
+def test_variant_input_size_overrides_train_input_size(tmp_path) -> None:
+    # model.<variant>.input_size wins over train.input_size: the fit, the model file's arch and
+    # the error maps use it; a bad size names the model key, not the train key
+    model_cfg, cfg, labels = _cfgs(tmp_path, seeds=1)
+    model_cfg.input_size = [24, 40]
+    assert check_input_size(model_cfg, cfg.input_size) == (24, 40)
+    out = tmp_path / "models" / "s" / "density"
+    train_site(model_cfg, cfg, "s", labels, out, variant="density")
+    loaded = load_model(out / "model.pt")
+    assert list(loaded.input_size) == [24, 40]
+    assert error_maps(loaded, np.full((1, 40, 80, 3), 120, np.uint8)).shape == (1, 24, 40)
+    with pytest.raises(ConfigError, match=r"model\.input_size.*at least 8x8"):
+        check_input_size(ModelConfig(kind="density", input_size=[4, 40]), [96, 160])
+    with pytest.raises(ConfigError, match=r"model\.input_size.*multiples of 32"):
+        check_input_size(ModelConfig(kind="vae", input_size=[100, 160]), [96, 160])
+    assert check_input_size(ModelConfig(kind="vae"), [96, 160]) == (96, 160)
 
 
 def test_exports_match_eager(tmp_path) -> None:

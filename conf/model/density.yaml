@@ -8,6 +8,7 @@
 # exposure; see README "Risk models". Every conf/model file has the same keys.
 kind: density
 seeds: 0                        # 0 = train.seeds
+input_size: null                # [H, W] this variant's input; null = train.input_size
 features: [lc_inv_centred, L_std5, L_std11, L_contrast21]   # names: terrainrisk.learn.density
 components: 6                   # mixture components
 covariance: full                # full | diag
@@ -16,6 +17,7 @@ pixels_per_frame: 2000          # driven pixels drawn per training frame for the
 max_iter: 200                   # EM iterations at most
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
+shadows: 0.0                    # share of driven-pixel samples taken from copies with synthetic cast shadows (0 = off)
 threshold: all_p75              # label-free threshold: p75 of the errors of ALL validation pixels (chosen on redclay/meadow, README "Risk models")
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256

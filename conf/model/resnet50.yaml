@@ -3,6 +3,7 @@
 # this variant, `-S model.vae50.bottleneck=512` ablates it. Every conf/model file has the same keys.
 kind: vae
 seeds: 0                        # 0 = train.seeds
+input_size: null                # [H, W] this variant's input; null = train.input_size
 backbone: resnet50              # torchvision encoder, randomly initialised unless `weights` is set
 bottleneck: 256                 # latent size n (the paper: 256 or 512)
 decoder_channels: [256, 128, 64, 32, 16]  # one 2x upsampling stage each: input H, W must be multiples of 2**5 = 32
@@ -17,4 +18,5 @@ pixels_per_frame: 2000
 max_iter: 200
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
+shadows: 0.0                    # share of driven-pixel samples taken from copies with synthetic cast shadows (0 = off)
 threshold: driven_p95           # label-free threshold: p95 of the validation driven-pixel errors (all_p75 not better for the VAE, README)

@@ -242,13 +242,58 @@ class DensityModel(nn.Module):
         return image, u / (1.0 + u)
 
 
+#: Synthetic cast shadows (``cast_shadows``): the share of the light a shadow keeps at green (the
+#: sky's share of sun + sky; clear sky about 0.1-0.2, haze and low sun more), and how much bluer
+#: than the sunlit ground it is (B/G up and R/G down by this factor: the sky is bluer than the sun).
+SHADOW_LIGHT = (0.1, 0.5)
+SHADOW_BLUE = (1.0, 1.6)
+
+
+def _srgb_encode(lin: np.ndarray) -> np.ndarray:
+    """Linear RGB in [0, 1] -> sRGB in [0, 1] (the inverse of ``srgb_to_linear``)."""
+    lin = np.clip(lin, 0.0, 1.0)
+    return np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1 / 2.4) - 0.055)
+
+
+def cast_shadows(img: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A copy of an 8-bit RGB image (H, W, 3) with 1-3 synthetic cast shadows on the driven area.
+
+    Each shadow is a soft-edged ellipse centred on a random driven pixel (semi-axes 5-25 % of the
+    image height, any orientation) in which linear RGB is scaled by the sky-only light of
+    ``SHADOW_LIGHT`` / ``SHADOW_BLUE``, then re-encoded to 8 bits as a camera would. Physics only,
+    no site's numbers: a vehicle that drove where no shadow fell still learns that shadowed
+    ground is ground (the same surface under less, bluer light).
+    """
+    import cv2
+
+    h, w = mask.shape
+    driven = np.flatnonzero(mask.ravel())
+    if driven.size == 0:
+        return img.copy()
+    shade = np.zeros((h, w), np.float32)
+    for _ in range(int(rng.integers(1, 4))):
+        cy, cx = np.unravel_index(int(rng.choice(driven)), (h, w))
+        axes = (rng.uniform(0.05, 0.25, 2) * h).round().astype(int).clip(min=1)
+        cv2.ellipse(shade, (int(cx), int(cy)), (int(axes[0]), int(axes[1])),
+                    float(rng.uniform(0, 180)), 0, 360, 1.0, -1)  # fmt: skip
+    shade = cv2.GaussianBlur(shade, (0, 0), 1.0)[..., None]  # penumbra of about a pixel
+    light = rng.uniform(*SHADOW_LIGHT)
+    blue = rng.uniform(*SHADOW_BLUE)
+    gain = np.array([light / blue, light, light * blue], np.float32)
+    lin = srgb_to_linear(torch.from_numpy(img.astype(np.float32) / 255.0)).numpy()
+    lin = lin * (1.0 - shade + shade * gain)
+    return np.round(_srgb_encode(lin) * 255.0).astype(np.uint8)
+
+
 def sample_driven_pixels(
     images: list[np.ndarray], masks: list[np.ndarray], featurize: PixelFeatures, per_frame: int,
-    seed: int,
+    seed: int, shadows: float = 0.0,
 ) -> np.ndarray:  # fmt: skip
     """Features (P, D) of at most ``per_frame`` random driven pixels of each frame (seeded).
 
-    Only pixels with mask True are ever drawn.
+    Only pixels with mask True are ever drawn. With ``shadows`` > 0, that share of each frame's
+    pixels is drawn from a copy of the frame with synthetic cast shadows (``cast_shadows``)
+    instead, at the same driven pixels' positions.
 
     Raises:
         InputError: no frame has a driven pixel.
@@ -261,13 +306,22 @@ def sample_driven_pixels(
             continue
         if idx.size > per_frame:
             idx = np.sort(rng.choice(idx, per_frame, replace=False))
-        x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).float()[None] / 255.0
-        with torch.no_grad():
-            f = featurize(x)[0].flatten(1).T.numpy()
-        out.append(f[idx])
+        f = _pixel_features(featurize, img)[idx]
+        if shadows > 0:
+            n = int(round(shadows * len(idx)))
+            pick = rng.choice(len(idx), n, replace=False)
+            f[pick] = _pixel_features(featurize, cast_shadows(img, mask, rng))[idx[pick]]
+        out.append(f)
     if not out:
         raise InputError("density fit: no training frame has a driven pixel (all masks empty)")
     return np.concatenate(out).astype(np.float64)
+
+
+def _pixel_features(featurize: PixelFeatures, img: np.ndarray) -> np.ndarray:
+    """(H * W, D) features of one 8-bit RGB image (H, W, 3)."""
+    x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).float()[None] / 255.0
+    with torch.no_grad():
+        return featurize(x)[0].flatten(1).T.numpy()
 
 
 def fit_mixture(

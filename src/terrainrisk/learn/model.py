@@ -40,6 +40,9 @@ class ModelConfig:
     terrainrisk.learn.density)."""
     seeds: int = 0
     """Seeds trained for this variant (0 = ``train.seeds``): lets a slow variant train fewer."""
+    input_size: list[int] | None = None
+    """[H, W] this variant's input, or None for ``train.input_size``: a per-pixel density model is
+    cheap at a size a VAE is not."""
     backbone: str = "resnet18"
     """Encoder: torchvision ``resnet18`` or ``resnet50``."""
     bottleneck: int = 256
@@ -77,6 +80,9 @@ class ModelConfig:
     trim: float = 0.05
     """density: share of the least likely training pixels dropped before a second fit (robust to
     the masks' own errors: pixels of a mask that are not driven terrain)."""
+    shadows: float = 0.0
+    """density: share of each training frame's driven-pixel samples drawn from a copy of the frame
+    with synthetic cast shadows (terrainrisk.learn.density.cast_shadows); 0 = off."""
     threshold: str = "driven_p95"
     """The label-free threshold stored in model.pt (terrainrisk.learn.risk.calibrate):
     ``driven_p<q>`` the q-th percentile of the validation frames' driven-pixel errors, ``all_p<q>``
@@ -105,6 +111,7 @@ class ModelConfig:
                 ("max_iter", self.max_iter >= 1, ">= 1"),
                 ("inits", self.inits >= 1, ">= 1"),
                 ("trim", 0.0 <= self.trim < 0.5, "in [0, 0.5)"),
+                ("shadows", 0.0 <= self.shadows <= 1.0, "in [0, 1]"),
             ]
             for key, ok, expected in checks:
                 if not ok:
@@ -135,22 +142,26 @@ class ModelConfig:
 
 
 def check_input_size(cfg: ModelConfig, input_size: tuple[int, int] | list[int]) -> tuple[int, int]:
-    """Check that the decoder can produce ``input_size`` (H, W); return it as a tuple.
+    """The variant's input size (H, W): ``cfg.input_size`` if set, else ``input_size`` (the
+    ``train.input_size``), checked against what the model can take.
 
     Raises:
-        ConfigError: naming the size and the factor it must be divisible by.
+        ConfigError: naming the key, the size and the factor it must be divisible by.
     """
+    key = "model.input_size" if cfg.input_size is not None else "train.input_size"
+    if cfg.input_size is not None:
+        input_size = cfg.input_size
     if len(input_size) != 2:
-        raise ConfigError(f"params 'train.input_size': expected [H, W], found {list(input_size)}")
+        raise ConfigError(f"params '{key}': expected [H, W], found {list(input_size)}")
     h, w = int(input_size[0]), int(input_size[1])
     if cfg.kind == "density":
         if h < 8 or w < 8:
-            raise ConfigError(f"params 'train.input_size': expected at least 8x8, found {h}x{w}")
+            raise ConfigError(f"params '{key}': expected at least 8x8, found {h}x{w}")
         return h, w
     factor = 2 ** len(cfg.decoder_channels)
     if h < factor or w < factor or h % factor or w % factor:
         raise ConfigError(
-            f"params 'train.input_size': the decoder ({len(cfg.decoder_channels)} upsampling stages "
+            f"params '{key}': the decoder ({len(cfg.decoder_channels)} upsampling stages "
             f"of model.decoder_channels) produces sizes that are multiples of {factor}; "
             f"found {h}x{w} (use e.g. {max(factor, h // factor * factor)}x"
             f"{max(factor, w // factor * factor)})"

@@ -176,7 +176,7 @@ def fit_density(
     frames = [train_set.load(int(r)) for r in train_set.indices]
     samples = sample_driven_pixels(
         [f[0] for f in frames], [f[1] for f in frames], model.featurize,
-        model_cfg.pixels_per_frame, seed,
+        model_cfg.pixels_per_frame, seed, model_cfg.shadows,
     )  # fmt: skip
     if init is not None:
         model.load_state_dict(init.state_dict())
