@@ -148,6 +148,9 @@ stages:
         - labels.ray_radius
         - labels.ray_ground_cell
         - labels.ray_end_margin
+        - labels.lidar_margin
+        - labels.lidar_before_s
+        - labels.lidar_after_s
         - labels.occluders
         - labels.near_plane
         - labels.without_cloud
@@ -235,6 +238,9 @@ stages:
         - labels.ray_radius
         - labels.ray_ground_cell
         - labels.ray_end_margin
+        - labels.lidar_margin
+        - labels.lidar_before_s
+        - labels.lidar_after_s
         - labels.occluders
         - labels.near_plane
         - labels.without_cloud

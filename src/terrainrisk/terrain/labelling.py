@@ -47,6 +47,8 @@ from terrainrisk.terrain.labels import (
     speed_ahead,
     trajectory_ahead,
 )
+from terrainrisk.terrain.lidar_view import LidarImages
+from terrainrisk.terrain.occlusion import LIDAR_TESTS
 from terrainrisk.terrain.pose_refine import REFINE_METHODS, IcpParams, ScanSets, refine_trajectory
 
 log = logging.getLogger(__name__)
@@ -185,6 +187,8 @@ class _Drive:
     wheel_names: np.ndarray
     scan_sets: ScanSets | None = None
     """the LiDAR scans the poses are refined with (``refine_poses: icp``), else None"""
+    lidar_images: LidarImages | None = None
+    """the LiDAR scans as range images (``occlusion`` lidar_range or combined), else None"""
 
 
 def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, clouds_dir: Path,
@@ -211,12 +215,22 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         polygon_mask(hood_polygon, camera.width, camera.height),
         np.array(vehicle.projected_wheels),
     )
-    if cfg.refine_poses == "icp":
+    lidars = {}
+    if cfg.refine_poses == "icp" or cfg.occlusion in LIDAR_TESTS:
         lidars = load_transforms(extracted / "transforms.yaml")["lidars"]
         if not lidars or not (extracted / "scans").is_dir():
+            key = "refine_poses" if cfg.refine_poses == "icp" else "occlusion"
             raise InputError(
-                f"params 'labels.refine_poses' is icp, but {extracted} holds no LiDAR scans"
+                f"params 'labels.{key}' is {getattr(cfg, key)}, but {extracted} holds no LiDAR "
+                f"scans (expected {extracted / 'scans'}/<lidar>/)"
             )
+    if cfg.occlusion in LIDAR_TESTS:
+        drive.lidar_images = LidarImages(
+            extracted / "scans",
+            {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()},
+            time_fields or {},
+        )
+    if cfg.refine_poses == "icp":
         drive.scan_sets = ScanSets(
             extracted / "scans",
             {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()},
@@ -303,6 +317,15 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
         flags.append("no_cloud")
         if cfg.without_cloud == "skip":
             return {**row, "flags": ",".join(flags)}, None, refine
+    images = None
+    if drive.lidar_images is not None:
+        # lidar_range: the views nearest the camera's; combined: free space seen from anywhere
+        window = (
+            (0.0, 0.0)
+            if cfg.occlusion == "lidar_range"
+            else (cfg.lidar_before_s, cfg.lidar_after_s)
+        )
+        images = drive.lidar_images.window(stamp, *window, drive.poses)
     lab = label_frame(
         drive.camera,
         drive.T_cam_base,
@@ -313,6 +336,7 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
         drive.hood,
         cfg,
         cloud_cls,
+        images,
     )
     share = float((lab.mask > 0).mean())
     horizon = (covered - 1) * cfg.step_s
@@ -408,6 +432,9 @@ def _recorded_params(cfg: LabelsConfig) -> dict:
         del out[key]
     for key, off in _LATER_KEYS.items():
         if out[key] == off or (key == "speed_window_s" and cfg.min_speed_mps == 0):
+            del out[key]
+    if cfg.occlusion not in LIDAR_TESTS:  # unused: meta.json as before the LiDAR tests existed
+        for key in [k for k in out if k.startswith("lidar_")]:
             del out[key]
     if cfg.refine_poses == "none":  # off: the labels' meta.json as before the refinement existed
         for key in [k for k in out if k == "refine_poses" or k.startswith("icp_")]:

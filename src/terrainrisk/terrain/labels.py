@@ -23,6 +23,7 @@ from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.geometry import invert
 from terrainrisk.terrain import occlusion
 from terrainrisk.terrain.clouds import OBSTACLE
+from terrainrisk.terrain.lidar_view import RangeImage, free_space, lidar_verdicts
 from terrainrisk.terrain.occlusion import (
     METHODS,
     OCCLUSION_TESTS,
@@ -50,9 +51,13 @@ class LabelOptions:
     """spacing of the contact lines (s); the paper samples at 10 Hz"""
     occlusion: str = "spherical"
     """the occlusion test: spherical (the paper's: a cloud point near the ray and closer by the
-    fraction rho; keys rho, gate_deg, gate_below_deg, method, cell_deg) or voxel (the segment
+    fraction rho; keys rho, gate_deg, gate_below_deg, method, cell_deg), voxel (the segment
     from the camera to the point cast through the frame cloud's obstacle voxels and ground
-    height map; keys ray_voxel, ray_ground_cell, ray_end_margin)"""
+    height map; keys ray_*), lidar_range (the range images of the LiDAR scans nearest the frame,
+    each in its own frame: hidden when more scans' rays just above the point ended before it than
+    went on; key lidar_margin) or combined (voxel with whole voxels, less the ray samples some
+    LiDAR scan of the window saw through; keys ray_voxel, ray_ground_cell, ray_end_margin,
+    lidar_*)"""
     rho: float = 0.25
     """a contact point is occluded when (p_r - o_r) / p_r > rho"""
     gate_deg: float = 0.25
@@ -76,6 +81,14 @@ class LabelOptions:
     """occlusion voxel: cell of the ground height map (m)"""
     ray_end_margin: float = 0.15
     """occlusion voxel: the last metres of a ray before the contact point are not tested"""
+    lidar_margin: float = 0.15
+    """lidar_range, combined: a LiDAR return is nearer or farther than a point by more than this
+    (m): range noise, odometry drift between the scan and the frame, the point's lift"""
+    lidar_before_s: float = 0.5
+    """combined: the scans stamped from this long before the frame (s) ..."""
+    lidar_after_s: float = 2.0
+    """combined: ... to this long after it are looked through (s; each LiDAR's scan nearest the
+    frame always): later scans see the far end of the trajectory from nearer"""
     occluders: str = "all"
     """which cloud points may occlude: all, or obstacles (ground then never hides the trail)"""
     near_plane: float = 0.5
@@ -121,6 +134,9 @@ class LabelOptions:
             check_range("labels.ray_radius", self.ray_radius, 0, 5, lo_open=True)
         check_range("labels.ray_ground_cell", self.ray_ground_cell, 0, 5, lo_open=True)
         check_range("labels.ray_end_margin", self.ray_end_margin, 0, 5)
+        check_range("labels.lidar_margin", self.lidar_margin, 0, 5)
+        check_range("labels.lidar_before_s", self.lidar_before_s, 0, 10)
+        check_range("labels.lidar_after_s", self.lidar_after_s, 0, 10)
 
     def occluding(self, xyz: np.ndarray, cls: np.ndarray) -> np.ndarray:
         """The points of a frame cloud that may hide a contact point (``occluders``)."""
@@ -337,6 +353,7 @@ def label_frame(
     hood_mask: np.ndarray | None,
     opts: LabelOptions,
     cloud_cls: np.ndarray | None = None,
+    lidar_images: list[RangeImage] | None = None,
 ) -> FrameLabel:
     """Project, occlusion-filter and fill one frame's future wheel trajectory (no I/O).
 
@@ -344,7 +361,10 @@ def label_frame(
     at each contact point raised by ``opts.occlusion_lift`` (m, up in base_link at its time): a
     contact point counts as visible when the tyre just above it is, so a rut or a stone a few
     centimetres high does not cut the trajectory. ``cloud_cls`` (``opts.occluding_cls``) is the
-    points' class, which the voxel test reads (None: every point an obstacle).
+    points' class, which the voxel and combined tests read (None: every point an obstacle).
+    ``lidar_images`` are the range images of the frame's LiDAR scans (``LidarImages.window``),
+    which the lidar_range and combined tests read (None: no scans, no occlusion evidence from
+    them).
     """
     near, lift = opts.near_plane, opts.occlusion_lift
     p_cam = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, contacts_base)
@@ -366,17 +386,25 @@ def label_frame(
             raised = np.asarray(contacts_base, float) + [0.0, 0.0, lift]
             query = contacts_in_camera(T_cam_base, T_odom_base_t, T_odom_base_future, raised)
             query = query.reshape(-1, 3)
-        if opts.occlusion == "voxel":
-            T_odom_cam = T_odom_base_t @ invert(T_cam_base)
+        T_odom_cam = T_odom_base_t @ invert(T_cam_base)
+        query_odom = query @ T_odom_cam[:3, :3].T + T_odom_cam[:3, 3]
+        images = lidar_images or []
+        if opts.occlusion == "lidar_range":
+            hidden, clear = lidar_verdicts(images, query_odom, opts.lidar_margin)
+            occ, ev = hidden > clear, (hidden + clear) > 0
+        elif opts.occlusion in ("voxel", "combined"):
+            combined = opts.occlusion == "combined"
             occ, ev = raycast_occluded(
                 T_odom_cam[:3, 3],
-                query @ T_odom_cam[:3, :3].T + T_odom_cam[:3, 3],
+                query_odom,
                 cloud_odom,
                 np.ones(len(cloud_odom), bool) if cloud_cls is None else cloud_cls == OBSTACLE,
                 opts.ray_voxel,
                 opts.ray_ground_cell,
                 opts.ray_end_margin,
-                opts.ray_radius,
+                # combined: the LiDARs' free space trims the voxels, as ray_radius did for voxel
+                None if combined else opts.ray_radius,
+                (lambda s: free_space(images, s, opts.lidar_margin)) if combined else None,
             )
         else:
             T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)

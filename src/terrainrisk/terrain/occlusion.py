@@ -14,6 +14,8 @@ min-range image (cells of ``cell_deg``; the gate becomes the disk of cells withi
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 from scipy import ndimage
@@ -294,9 +296,13 @@ def occluded_points(
 
 # --- visibility by ray casting through the frame cloud (``labels.occlusion: voxel``) ----------
 
-OCCLUSION_TESTS = ("spherical", "voxel")
-"""``labels.occlusion``: the paper's spherical test with rho (``occluded_points``), or ray casting
-through an occupancy structure of the frame cloud (``raycast_occluded``)."""
+OCCLUSION_TESTS = ("spherical", "voxel", "lidar_range", "combined")
+"""``labels.occlusion``: the paper's spherical test with rho (``occluded_points``); ray casting
+through an occupancy structure of the frame cloud (``raycast_occluded``); the LiDARs' own range
+images (``lidar_view.lidar_verdicts``); or ray casting through the cloud where the LiDARs did not
+see through (``raycast_occluded`` with ``lidar_view.free_space``)."""
+LIDAR_TESTS = ("lidar_range", "combined")
+"""The occlusion tests that read the LiDAR scans."""
 
 
 def _keys(ijk: np.ndarray, lo: np.ndarray, dims: np.ndarray) -> np.ndarray:
@@ -316,6 +322,7 @@ def raycast_occluded(
     ground_cell: float = 0.25,
     end_margin: float = 0.15,
     radius: float | None = 0.1,
+    seen_through: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Is the segment from ``origin`` to each query point blocked by the cloud? (gravity-aligned frame)
 
@@ -331,6 +338,10 @@ def raycast_occluded(
 
     Each segment is sampled every ``voxel / 2`` metres, less the last ``end_margin`` metres
     before the query point (the point's own voxel and cell are not evidence against it).
+
+    ``seen_through`` (the ``combined`` test): given the blocked samples (K, 3), which of them a
+    LiDAR saw through (``lidar_view.free_space``); those are not blocked (a voxel's or a height
+    cell's extent is not the obstacle's, a ray through empty space is).
 
     Returns:
         ``occluded`` (bool per query) and ``evidence`` (some sample of the ray met a voxel or a
@@ -402,6 +413,9 @@ def raycast_occluded(
             hit[hi_] = np.linalg.norm(s[hi_] - centre[pos[hi_]], axis=1) < radius
         blocked |= hit
         known |= hit
+    if seen_through is not None and blocked.any():
+        idx = np.flatnonzero(blocked)
+        blocked[idx[np.asarray(seen_through(s[idx]), bool)]] = False
     occluded = np.bincount(ray[blocked], minlength=n) > 0
     evidence = np.bincount(ray[known], minlength=n) > 0
     return occluded, evidence

@@ -1,0 +1,274 @@
+"""What the LiDARs saw along their own rays: each scan as a range image in its own frame.
+
+A spinning multi-beam LiDAR (a Velodyne) fires columns of beams at fixed elevations; each return
+lies on a known ray from the sensor as it was when the column fired. A scan is kept as its
+**range image**: one row per beam, one column per firing azimuth, the range of the return (NaN
+where there was none), with the sensor's pose in odom at each column's time (the scans are
+written in the sensor frame at firing time, so no deskew is needed: the pose per column is it).
+
+Looking a point up in a scan's image finds the four rays that bracket its direction (the two
+columns either side of its azimuth, the two beams either side of its elevation) and their
+ranges. That answers two questions about the point, with no threshold tied to a site:
+
+- **free**: all four rays went on past the point (their returns are farther than it): the space
+  at the point is empty, as seen by that LiDAR (``free_space``; the ``combined`` occlusion test
+  clears the camera-ray samples the cloud's voxels block where the LiDARs saw through them);
+- **hidden from the LiDAR**: the two rays just above its direction ended before it: something
+  stands between the sensor and the point (``lidar_verdicts``; the ``lidar_range`` test).
+
+A return is "farther" or "nearer" than the point by more than ``margin`` (m): the ranges' noise,
+the drift of the odometry between the scan and the frame, and the point's lift above the ground.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from terrainrisk.core.errors import InputError
+from terrainrisk.terrain.clouds import LidarScans
+
+BEAM_GAP_DEG = 0.05
+"""Returns whose elevations (in the sensor frame) differ by less than this are one beam's (the
+VLP-32C's beams are 0.33 deg apart at the closest, its elevations exact to 1e-5 deg)."""
+MAX_BEAMS = 256
+"""More elevation clusters than this: not a spinning multi-beam LiDAR (no range image)."""
+CACHE_IMAGES = 256
+"""Range images kept per process (a frame's window shares most of its scans with the next's)."""
+
+
+@dataclass
+class BeamLayout:
+    """A spinning LiDAR's beams: their elevations (rad, ascending) and the azimuth step (rad)."""
+
+    elevations: np.ndarray
+    az_step: float
+
+    @property
+    def columns(self) -> int:
+        return int(round(2 * np.pi / self.az_step))
+
+
+def beam_layout(xyz_sensor: np.ndarray, source: str) -> BeamLayout:
+    """The beams of a LiDAR from one of its scans (points in the sensor frame)."""
+    xyz = np.asarray(xyz_sensor, np.float64)
+    xyz = xyz[np.isfinite(xyz).all(1) & (np.linalg.norm(xyz, axis=1) > 0)]
+    if len(xyz) < 100:
+        raise InputError(f"{source}: a scan of {len(xyz)} points is too few to find the beams")
+    el = np.sort(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+    cut = np.flatnonzero(np.diff(el) > np.radians(BEAM_GAP_DEG)) + 1
+    groups = np.split(el, cut)
+    if len(groups) > MAX_BEAMS:
+        raise InputError(
+            f"{source}: the returns fall into {len(groups)} elevations, more than {MAX_BEAMS}; "
+            f"labels.occlusion lidar_range and combined expect a spinning multi-beam LiDAR "
+            f"(beams at fixed elevations)"
+        )
+    elevations = np.array([g.mean() for g in groups])
+    # the azimuth step: the median gap between neighbouring returns of the fullest beam
+    e = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
+    b = np.clip(np.searchsorted((elevations[1:] + elevations[:-1]) / 2, e), 0, len(elevations) - 1)
+    fullest = np.bincount(b).argmax()
+    az = np.unique(np.round(np.arctan2(xyz[b == fullest, 1], xyz[b == fullest, 0]), 7))
+    gaps = np.diff(az)
+    gaps = gaps[gaps > 1e-6]
+    if len(gaps) == 0:
+        raise InputError(f"{source}: cannot find the azimuth step (one beam, one azimuth)")
+    return BeamLayout(elevations, float(np.median(gaps)))
+
+
+@dataclass
+class RangeImage:
+    """One scan: ``ranges`` (columns, beams; NaN where no return) and, per column, the sensor's
+    origin in odom and the rotation odom -> sensor at the time the column fired."""
+
+    ranges: np.ndarray
+    origin: np.ndarray
+    rot: np.ndarray
+    layout: BeamLayout
+    ref: int
+    """a column with returns near the middle of the scan's time: the first guess of a lookup"""
+
+
+def range_image(
+    xyz_sensor: np.ndarray,
+    t_ns: np.ndarray | None,
+    stamp_ns: int,
+    T_odom_sensor,
+    layout: BeamLayout,
+) -> RangeImage | None:
+    """The range image of a scan: points in the sensor frame at their firing time, their times
+    (ns; None: all at ``stamp_ns``), and ``T_odom_sensor(times) -> ((n, 4, 4), valid)``. None
+    when the odometry does not cover the scan."""
+    xyz = np.asarray(xyz_sensor, np.float64)
+    r = np.linalg.norm(xyz, axis=1)
+    ok = np.isfinite(r) & (r > 0)
+    xyz, r = xyz[ok], r[ok]
+    t = np.full(len(r), stamp_ns, np.int64) if t_ns is None else np.asarray(t_ns, np.int64)[ok]
+    n_col, el = layout.columns, layout.elevations
+    col = np.round(np.arctan2(xyz[:, 1], xyz[:, 0]) / layout.az_step).astype(np.int64) % n_col
+    e = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1, 1))
+    beam = np.clip(np.searchsorted((el[1:] + el[:-1]) / 2, e), 0, len(el) - 1)
+    ranges = np.full(n_col * len(el), np.inf)
+    np.minimum.at(ranges, col * len(el) + beam, r)  # two returns in a cell: the nearer
+    ranges[~np.isfinite(ranges)] = np.nan
+    # each column's time: the mean of its returns' (a column without any: the scan's mean)
+    count = np.bincount(col, minlength=n_col)
+    rel = (t - stamp_ns).astype(np.float64)
+    mean = rel.mean() if len(rel) else 0.0
+    col_t = np.where(count > 0, np.bincount(col, rel, n_col) / np.maximum(count, 1), mean)
+    T, valid = T_odom_sensor(stamp_ns + np.round(col_t).astype(np.int64))
+    if not valid[count > 0].all() or not count.any():
+        return None
+    T = np.where(valid[:, None, None], T, T[np.flatnonzero(valid)[0]])
+    filled = np.flatnonzero(count)
+    ref = int(filled[np.argmin(np.abs(col_t[filled] - np.median(col_t[filled])))])
+    rot = np.transpose(T[:, :3, :3], (0, 2, 1))  # odom -> sensor
+    return RangeImage(
+        ranges.reshape(n_col, len(el)).astype(np.float32), T[:, :3, 3], rot, layout, ref
+    )
+
+
+def _bracket(img: RangeImage, pts: np.ndarray):
+    """For points (M, 3) in odom: their range from the sensor, the ranges (M, 2, 2) of the four
+    rays around their direction (columns either side, beams below then above; NaN: no return or
+    outside the beams) and how far apart those rays are at the point's range (m, the larger of
+    the column and the beam spacing)."""
+    lay = img.layout
+    n_col = lay.columns
+    # the column's own pose: guessed from the scan's middle, then taken at that column
+    c = np.full(len(pts), img.ref)
+    for _ in range(2):
+        p = np.einsum("mij,mj->mi", img.rot[c], pts - img.origin[c])
+        fc = np.arctan2(p[:, 1], p[:, 0]) / lay.az_step
+        c = np.round(fc).astype(np.int64) % n_col
+    c0 = np.floor(fc).astype(np.int64) % n_col
+    c1 = (c0 + 1) % n_col
+    r = np.linalg.norm(p, axis=1)
+    e = np.arcsin(np.clip(p[:, 2] / np.maximum(r, 1e-9), -1, 1))
+    b1 = np.searchsorted(lay.elevations, e)
+    inside = (b1 > 0) & (b1 < len(lay.elevations))
+    b1 = np.clip(b1, 1, len(lay.elevations) - 1)
+    quad = np.stack(
+        [
+            np.stack([img.ranges[c0, b1 - 1], img.ranges[c0, b1]], 1),
+            np.stack([img.ranges[c1, b1 - 1], img.ranges[c1, b1]], 1),
+        ],
+        1,
+    ).astype(np.float64)
+    quad[~inside] = np.nan
+    spacing = r * np.maximum(lay.az_step, lay.elevations[b1] - lay.elevations[b1 - 1])
+    return r, quad, spacing
+
+
+def free_space(
+    images: list[RangeImage], pts: np.ndarray, margin: float, max_spacing: float = np.inf
+) -> np.ndarray:
+    """Which points (M, 3; odom) some scan saw through: the four rays around the point's direction,
+    no farther apart there than ``max_spacing`` (m), all returned farther than the point by more
+    than ``margin`` (m)."""
+    free = np.zeros(len(pts), bool)
+    if len(pts) == 0:
+        return free
+    for img in images:
+        todo = np.flatnonzero(~free)
+        if len(todo) == 0:
+            break
+        r, quad, spacing = _bracket(img, pts[todo])
+        with np.errstate(invalid="ignore"):
+            past = (quad > (r + margin)[:, None, None]).all(axis=(1, 2))  # NaN: not past
+        past &= spacing <= max_spacing
+        free[todo[past]] = True
+    return free
+
+
+def lidar_verdicts(
+    images: list[RangeImage], pts: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per point (M, 3; odom), how many scans say it is hidden from their LiDAR (both rays just
+    above its direction ended nearer than it by more than ``margin``) and how many say the line to
+    it is clear (both went on to at least its range less ``margin``)."""
+    hidden = np.zeros(len(pts), np.int64)
+    clear = np.zeros(len(pts), np.int64)
+    for img in images:
+        if len(pts) == 0:
+            break
+        r, quad, _ = _bracket(img, pts)
+        upper = quad[:, :, 1]  # the beam just above the direction, both columns
+        with np.errstate(invalid="ignore"):
+            hidden += (upper < (r - margin)[:, None]).all(1)
+            clear += (upper >= (r - margin)[:, None]).all(1)
+    return hidden, clear
+
+
+class LidarImages:
+    """The drive's LiDAR scans as range images (``range_image``), a frame's window at a time;
+    opened lazily (the labels stage hands it to its workers by pickling), recent images cached."""
+
+    def __init__(self, scans_dir: Path, T_base_lidar: dict[str, np.ndarray],
+                 time_fields: dict[str, str]) -> None:  # fmt: skip
+        self.scans_dir, self.T_base_lidar, self.time_fields = scans_dir, T_base_lidar, time_fields
+        self._scans: dict[str, LidarScans] | None = None
+        self._layouts: dict[str, BeamLayout] = {}
+        self._cache: OrderedDict = OrderedDict()
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_scans": None, "_layouts": {}, "_cache": OrderedDict()}
+
+    @property
+    def scans(self) -> dict[str, LidarScans]:
+        if self._scans is None:
+            self._scans = {
+                lid: LidarScans.load(self.scans_dir / lid, lid, self.time_fields.get(lid, "auto"))
+                for lid in self.T_base_lidar
+            }
+        return self._scans
+
+    def _layout(self, lid: str) -> BeamLayout:
+        if lid not in self._layouts:
+            sc = self.scans[lid]
+            sizes = np.diff(sc.offsets)
+            if not len(sizes) or sizes.max() == 0:
+                raise InputError(f"LiDAR '{lid}': no scan with points to find its beams in")
+            self._layouts[lid] = beam_layout(sc.xyz(int(sizes.argmax())), f"LiDAR '{lid}'")
+        return self._layouts[lid]
+
+    def image(self, lid: str, i: int, poses) -> RangeImage | None:
+        key = (lid, i)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        sc = self.scans[lid]
+        T_bl = self.T_base_lidar[lid]
+
+        def T_odom_sensor(t):
+            T, valid = poses.interpolate(t, return_valid=True)
+            return T @ T_bl, valid
+
+        out = range_image(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i]), T_odom_sensor,
+                          self._layout(lid))  # fmt: skip
+        self._cache[key] = out
+        if len(self._cache) > CACHE_IMAGES:
+            self._cache.popitem(last=False)
+        return out
+
+    def window(self, stamp_ns: int, before_s: float, after_s: float, poses) -> list[RangeImage]:
+        """The images of every LiDAR's scans stamped within [t - before, t + after], and at least
+        each LiDAR's scan nearest t; those the odometry does not cover are left out."""
+        found = []
+        lo, hi = stamp_ns - int(round(before_s * 1e9)), stamp_ns + int(round(after_s * 1e9))
+        for lid, sc in self.scans.items():
+            st = sc.stamp_ns
+            if len(st) == 0:
+                continue
+            near = int(np.argmin(np.abs(st - stamp_ns)))
+            idx = range(np.searchsorted(st, lo, "left"), np.searchsorted(st, hi, "right"))
+            for i in {near, *idx}:
+                img = self.image(lid, i, poses)
+                if img is not None:
+                    found.append((abs(int(st[i]) - stamp_ns), lid, i, img))
+        # nearest in time first (the views most like the camera's), then in a fixed order
+        return [img for *_, img in sorted(found, key=lambda f: f[:3])]
