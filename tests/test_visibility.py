@@ -1,13 +1,22 @@
-"""Visibility by ray casting (labels.occlusion: voxel) on a hand-built scene: a wall, a bush, a
-crest and tall grass, against truth from exact ray marching through the same solids."""
+"""Visibility by ray casting (labels.occlusion: voxel), by the LiDARs' range images (lidar_range)
+and by both (combined) on a hand-built scene: a wall, a bush, a crest and tall grass, against
+truth from exact ray marching through the same solids."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from terrainrisk.core.errors import ConfigError
+from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.sim.lidar import VLP32C_ELEVATIONS_DEG
 from terrainrisk.terrain.labelling import LabelsConfig
+from terrainrisk.terrain.lidar_view import (
+    RangeImage,
+    beam_layout,
+    free_space,
+    lidar_verdicts,
+    range_image,
+)
 from terrainrisk.terrain.occlusion import raycast_occluded
 
 CAMERA = np.array([0.0, 0.0, 1.8])
@@ -114,8 +123,152 @@ def test_voxel_raycast_is_deterministic_and_handles_empty(scene):
 
 
 def test_unknown_occlusion_test_is_a_config_error():
-    with pytest.raises(ConfigError, match=r"labels\.occlusion.*'raytrace'.*spherical, voxel"):
+    with pytest.raises(
+        ConfigError, match=r"labels\.occlusion.*'raytrace'.*spherical, voxel, lidar_range, combined"
+    ):
         LabelsConfig(occlusion="raytrace").validate()
     LabelsConfig(occlusion="voxel").validate()
     with pytest.raises(ConfigError, match="labels.ray_voxel"):
         LabelsConfig(occlusion="voxel", ray_voxel=0.0).validate()
+
+
+# --- the LiDARs' own range images (labels.occlusion: lidar_range, combined) -------------------
+
+LATER = LIDAR + [5.0, 0.0, 0.0]  # where the vehicle's LiDAR is a scan ~0.6 s later
+AZ_STEP_DEG = 0.8
+
+
+def lidar_scan(origin: np.ndarray) -> np.ndarray:
+    """A VLP-32C-like scan from ``origin`` (the sensor's axes are the scene's) of the forward
+    120 deg, its beams below the horizon (nothing in the scene stands above the sensor): the
+    first hit of each ray, by 4 cm steps to 60 m, in the sensor frame (no hit: no return)."""
+    el = np.radians(VLP32C_ELEVATIONS_DEG[VLP32C_ELEVATIONS_DEG < 0])
+    az = np.radians(np.arange(-60.0, 60.0 + 1e-9, AZ_STEP_DEG))
+    A, E = np.meshgrid(az, el, indexing="ij")
+    dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
+    t = np.arange(0.04, 60.0, 0.04)
+    first = np.full(len(dirs), np.nan)
+    for i in range(0, len(dirs), 64):  # chunks of rays, every sample at once within a chunk
+        s = origin + dirs[i : i + 64, None, :] * t[None, :, None]
+        inside = np.logical_or(*solid(s.reshape(-1, 3))).reshape(s.shape[:2])
+        hit = inside.any(1)
+        first[i : i + 64][hit] = t[inside.argmax(1)[hit]]
+    ok = np.isfinite(first)
+    return dirs[ok] * first[ok, None]
+
+
+def image_at(origin: np.ndarray, layout=None) -> RangeImage:
+    xyz = lidar_scan(origin)
+    T = np.eye(4)
+    T[:3, 3] = origin
+    layout = layout or beam_layout(xyz, "test")
+    img = range_image(xyz, None, 0, lambda t: (np.broadcast_to(T, (len(t), 4, 4)), np.ones(len(t), bool)), layout)  # fmt: skip
+    assert img is not None
+    return img
+
+
+@pytest.fixture(scope="module")
+def images():
+    first = image_at(LIDAR)
+    return [first, image_at(LATER, first.layout)]
+
+
+def precision_recall(occ: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    tp = (occ & truth).sum()
+    return tp / max(occ.sum(), 1), tp / truth.sum()
+
+
+def test_beam_layout_is_the_scans(images):
+    lay = images[0].layout
+    below = np.sort(VLP32C_ELEVATIONS_DEG[VLP32C_ELEVATIONS_DEG < 0])
+    # every beam that met the scene within 60 m (-1.667 deg and lower), at its elevation, once;
+    # the columns 0.8 deg apart
+    assert np.allclose(np.degrees(lay.elevations), below[: len(lay.elevations)], atol=1e-4)
+    assert len(lay.elevations) == 15
+    assert lay.az_step == pytest.approx(np.radians(AZ_STEP_DEG), rel=1e-4)
+    assert lay.columns == 450
+
+
+def test_lidar_range_against_the_lidars_own_truth_and_the_cameras(scene, images):
+    _, _, query, truth_camera = scene
+    hidden, clear = lidar_verdicts(images[:1], query, 0.15)
+    occ = hidden > clear
+    # from the LiDAR's own viewpoint what it flags is hidden; it misses the points whose ray runs
+    # between a beam that met the occluder and one that passed over it (the crest's top, the
+    # bush's rim, between beams 0.33-0.67 deg apart: 10-30 cm at 25 m)
+    p, r = precision_recall(occ, blocked_exact(LIDAR, query))
+    assert p >= 0.98 and r >= 0.75, (p, r)
+    # from the camera's, 0.2 m lower and 0.3 m behind: the LiDAR sees over what hides the
+    # ground from the camera (the parallax), so it misses some, but what it flags is hidden
+    p, r = precision_recall(occ, truth_camera)
+    assert p >= 0.95 and r >= 0.7, (p, r)
+    assert ((hidden + clear) > 0).mean() > 0.85  # most points have evidence
+
+
+def test_combined_precision_recall(scene, images):
+    xyz, cls, query, truth = scene
+    whole = raycast_occluded(CAMERA, query, xyz, cls == 1, 0.15, 0.25, 0.15, None)[0]
+    occ, ev = raycast_occluded(CAMERA, query, xyz, cls == 1, 0.15, 0.25, 0.15, None,
+                               seen_through=lambda s: free_space(images, s, 0.15))  # fmt: skip
+    p, r = precision_recall(occ, truth)
+    p_whole, _ = precision_recall(whole, truth)
+    assert p >= 0.95 and r >= 0.95, (p, r)
+    assert p > p_whole  # the LiDARs' free space clears false blocks of the whole voxels
+    assert not (occ & ~whole).any()  # and never blocks what the voxels did not
+    assert ev[occ].all()
+
+
+def test_free_space_is_where_the_lidar_saw_through(images):
+    pts = np.array([
+        [6.0, -2.0, 1.0],  # open air, before the wall
+        [10.15, -2.0, 0.7],  # inside the wall
+        [12.0, -2.0, 0.3],  # behind the wall: the LiDAR never saw it
+        [14.0, 1.5, 0.6],  # inside the bush
+        [8.0, 0.0, -0.5],  # under the ground
+    ])  # fmt: skip
+    assert list(free_space(images[:1], pts, 0.15)) == [True, False, False, False, False]
+    # the margin: a point just in front of the wall is free only without one
+    near_wall = np.array([[9.95, -2.0, 1.0]])
+    assert free_space(images[:1], near_wall, 0.0)[0]
+    assert not free_space(images[:1], near_wall, 0.15)[0]
+
+
+def test_lidar_views_handle_empty_and_nan_input(images):
+    none = np.zeros((0, 3))
+    assert free_space(images, none, 0.15).shape == (0,)
+    assert not free_space([], np.array([[6.0, -2.0, 1.0]]), 0.15).any()
+    hidden, clear = lidar_verdicts([], np.array([[6.0, -2.0, 0.1]]), 0.15)
+    assert hidden[0] == 0 and clear[0] == 0
+    hidden, clear = lidar_verdicts(images, none, 0.15)
+    assert hidden.shape == clear.shape == (0,)
+    # NaN points (no return written as NaN) and points at the origin are not returns
+    xyz = lidar_scan(LIDAR)
+    bad = np.concatenate([xyz, np.full((50, 3), np.nan), np.zeros((5, 3))])
+    lay = beam_layout(bad, "test")
+    assert len(lay.elevations) == len(images[0].layout.elevations)
+    T = np.eye(4)
+    img = range_image(bad, None, 0, lambda t: (np.broadcast_to(T, (len(t), 4, 4)), np.ones(len(t), bool)), lay)  # fmt: skip
+    assert np.isfinite(img.ranges).sum() == len(xyz)
+    # a query point that is NaN gets no verdict and is not free
+    hidden, clear = lidar_verdicts(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)
+    assert hidden[0] == 0 and clear[0] == 0
+    assert not free_space(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)[0]
+    # the odometry not covering the scan: no image
+    assert range_image(xyz, None, 0, lambda t: (np.full((len(t), 4, 4), np.nan), np.zeros(len(t), bool)), lay) is None  # fmt: skip
+    with pytest.raises(InputError, match="too few to find the beams"):
+        beam_layout(xyz[:10], "LiDAR 'front'")
+    rng = np.random.default_rng(0)
+    cloud = rng.normal(size=(5000, 3))  # a point cloud, not a spinning LiDAR's scan
+    with pytest.raises(InputError, match="LiDAR 'x'.*spinning multi-beam"):
+        beam_layout(cloud, "LiDAR 'x'")
+
+
+def test_lidar_keys_are_validated():
+    for test in ("lidar_range", "combined"):
+        LabelsConfig(occlusion=test).validate()
+    with pytest.raises(ConfigError, match=r"labels\.lidar_margin"):
+        LabelsConfig(occlusion="combined", lidar_margin=-0.1).validate()
+    with pytest.raises(ConfigError, match=r"labels\.lidar_after_s"):
+        LabelsConfig(occlusion="combined", lidar_after_s=20.0).validate()
+    with pytest.raises(ConfigError, match=r"labels\.lidar_before_s"):
+        LabelsConfig(lidar_before_s=-1.0).validate()
