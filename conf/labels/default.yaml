@@ -12,12 +12,19 @@ step_s: 0.1
 # occlusion: the test of whether a contact point is hidden. spherical: the paper's (a cloud point
 # near its ray and closer than it by the fraction rho; keys rho .. cell_deg). voxel: the segment
 # from the camera to the point is cast through the frame cloud (obstacle voxels, ground height
-# map; keys ray_*), with no site-tuned threshold. Measured on four sites (bench/occlusion_methods.md,
-# bench/bench_occlusion_methods.py, LIO-SAM poses, occluded-flag precision / recall), chosen on
-# the worst site: voxel recalls 0.94-0.99 (spherical 0.69-0.98) but its precision is 0.71-0.94
-# (spherical 0.77-0.96). On the worst site (meadow, both) the worse figure is 0.71 (voxel's
-# precision) against 0.69 (spherical's recall), but voxel is worse on redclay (0.72 against 0.83)
-# and arroyo (0.82 against 0.87), so spherical stays the default; neither meets 0.95 / 0.90.
+# map; keys ray_*), with no site-tuned threshold. lidar_range: the LiDAR scans nearest the frame as
+# range images in their own frames: hidden when more scans' rays just above the point ended
+# before it than went on (key lidar_margin). combined: voxel with whole voxels, less the ray
+# samples some LiDAR scan of lidar_before_s .. lidar_after_s saw through (its four rays around the
+# sample all ended beyond it). Measured on four sites (bench/occlusion_methods.md,
+# bench/bench_occlusion_methods.py, LIO-SAM poses, occluded-flag P / R), chosen on the worst site,
+# min(P, R): spherical 0.69 (meadow R), voxel 0.71, lidar_range 0.58 (meadow R; it sees from
+# 0.3 m above and behind the camera, over what hides the ground from it), combined 0.88 (meadow
+# P 0.88 / R 0.89), and combined is better on every site (arroyo 0.97 / 0.93, mojave 1.00 / 0.99,
+# redclay 0.91 / 0.88). It is not the default yet: it makes the labels stage 2.5-3x slower per
+# frame (27-40 against 11-15 ms), needs a spinning multi-beam LiDAR's scans (a tiny or solid-state
+# scan is an error, tests/test_faults.py's tiny bag among them), and switching re-makes every
+# label and metric (dvc repro). None meets 0.95 / 0.90 on meadow or redclay.
 occlusion: spherical
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray

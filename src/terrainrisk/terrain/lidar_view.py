@@ -65,7 +65,8 @@ def beam_layout(xyz_sensor: np.ndarray, source: str) -> BeamLayout:
         raise InputError(
             f"{source}: the returns fall into {len(groups)} elevations, more than {MAX_BEAMS}; "
             f"labels.occlusion lidar_range and combined expect a spinning multi-beam LiDAR "
-            f"(beams at fixed elevations)"
+            f"(beams at fixed elevations); for another LiDAR set labels.occlusion to spherical "
+            f"or voxel"
         )
     elevations = np.array([g.mean() for g in groups])
     # the azimuth step: the median gap between neighbouring returns of the fullest beam
