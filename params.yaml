@@ -675,7 +675,7 @@ labels:
   horizon_s: 4.0
   horizon_m: null
   step_s: 0.1
-  occlusion: spherical
+  occlusion: combined
   rho: 0.25
   gate_deg: 0.25
   gate_below_deg: 0.0

@@ -2,7 +2,8 @@
 precision against the simulator's truth, and the labels stage's time per frame, in one run.
 
 For every site's bag of a pipeline checkout (default /work/exp: data/extracted, poses, clouds,
-truth, and its composed params.yaml) and every method, it runs the labels stage's
+truth, and its composed params.yaml; lidar_range and combined read data/extracted/<bag>/scans/ in
+the current layout) and every method, it runs the labels stage's
 ``label_drive`` in-process (``labels.jobs`` 1, so the time per frame is one core's) into
 ``--out/labels/<method>/<bag>``, then scores the output as the score stage's ``labels`` group
 does (``mask_scores`` / ``summarise_masks`` over the usable frames, ``occlusion_scores`` of
@@ -12,7 +13,7 @@ in ``--out/score/<method>/<bag>``). The table is printed as Markdown.
 
     .venv/bin/python bench/bench_occlusion_methods.py [--data /work/exp] [--out /tmp/occl]
         [--bags arroyo_train,mojave_train,redclay_train,meadow_train]
-        [--methods spherical,voxel] [--set labels.key=value ...] [--score-stage]
+        [--methods spherical,voxel,lidar_range,combined] [--set labels.key=value ...] [--score-stage]
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("/work/exp"))
     ap.add_argument("--out", type=Path, default=Path("/tmp/occl"))
     ap.add_argument("--bags", default=BAGS)
-    ap.add_argument("--methods", default="spherical,voxel")
+    ap.add_argument("--methods", default="spherical,voxel,lidar_range,combined")
     ap.add_argument("--set", nargs="*", default=[], help="labels.key=value overrides for all")
     ap.add_argument("--score-stage", action="store_true")
     args = ap.parse_args()

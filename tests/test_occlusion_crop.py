@@ -104,8 +104,10 @@ def test_label_frame_equals_the_reference(seed):
         cloud[sel, 2] += rng.uniform(0.3, 2.0, sel.sum())
     cloud = cloud.astype(np.float32)
     cam = CameraModel.from_hfov(480, 297, 80.0)
-    for opts in (LabelOptions(), LabelOptions(rho=0.35, gate_deg=0.5, gate_below_deg=None,
-                                              occlusion_lift=0.0)):  # fmt: skip
+    # the spherical test: the one whose search the reference path replaces
+    for opts in (LabelOptions(occlusion="spherical"),
+                 LabelOptions(occlusion="spherical", rho=0.35, gate_deg=0.5, gate_below_deg=None,
+                              occlusion_lift=0.0)):  # fmt: skip
         new = label_frame(cam, T_cam_base, fut[0], fut, contacts, cloud, None, opts)
         with reference_path():
             ref = label_frame(cam, T_cam_base, fut[0], fut, contacts, cloud, None, opts)
@@ -133,7 +135,8 @@ def test_labels_stage_writes_the_bytes_of_the_reference(drive, tmp_path):
     def run(out: Path) -> dict[str, bytes]:
         run_stage(labels.main, "--params", drive["params"], "--bag-id", BAG,
                   "--extracted", drive["extracted"], "--poses", drive["poses"],
-                  "--clouds", drive["clouds"], "--out", out, "labels.jobs=1")  # fmt: skip
+                  "--clouds", drive["clouds"], "--out", out, "labels.jobs=1",
+                  "labels.occlusion=spherical")  # fmt: skip
         return _files(out)
 
     new = run(tmp_path / "new")

@@ -4,6 +4,8 @@ truth from exact ray marching through the same solids."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -272,3 +274,26 @@ def test_lidar_keys_are_validated():
         LabelsConfig(occlusion="combined", lidar_after_s=20.0).validate()
     with pytest.raises(ConfigError, match=r"labels\.lidar_before_s"):
         LabelsConfig(lidar_before_s=-1.0).validate()
+
+
+def test_scans_of_no_spinning_lidar_give_no_evidence_and_a_warning(images, caplog):
+    """A LiDAR whose scans have no beams (here random points) gives no range image: the combined
+    test is then the voxel test with whole voxels, and the log says why."""
+    from terrainrisk.io.poses import PoseInterpolator
+    from terrainrisk.terrain.clouds import LidarScans
+    from terrainrisk.terrain.lidar_view import LidarImages
+
+    rng = np.random.default_rng(1)
+    spin = lidar_scan(LIDAR)
+    noise = rng.normal(size=(3000, 3)) * 10
+    stores = {
+        "spin": LidarScans.from_arrays("spin", [0], [0, len(spin)], dict(zip("xyz", spin.T, strict=True))),
+        "odd": LidarScans.from_arrays("odd", [0], [0, len(noise)], dict(zip("xyz", noise.T, strict=True))),
+    }  # fmt: skip
+    lidar_images = LidarImages(Path("unused"), {"spin": np.eye(4), "odd": np.eye(4)}, {})
+    lidar_images._scans = stores
+    poses = PoseInterpolator([-(10**9), 10**9], [[0, 0, 0], [0, 0, 0]], [[0, 0, 0, 1]] * 2)
+    with caplog.at_level("WARNING"):
+        found = lidar_images.window(0, 0.5, 2.0, poses)
+    assert len(found) == 1 and found[0].layout.columns == 450
+    assert "LiDAR 'odd'" in caplog.text and "no evidence" in caplog.text

@@ -21,11 +21,11 @@ step_s: 0.1
 # min(P, R): spherical 0.69 (meadow R), voxel 0.71, lidar_range 0.58 (meadow R; it sees from
 # 0.3 m above and behind the camera, over what hides the ground from it), combined 0.88 (meadow
 # P 0.88 / R 0.89), and combined is better on every site (arroyo 0.97 / 0.93, mojave 1.00 / 0.99,
-# redclay 0.91 / 0.88). It is not the default yet: it makes the labels stage 2.5-3x slower per
-# frame (27-40 against 11-15 ms), needs a spinning multi-beam LiDAR's scans (a tiny or solid-state
-# scan is an error, tests/test_faults.py's tiny bag among them), and switching re-makes every
-# label and metric (dvc repro). None meets 0.95 / 0.90 on meadow or redclay.
-occlusion: spherical
+# redclay 0.91 / 0.88), so it is the default. It costs time: the labels stage is 2.5-3x slower
+# per frame (27-40 against 11-15 ms, the occlusion test alone 22-33 against 2-3 ms). A LiDAR whose
+# scans are not a spinning multi-beam one's gives no free space (a warning): the voxel test with
+# whole voxels there. None meets 0.95 / 0.90 on meadow or redclay.
+occlusion: combined
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray
 gate_below_deg: 0.0       # cloud points below a contact point's ray do not hide it (null: round gate)

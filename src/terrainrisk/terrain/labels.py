@@ -49,15 +49,15 @@ class LabelOptions:
     car in traffic wants a distance (e.g. 15 m) and horizon_s null"""
     step_s: float = 0.1
     """spacing of the contact lines (s); the paper samples at 10 Hz"""
-    occlusion: str = "spherical"
-    """the occlusion test: spherical (the paper's: a cloud point near the ray and closer by the
-    fraction rho; keys rho, gate_deg, gate_below_deg, method, cell_deg), voxel (the segment
-    from the camera to the point cast through the frame cloud's obstacle voxels and ground
-    height map; keys ray_*), lidar_range (the range images of the LiDAR scans nearest the frame,
-    each in its own frame: hidden when more scans' rays just above the point ended before it than
-    went on; key lidar_margin) or combined (voxel with whole voxels, less the ray samples some
-    LiDAR scan of the window saw through; keys ray_voxel, ray_ground_cell, ray_end_margin,
-    lidar_*)"""
+    occlusion: str = "combined"
+    """the occlusion test: combined (the default: voxel with whole voxels, less the ray samples
+    some LiDAR scan of the window saw through; keys ray_voxel, ray_ground_cell, ray_end_margin,
+    lidar_*), spherical (the paper's: a cloud point near the ray and closer by the fraction rho;
+    keys rho, gate_deg, gate_below_deg, method, cell_deg), voxel (the segment from the camera to
+    the point cast through the frame cloud's obstacle voxels and ground height map; keys ray_*)
+    or lidar_range (the range images of the LiDAR scans nearest the frame, each in its own
+    frame: hidden when more scans' rays just above the point ended before it than went on; key
+    lidar_margin)"""
     rho: float = 0.25
     """a contact point is occluded when (p_r - o_r) / p_r > rho"""
     gate_deg: float = 0.25

@@ -22,6 +22,7 @@ the drift of the odometry between the scan and the frame, and the point's lift a
 
 from __future__ import annotations
 
+import logging
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,8 @@ import numpy as np
 
 from terrainrisk.core.errors import InputError
 from terrainrisk.terrain.clouds import LidarScans
+
+log = logging.getLogger(__name__)
 
 BEAM_GAP_DEG = 0.05
 """Returns whose elevations (in the sensor frame) differ by less than this are one beam's (the
@@ -213,7 +216,7 @@ class LidarImages:
                  time_fields: dict[str, str]) -> None:  # fmt: skip
         self.scans_dir, self.T_base_lidar, self.time_fields = scans_dir, T_base_lidar, time_fields
         self._scans: dict[str, LidarScans] | None = None
-        self._layouts: dict[str, BeamLayout] = {}
+        self._layouts: dict[str, BeamLayout | None] = {}
         self._cache: OrderedDict = OrderedDict()
 
     def __getstate__(self) -> dict:
@@ -228,13 +231,20 @@ class LidarImages:
             }
         return self._scans
 
-    def _layout(self, lid: str) -> BeamLayout:
+    def _layout(self, lid: str) -> BeamLayout | None:
+        """The LiDAR's beams, from its fullest scan; None (and a warning, once) where its scans
+        are not a spinning multi-beam LiDAR's: it then gives no evidence (the combined test is
+        the voxel test with whole voxels where no LiDAR says more)."""
         if lid not in self._layouts:
             sc = self.scans[lid]
             sizes = np.diff(sc.offsets)
-            if not len(sizes) or sizes.max() == 0:
-                raise InputError(f"LiDAR '{lid}': no scan with points to find its beams in")
-            self._layouts[lid] = beam_layout(sc.xyz(int(sizes.argmax())), f"LiDAR '{lid}'")
+            try:
+                if not len(sizes) or sizes.max() == 0:
+                    raise InputError(f"LiDAR '{lid}': no scan with points to find its beams in")
+                self._layouts[lid] = beam_layout(sc.xyz(int(sizes.argmax())), f"LiDAR '{lid}'")
+            except InputError as e:
+                log.warning("%s; its scans give the occlusion test no evidence", e)
+                self._layouts[lid] = None
         return self._layouts[lid]
 
     def image(self, lid: str, i: int, poses) -> RangeImage | None:
@@ -244,13 +254,16 @@ class LidarImages:
             return self._cache[key]
         sc = self.scans[lid]
         T_bl = self.T_base_lidar[lid]
+        layout = self._layout(lid)
+        if layout is None:
+            return None
 
         def T_odom_sensor(t):
             T, valid = poses.interpolate(t, return_valid=True)
             return T @ T_bl, valid
 
         out = range_image(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i]), T_odom_sensor,
-                          self._layout(lid))  # fmt: skip
+                          layout)  # fmt: skip
         self._cache[key] = out
         if len(self._cache) > CACHE_IMAGES:
             self._cache.popitem(last=False)
