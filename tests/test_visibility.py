@@ -263,6 +263,17 @@ def test_lidar_views_handle_empty_and_nan_input(images):
     cloud = rng.normal(size=(5000, 3))  # a point cloud, not a spinning LiDAR's scan
     with pytest.raises(InputError, match="LiDAR 'x'.*spinning multi-beam"):
         beam_layout(cloud, "LiDAR 'x'")
+    # beams whose elevations smear (each laser 5 cm above the sensor's origin, returns at 2-40 m):
+    # bands, not beams
+    el = np.radians(np.repeat(np.linspace(-15.0, 15.0, 16), 400))
+    az = np.tile(np.linspace(-np.pi, np.pi, 400, endpoint=False), 16)
+    r = np.tile(np.geomspace(2.0, 40.0, 400), 16)
+    smeared = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az),
+                        r * np.sin(el) + 0.05], 1)  # fmt: skip
+    with pytest.raises(InputError, match="LiDAR 's'.*spread over .* deg of elevation"):
+        beam_layout(smeared, "LiDAR 's'")
+    smeared[:, 2] -= 0.05  # the same beams from the origin: 16 of them
+    assert len(beam_layout(smeared, "LiDAR 's'").elevations) == 16
 
 
 def test_lidar_keys_are_validated():

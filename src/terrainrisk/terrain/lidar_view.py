@@ -72,6 +72,19 @@ def beam_layout(xyz_sensor: np.ndarray, source: str) -> BeamLayout:
             f"or voxel"
         )
     elevations = np.array([g.mean() for g in groups])
+    if len(groups) > 1:
+        # a beam's returns must sit at one elevation, well apart from the next beam's: where the
+        # elevations seen from the sensor's origin smear (laser origins off the centre, a raster
+        # scanner, ranges of a few metres) the clusters chain into wide bands, and rows of such
+        # a "range image" would mix beams and say free space where there is none
+        spread = max(float(g[-1] - g[0]) for g in groups)
+        spacing = float(np.median(np.diff(elevations)))
+        if spread > 0.5 * spacing:
+            raise InputError(
+                f"{source}: a beam's returns spread over {np.degrees(spread):.2f} deg of elevation "
+                f"against {np.degrees(spacing):.2f} deg between beams; labels.occlusion "
+                f"lidar_range and combined expect beams at fixed elevations in the sensor frame"
+            )
     # the azimuth step: the median gap between neighbouring returns of the fullest beam
     e = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
     b = np.clip(np.searchsorted((elevations[1:] + elevations[:-1]) / 2, e), 0, len(elevations) - 1)
