@@ -444,7 +444,9 @@ model:
   density:
     kind: density
     seeds: 0
-    input_size: null
+    input_size:
+    - 192
+    - 320
     features:
     - lc_inv_centred
     - L_std5

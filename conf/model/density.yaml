@@ -8,7 +8,7 @@
 # exposure; see README "Risk models". Every conf/model file has the same keys.
 kind: density
 seeds: 0                        # 0 = train.seeds
-input_size: null                # [H, W] this variant's input; null = train.input_size
+input_size: [192, 320]          # [H, W]: twice train.input_size; better in all 8 held-out cells (README "Risk models")
 features: [lc_inv_centred, L_std5, L_std11, L_contrast21]   # names: terrainrisk.learn.density
 components: 6                   # mixture components
 covariance: full                # full | diag
