@@ -62,6 +62,10 @@ _STD_RE = re.compile(r"^(L|logY)_std(\d+)$")
 _WINDOW_RE = re.compile(r"^(L|a|b|logY)_(mean|contrast|contrastpos)(\d+)$")
 # the 8-bit black level: floors linear RGB / luminance before a log
 _BLACK = 1.0 / 255.0
+# local std floors (_local_std), below what an 8-bit camera resolves: one sRGB step is ~0.4 of
+# CIELAB L and ~0.01 of log luminance at mid-grey
+_STD_FLOOR_L = 0.25
+_STD_FLOOR_LOG_Y = 0.005
 COVARIANCES = ("full", "diag")
 
 
@@ -113,14 +117,17 @@ def _image_median(c: torch.Tensor) -> torch.Tensor:
     return flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
 
 
-def _local_std(c: torch.Tensor, k: int) -> torch.Tensor:
+def _local_std(c: torch.Tensor, k: int, floor: float) -> torch.Tensor:
     # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the float32
     # moments stay small and their difference keeps its digits (exported kernels then agree)
     c = c - _image_median(c)
     pad = k // 2
     mean = F.avg_pool2d(c, k, 1, pad, count_include_pad=False)
     mean_sq = F.avg_pool2d(c * c, k, 1, pad, count_include_pad=False)
-    return (mean_sq - mean * mean).clamp(min=0).sqrt()
+    # sqrt(var + floor^2): the slope of sqrt at 0 turns float32 noise in a flat window's var
+    # into visible std (eager and exported kernels then differed by ~5e-3 in risk); the floor is
+    # below what the camera resolves, so texture is unchanged
+    return ((mean_sq - mean * mean).clamp(min=0) + floor**2).sqrt()
 
 
 def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
@@ -198,9 +205,9 @@ class PixelFeatures(nn.Module):
                 else:  # contrastpos: only brighter than the surroundings counts
                     out.append((c - mean).clamp(min=0))
             elif name.startswith("logY_std"):
-                out.append(_local_std(log_lum(), int(name[len("logY_std") :])))
+                out.append(_local_std(log_lum(), int(name[len("logY_std") :]), _STD_FLOOR_LOG_Y))
             else:
-                out.append(_local_std(centred[:, :1], int(name[len("L_std") :])))
+                out.append(_local_std(centred[:, :1], int(name[len("L_std") :]), _STD_FLOOR_L))
         return torch.cat(out, 1)
 
 
