@@ -175,6 +175,34 @@ def test_score_stage_scores_against_the_truth(drive, labels_out):
     assert m["clouds"]["registration_median_m_true_poses"] < 0.1
 
 
+@pytest.mark.parametrize("occlusion", ["combined", "spherical"])
+def test_true_pose_relabelling_reads_the_scans_the_occlusion_test_needs(
+    drive, labels_out, tmp_path, monkeypatch, occlusion
+):
+    # the score stage re-labels every frame with the true poses; the LiDAR occlusion tests must
+    # get the scans' range images there too (without them combined is a coarser test, and the
+    # labels_true_poses group measured that test instead of the labels stage's)
+    from terrainrisk.terrain import truth_score
+
+    seen = []
+    real = truth_score.label_frame
+
+    def spy(*args, **kwargs):
+        seen.append(args[9] if len(args) > 9 else kwargs.get("lidar_images"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(truth_score, "label_frame", spy)
+    run_stage(score.main, "--params", drive["params"], "--bag-id", BAG, "--truth", drive["truth"],
+              "--extracted", drive["extracted"], "--poses", drive["poses"], "--clouds", drive["clouds"],
+              "--labels", labels_out, "--out", tmp_path / "s", "score.jobs=1",
+              f"labels.occlusion={occlusion}")  # fmt: skip
+    assert seen
+    if occlusion == "combined":
+        assert all(isinstance(images, list) for images in seen)
+    else:
+        assert all(images is None for images in seen)
+
+
 def test_stage_errors_are_one_line(drive, tmp_path, capsys):
     argv = ["--params", str(drive["params"]), "--bag-id", "nope", "--extracted",
             str(drive["extracted"]), "--poses", str(drive["poses"]), "--out", str(tmp_path / "c")]  # fmt: skip

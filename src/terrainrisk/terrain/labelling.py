@@ -319,13 +319,7 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
             return {**row, "flags": ",".join(flags)}, None, refine
     images = None
     if drive.lidar_images is not None:
-        # lidar_range: the views nearest the camera's; combined: free space seen from anywhere
-        window = (
-            (0.0, 0.0)
-            if cfg.occlusion == "lidar_range"
-            else (cfg.lidar_before_s, cfg.lidar_after_s)
-        )
-        images = drive.lidar_images.window(stamp, *window, drive.poses)
+        images = drive.lidar_images.window(stamp, *cfg.lidar_window(), drive.poses)
     lab = label_frame(
         drive.camera,
         drive.T_cam_base,

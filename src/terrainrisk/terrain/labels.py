@@ -94,6 +94,14 @@ class LabelOptions:
     near_plane: float = 0.5
     """quadrilaterals are clipped at this depth in front of the camera (m)"""
 
+    def lidar_window(self) -> tuple[float, float]:
+        """Seconds before and after a frame whose LiDAR scans the occlusion test reads:
+        ``lidar_range`` the views nearest the camera's, ``combined`` free space seen from
+        anywhere in ``lidar_before_s`` / ``lidar_after_s``."""
+        if self.occlusion == "lidar_range":
+            return 0.0, 0.0
+        return self.lidar_before_s, self.lidar_after_s
+
     def validate(self) -> None:
         if self.horizon_s is None and self.horizon_m is None:
             raise ConfigError(

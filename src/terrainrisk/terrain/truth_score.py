@@ -50,6 +50,8 @@ from terrainrisk.terrain.clouds import (
 )
 from terrainrisk.terrain.labelling import LabelsConfig
 from terrainrisk.terrain.labels import label_frame, trajectory_ahead
+from terrainrisk.terrain.lidar_view import LidarImages
+from terrainrisk.terrain.occlusion import LIDAR_TESTS
 from terrainrisk.terrain.scoring import (
     check_aligned,
     dust_scores,
@@ -206,8 +208,15 @@ def _relabel_with_true_poses(setup, truth, tfs, camera, scans, stamps, tframes, 
     with tempfile.TemporaryDirectory(prefix="terrainrisk-score-") as spill:
         sjob = ScanJob(extracted, lidar_ids, None, T_base_lidar, gt_poses, setup.clouds,
                        setup.body_box, Path(spill))  # fmt: skip
+        # the LiDAR occlusion tests read the scans as range images, placed by the true poses
+        images = (
+            LidarImages(extracted / "scans",
+                        {lid: np.asarray(T, float) for lid, T in T_base_lidar.items()}, {})
+            if setup.labels.occlusion in LIDAR_TESTS
+            else None
+        )  # fmt: skip
         state = {"scans": sjob, "score": (setup, camera, T_base_cam, active, reg_every,
-                 {lid: scans[lid].stamp_ns for lid in lidar_ids})}  # fmt: skip
+                 {lid: scans[lid].stamp_ns for lid in lidar_ids}, images, gt_poses)}  # fmt: skip
         with pool.Pool(jobs, state, [__name__]) as px:
             pool.STATE["loaded_scans"] = scans  # this process's tasks read the scans it has
             process_scans(px, sjob, scans, [a[1] for a in active], "score: scans")
@@ -222,7 +231,9 @@ def _relabel_with_true_poses(setup, truth, tfs, camera, scans, stamps, tframes, 
 def _relabel_task(chunk: range) -> list[tuple]:
     """Some frames of ``_relabel_with_true_poses``: (mask scores, contact flags, [registration
     error] on the registration frames, else [])."""
-    setup, camera, T_base_cam, active, reg_every, scan_stamps = pool.STATE["score"]
+    setup, camera, T_base_cam, active, reg_every, scan_stamps, images, gt_poses = pool.STATE[
+        "score"
+    ]
     spilled = SpilledScans(pool.STATE["scans"], scan_stamps)
     contacts = setup.vehicle.contact_points()
     hood = polygon_mask(setup.hood_polygon, camera.width, camera.height)
@@ -247,6 +258,9 @@ def _relabel_task(chunk: range) -> list[tuple]:
             hood,
             setup.labels,
             setup.labels.occluding_cls(fc.cls),
+            None
+            if images is None
+            else images.window(stamp, *setup.labels.lidar_window(), gt_poses),
         )
         out.append((mask_scores(lab.mask > 0, _read_mask(mask_file)),
                     _contact_flags(stamp, lab, setup.vehicle.projected_wheels), reg))  # fmt: skip
