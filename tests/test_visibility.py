@@ -11,6 +11,7 @@ import pytest
 
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.sim.lidar import VLP32C_ELEVATIONS_DEG
+from terrainrisk.terrain import lidar_view
 from terrainrisk.terrain.labelling import LabelsConfig
 from terrainrisk.terrain.lidar_view import (
     RangeImage,
@@ -308,3 +309,20 @@ def test_scans_of_no_spinning_lidar_give_no_evidence_and_a_warning(images, caplo
         found = lidar_images.window(0, 0.5, 2.0, poses)
     assert len(found) == 1 and found[0].layout.columns == 450
     assert "LiDAR 'odd'" in caplog.text and "no evidence" in caplog.text
+
+
+def test_lidar_views_of_a_window_are_those_of_each_scan(scene, images, monkeypatch):
+    # the look-ups run over all scans of a layout at once (and in chunks of pairs): each point's
+    # answer is still the one the scans give one by one
+    _, _, query, _ = scene
+    pts = np.concatenate([query, query + [0.0, 0.0, 0.5], query[:50] * 0.5])
+    window = [images[0], images[1], images[0]]
+    one_by_one = [free_space([img], pts, 0.15) for img in window]
+    assert (free_space(window, pts, 0.15) == np.any(one_by_one, 0)).all()
+    verdicts = [lidar_verdicts([img], pts, 0.15) for img in window]
+    hidden, clear = lidar_verdicts(window, pts, 0.15)
+    assert (hidden == sum(v[0] for v in verdicts)).all()
+    assert (clear == sum(v[1] for v in verdicts)).all()
+    monkeypatch.setattr(lidar_view, "PAIRS_PER_CALL", 7)  # chunks of 2 points (3 scans)
+    assert (free_space(window, pts, 0.15) == np.any(one_by_one, 0)).all()
+    assert (lidar_verdicts(window, pts, 0.15)[0] == hidden).all()

@@ -149,19 +149,49 @@ def range_image(
     )
 
 
-def _bracket(img: RangeImage, pts: np.ndarray):
-    """For points (M, 3) in odom: their range from the sensor, the ranges (M, 2, 2) of the four
-    rays around their direction (columns either side, beams below then above; NaN: no return or
-    outside the beams) and how far apart those rays are at the point's range (m, the larger of
-    the column and the beam spacing)."""
-    lay = img.layout
-    n_col = lay.columns
+def _by_layout(images: list[RangeImage]) -> list[list[RangeImage]]:
+    """The images in groups of one beam layout (one LiDAR's), each looked up at once."""
+    groups: dict[int, list[RangeImage]] = {}
+    for img in images:
+        groups.setdefault(id(img.layout), []).append(img)
+    return list(groups.values())
+
+
+PAIRS_PER_CALL = 1 << 18
+"""Point-image pairs looked up at once (bounds a look-up's memory to some 100 MB)."""
+
+
+def _chunks(todo: np.ndarray, images: list[RangeImage]):
+    """``todo`` (point indices) in chunks small enough to look up in all ``images`` at once."""
+    per_chunk = max(1, PAIRS_PER_CALL // max(1, len(images)))
+    for i in range(0, len(todo), per_chunk):
+        yield todo[i : i + per_chunk]
+
+
+def _bracket(images: list[RangeImage], pts: np.ndarray):
+    """For points (M, 3) in odom, in each of the images (K, of one beam layout): their range from
+    the sensor, the ranges (K * M, 2, 2) of the four rays around their direction (columns either
+    side, beams below then above; NaN: no return or outside the beams) and how far apart those
+    rays are at the point's range (m, the larger of the column and the beam spacing). Pair
+    ``k * M + m`` is point m in image k.
+
+    A window holds tens of scans and the points are a few hundred: the arithmetic runs on all
+    pairs at once, and only the reads of each image's rows go image by image (as many numpy
+    calls per image as there are arrays to read, instead of the whole look-up per image)."""
+    lay = images[0].layout
+    n_col, n = lay.columns, len(pts)
+    at = np.tile(pts, (len(images), 1))
+    rows = [slice(k * n, (k + 1) * n) for k in range(len(images))]
+    rot, origin = np.empty((len(at), 3, 3)), np.empty((len(at), 3))
     # the column's own pose: guessed from the scan's middle, then taken at that column
-    c = np.full(len(pts), img.ref)
+    c = [img.ref for img in images]  # per image: its middle column, then each pair's
     for _ in range(2):
-        p = np.einsum("mij,mj->mi", img.rot[c], pts - img.origin[c])
+        for k, img in enumerate(images):
+            rot[rows[k]], origin[rows[k]] = img.rot[c[k]], img.origin[c[k]]
+        p = np.einsum("mij,mj->mi", rot, at - origin)
         fc = np.arctan2(p[:, 1], p[:, 0]) / lay.az_step
-        c = np.round(fc).astype(np.int64) % n_col
+        column = np.round(fc).astype(np.int64) % n_col
+        c = [column[s] for s in rows]
     c0 = np.floor(fc).astype(np.int64) % n_col
     c1 = (c0 + 1) % n_col
     r = np.linalg.norm(p, axis=1)
@@ -169,13 +199,15 @@ def _bracket(img: RangeImage, pts: np.ndarray):
     b1 = np.searchsorted(lay.elevations, e)
     inside = (b1 > 0) & (b1 < len(lay.elevations))
     b1 = np.clip(b1, 1, len(lay.elevations) - 1)
-    quad = np.stack(
-        [
-            np.stack([img.ranges[c0, b1 - 1], img.ranges[c0, b1]], 1),
-            np.stack([img.ranges[c1, b1 - 1], img.ranges[c1, b1]], 1),
-        ],
-        1,
-    ).astype(np.float64)
+    quad = np.empty((len(at), 2, 2), np.float32)
+    for k, img in enumerate(images):
+        below, above = b1[rows[k]] - 1, b1[rows[k]]
+        for side, col in enumerate((c0[rows[k]], c1[rows[k]])):
+            quad[rows[k], side, 0], quad[rows[k], side, 1] = (
+                img.ranges[col, below],
+                img.ranges[col, above],
+            )
+    quad = quad.astype(np.float64)
     quad[~inside] = np.nan
     spacing = r * np.maximum(lay.az_step, lay.elevations[b1] - lay.elevations[b1 - 1])
     return r, quad, spacing
@@ -188,17 +220,13 @@ def free_space(
     no farther apart there than ``max_spacing`` (m), all returned farther than the point by more
     than ``margin`` (m)."""
     free = np.zeros(len(pts), bool)
-    if len(pts) == 0:
-        return free
-    for img in images:
-        todo = np.flatnonzero(~free)
-        if len(todo) == 0:
-            break
-        r, quad, spacing = _bracket(img, pts[todo])
-        with np.errstate(invalid="ignore"):
-            past = (quad > (r + margin)[:, None, None]).all(axis=(1, 2))  # NaN: not past
-        past &= spacing <= max_spacing
-        free[todo[past]] = True
+    for group in _by_layout(images):
+        for todo in _chunks(np.flatnonzero(~free), group):
+            r, quad, spacing = _bracket(group, pts[todo])
+            with np.errstate(invalid="ignore"):
+                past = (quad > (r + margin)[:, None, None]).all(axis=(1, 2))  # NaN: not past
+            past &= spacing <= max_spacing
+            free[todo] |= past.reshape(len(group), len(todo)).any(0)
     return free
 
 
@@ -210,14 +238,15 @@ def lidar_verdicts(
     it is clear (both went on to at least its range less ``margin``)."""
     hidden = np.zeros(len(pts), np.int64)
     clear = np.zeros(len(pts), np.int64)
-    for img in images:
-        if len(pts) == 0:
-            break
-        r, quad, _ = _bracket(img, pts)
-        upper = quad[:, :, 1]  # the beam just above the direction, both columns
-        with np.errstate(invalid="ignore"):
-            hidden += (upper < (r - margin)[:, None]).all(1)
-            clear += (upper >= (r - margin)[:, None]).all(1)
+    for group in _by_layout(images):
+        for todo in _chunks(np.arange(len(pts)), group):
+            r, quad, _ = _bracket(group, pts[todo])
+            upper = quad[:, :, 1]  # the beam just above the direction, both columns
+            with np.errstate(invalid="ignore"):
+                is_hidden = (upper < (r - margin)[:, None]).all(1)
+                is_clear = (upper >= (r - margin)[:, None]).all(1)
+            hidden[todo] += is_hidden.reshape(len(group), len(todo)).sum(0)
+            clear[todo] += is_clear.reshape(len(group), len(todo)).sum(0)
     return hidden, clear
 
 
