@@ -120,11 +120,50 @@ def range_image(
     """The range image of a scan: points in the sensor frame at their firing time, their times
     (ns; None: all at ``stamp_ns``), and ``T_odom_sensor(times) -> ((n, 4, 4), valid)``. None
     when the odometry does not cover the scan."""
+    return range_images([(xyz_sensor, t_ns, stamp_ns)], T_odom_sensor, layout)[0]
+
+
+def range_images(scans: list[tuple], T_odom_sensor, layout: BeamLayout) -> list[RangeImage | None]:
+    """``range_image`` of each of one LiDAR's ``scans`` (xyz_sensor, t_ns, stamp_ns), the poses of
+    all their columns interpolated in one call (most of a pose look-up's time is per call)."""
+    cells = [_cells(xyz, t, int(stamp), layout) for xyz, t, stamp in scans]
+    times = [
+        stamp + np.round(col_t).astype(np.int64)
+        for (*_, col_t), (*_, stamp) in zip(cells, scans, strict=True)
+    ]
+    T_all, valid_all = T_odom_sensor(np.concatenate(times))
+    out = []
+    for k, (ranges, count, col_t) in enumerate(cells):
+        cols = slice(k * layout.columns, (k + 1) * layout.columns)
+        T, valid = T_all[cols], valid_all[cols]
+        if not valid[count > 0].all() or not count.any():
+            out.append(None)
+            continue
+        T = np.where(valid[:, None, None], T, T[np.flatnonzero(valid)[0]])
+        filled = np.flatnonzero(count)
+        ref = int(filled[np.argmin(np.abs(col_t[filled] - np.median(col_t[filled])))])
+        rot = np.transpose(T[:, :3, :3], (0, 2, 1))  # odom -> sensor
+        out.append(RangeImage(ranges, T[:, :3, 3], rot, layout, ref))
+    return out
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=1)`` of (n, 3) float64, to the bit (the same sums in the same
+    order: x^2 + y^2, then + z^2), in a fifth of its time (no reduction over a 3-long axis)."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    return np.sqrt((x * x + y * y) + z * z)
+
+
+def _cells(xyz_sensor: np.ndarray, t_ns: np.ndarray | None, stamp_ns: int, layout: BeamLayout):
+    """A scan's ranges (columns, beams; float32, NaN: no return), returns per column and each
+    column's time relative to ``stamp_ns`` (the mean of its returns'; a column without any: the
+    scan's mean)."""
     xyz = np.asarray(xyz_sensor, np.float64)
-    r = np.linalg.norm(xyz, axis=1)
+    r = _norm(xyz)
     ok = np.isfinite(r) & (r > 0)
-    xyz, r = xyz[ok], r[ok]
-    t = np.full(len(r), stamp_ns, np.int64) if t_ns is None else np.asarray(t_ns, np.int64)[ok]
+    t = np.full(len(r), stamp_ns, np.int64) if t_ns is None else np.asarray(t_ns, np.int64)
+    if not ok.all():  # (the extract writes returns only: usually none to drop)
+        xyz, r, t = xyz[ok], r[ok], t[ok]
     n_col, el = layout.columns, layout.elevations
     col = np.round(np.arctan2(xyz[:, 1], xyz[:, 0]) / layout.az_step).astype(np.int64) % n_col
     e = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1, 1))
@@ -132,21 +171,11 @@ def range_image(
     ranges = np.full(n_col * len(el), np.inf)
     np.minimum.at(ranges, col * len(el) + beam, r)  # two returns in a cell: the nearer
     ranges[~np.isfinite(ranges)] = np.nan
-    # each column's time: the mean of its returns' (a column without any: the scan's mean)
     count = np.bincount(col, minlength=n_col)
     rel = (t - stamp_ns).astype(np.float64)
     mean = rel.mean() if len(rel) else 0.0
     col_t = np.where(count > 0, np.bincount(col, rel, n_col) / np.maximum(count, 1), mean)
-    T, valid = T_odom_sensor(stamp_ns + np.round(col_t).astype(np.int64))
-    if not valid[count > 0].all() or not count.any():
-        return None
-    T = np.where(valid[:, None, None], T, T[np.flatnonzero(valid)[0]])
-    filled = np.flatnonzero(count)
-    ref = int(filled[np.argmin(np.abs(col_t[filled] - np.median(col_t[filled])))])
-    rot = np.transpose(T[:, :3, :3], (0, 2, 1))  # odom -> sensor
-    return RangeImage(
-        ranges.reshape(n_col, len(el)).astype(np.float32), T[:, :3, 3], rot, layout, ref
-    )
+    return ranges.reshape(n_col, len(el)).astype(np.float32), count, col_t
 
 
 def _by_layout(images: list[RangeImage]) -> list[list[RangeImage]]:
@@ -194,7 +223,7 @@ def _bracket(images: list[RangeImage], pts: np.ndarray):
         c = [column[s] for s in rows]
     c0 = np.floor(fc).astype(np.int64) % n_col
     c1 = (c0 + 1) % n_col
-    r = np.linalg.norm(p, axis=1)
+    r = _norm(p)
     e = np.arcsin(np.clip(p[:, 2] / np.maximum(r, 1e-9), -1, 1))
     b1 = np.searchsorted(lay.elevations, e)
     inside = (b1 > 0) & (b1 < len(lay.elevations))
@@ -290,24 +319,29 @@ class LidarImages:
         return self._layouts[lid]
 
     def image(self, lid: str, i: int, poses) -> RangeImage | None:
-        key = (lid, i)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
-        sc = self.scans[lid]
-        T_bl = self.T_base_lidar[lid]
+        return self._images(lid, [i], poses)[0]
+
+    def _images(self, lid: str, scans: list[int], poses) -> list[RangeImage | None]:
+        """The images of the LiDAR's ``scans``, from the cache or built (those missing at once)."""
+        missing = [i for i in scans if (lid, i) not in self._cache]
         layout = self._layout(lid)
-        if layout is None:
-            return None
+        if missing and layout is not None:
+            sc, T_bl = self.scans[lid], self.T_base_lidar[lid]
 
-        def T_odom_sensor(t):
-            T, valid = poses.interpolate(t, return_valid=True)
-            return T @ T_bl, valid
+            def T_odom_sensor(t):
+                T, valid = poses.interpolate(t, return_valid=True)
+                return T @ T_bl, valid
 
-        out = range_image(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i]), T_odom_sensor,
-                          layout)  # fmt: skip
-        self._cache[key] = out
-        if len(self._cache) > CACHE_IMAGES:
+            scan_data = [(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i])) for i in missing]
+            for i, img in zip(missing, range_images(scan_data, T_odom_sensor, layout), strict=True):
+                self._cache[(lid, i)] = img
+        out = []
+        for i in scans:
+            key = (lid, i)
+            out.append(self._cache.get(key))
+            if key in self._cache:
+                self._cache.move_to_end(key)
+        while len(self._cache) > CACHE_IMAGES:
             self._cache.popitem(last=False)
         return out
 
@@ -322,8 +356,8 @@ class LidarImages:
                 continue
             near = int(np.argmin(np.abs(st - stamp_ns)))
             idx = range(np.searchsorted(st, lo, "left"), np.searchsorted(st, hi, "right"))
-            for i in {near, *idx}:
-                img = self.image(lid, i, poses)
+            scans = sorted({near, *idx})
+            for i, img in zip(scans, self._images(lid, scans, poses), strict=True):
                 if img is not None:
                     found.append((abs(int(st[i]) - stamp_ns), lid, i, img))
         # nearest in time first (the views most like the camera's), then in a fixed order
