@@ -142,8 +142,10 @@ def range_images(scans: list[tuple], T_odom_sensor, layout: BeamLayout) -> list[
         T = np.where(valid[:, None, None], T, T[np.flatnonzero(valid)[0]])
         filled = np.flatnonzero(count)
         ref = int(filled[np.argmin(np.abs(col_t[filled] - np.median(col_t[filled])))])
-        rot = np.transpose(T[:, :3, :3], (0, 2, 1))  # odom -> sensor
-        out.append(RangeImage(ranges, T[:, :3, 3], rot, layout, ref))
+        # odom -> sensor; contiguous copies: a look-up reads rows of them, and a row of a view
+        # into the (columns, 4, 4) poses reads much slower
+        rot = np.ascontiguousarray(np.transpose(T[:, :3, :3], (0, 2, 1)))
+        out.append(RangeImage(ranges, np.ascontiguousarray(T[:, :3, 3]), rot, layout, ref))
     return out
 
 

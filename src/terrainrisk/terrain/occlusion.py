@@ -305,10 +305,23 @@ LIDAR_TESTS = ("lidar_range", "combined")
 """The occlusion tests that read the LiDAR scans."""
 
 
+def _within(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``np.all((p >= lo) & (p <= hi), axis=1)`` for points (n, d), one axis at a time: the same
+    answer, ten times faster (numpy's reduction over a 3-long axis costs more than the tests).
+    The bounds' items are numpy scalars of their own dtype, so float32 points are compared in
+    float64 against float64 bounds, as the broadcast comparison does."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    out = np.ones(len(p), bool)
+    for a in range(p.shape[1]):
+        out &= p[:, a] >= lo[a]
+        out &= p[:, a] <= hi[a]
+    return out
+
+
 def _keys(ijk: np.ndarray, lo: np.ndarray, dims: np.ndarray) -> np.ndarray:
     """Linear index of integer cells inside the box ``lo .. lo + dims`` (-1 outside)."""
     rel = ijk - lo
-    inside = np.all((rel >= 0) & (rel < dims), axis=1)
+    inside = _within(rel, np.zeros_like(dims), dims - 1)
     key = (rel[:, 0] * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2]
     return np.where(inside, key, -1)
 
@@ -367,7 +380,7 @@ def raycast_occluded(
     pad = max(voxel, ground_cell)
     lo_b, hi_b = span.min(0) - pad, span.max(0) + pad
     hi_b[2] = max(hi_b[2], span[:, 2].max() + pad)
-    near = np.all((xyz >= lo_b) & (xyz <= hi_b), axis=1)
+    near = _within(xyz, lo_b, hi_b)
     pts, obs = np.asarray(xyz[near], np.float64), np.asarray(obstacle[near], bool)
 
     ray = np.repeat(np.arange(n), counts)
@@ -384,7 +397,7 @@ def raycast_occluded(
 
     def cell(p: np.ndarray) -> np.ndarray:
         gi = np.floor(p[:, :2] / ground_cell).astype(np.int64) - lo_g
-        inside = np.all((gi >= 0) & (gi < dims_g), axis=1)
+        inside = _within(gi, np.zeros_like(dims_g), dims_g - 1)
         return np.where(inside, gi[:, 0] * dims_g[1] + gi[:, 1], -1)
 
     g = ~obs
