@@ -127,11 +127,23 @@ def range_images(scans: list[tuple], T_odom_sensor, layout: BeamLayout) -> list[
     """``range_image`` of each of one LiDAR's ``scans`` (xyz_sensor, t_ns, stamp_ns), the poses of
     all their columns interpolated in one call (most of a pose look-up's time is per call)."""
     cells = [_cells(xyz, t, int(stamp), layout) for xyz, t, stamp in scans]
-    times = [
-        stamp + np.round(col_t).astype(np.int64)
-        for (*_, col_t), (*_, stamp) in zip(cells, scans, strict=True)
-    ]
-    T_all, valid_all = T_odom_sensor(np.concatenate(times))
+    T, valid = T_odom_sensor(_column_times(cells, [stamp for *_, stamp in scans]))
+    return _with_poses(cells, T, valid, layout)
+
+
+def _column_times(cells: list[tuple], stamps: list[int]) -> np.ndarray:
+    """The times (ns) of every column of the scans (``_cells``), one scan after the other."""
+    return np.concatenate(
+        [
+            int(stamp) + np.round(col_t).astype(np.int64)
+            for (*_, col_t), stamp in zip(cells, stamps, strict=True)
+        ]
+    )
+
+
+def _with_poses(cells: list[tuple], T_all: np.ndarray, valid_all: np.ndarray, layout: BeamLayout):
+    """The scans' range images from their ``_cells`` and the sensor's poses at their columns'
+    times (``_column_times``; None for a scan the odometry does not cover)."""
     out = []
     for k, (ranges, count, col_t) in enumerate(cells):
         cols = slice(k * layout.columns, (k + 1) * layout.columns)
@@ -321,28 +333,43 @@ class LidarImages:
         return self._layouts[lid]
 
     def image(self, lid: str, i: int, poses) -> RangeImage | None:
-        return self._images(lid, [i], poses)[0]
+        return self._images({lid: [i]}, poses)[(lid, i)]
 
-    def _images(self, lid: str, scans: list[int], poses) -> list[RangeImage | None]:
-        """The images of the LiDAR's ``scans``, from the cache or built (those missing at once)."""
-        missing = [i for i in scans if (lid, i) not in self._cache]
-        layout = self._layout(lid)
-        if missing and layout is not None:
-            sc, T_bl = self.scans[lid], self.T_base_lidar[lid]
-
-            def T_odom_sensor(t):
-                T, valid = poses.interpolate(t, return_valid=True)
-                return T @ T_bl, valid
-
-            scan_data = [(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i])) for i in missing]
-            for i, img in zip(missing, range_images(scan_data, T_odom_sensor, layout), strict=True):
-                self._cache[(lid, i)] = img
-        out = []
-        for i in scans:
-            key = (lid, i)
-            out.append(self._cache.get(key))
-            if key in self._cache:
-                self._cache.move_to_end(key)
+    def _images(self, wanted: dict[str, list[int]], poses) -> dict[tuple, RangeImage | None]:
+        """The images of each LiDAR's ``wanted`` scans by (lidar, scan), from the cache or built:
+        those missing all at once, the poses of their columns in one interpolation (most of its
+        time is per call, and a frame needs a few new scans of each LiDAR)."""
+        layouts = {lid: self._layout(lid) for lid in wanted}
+        missing = {
+            lid: [i for i in scans if (lid, i) not in self._cache]
+            for lid, scans in wanted.items()
+            if layouts[lid] is not None
+        }
+        missing = {lid: scans for lid, scans in missing.items() if scans}
+        if missing:
+            cells, times = {}, []
+            for lid, scans in missing.items():
+                sc = self.scans[lid]
+                cells[lid] = [
+                    _cells(sc.xyz(i), sc.point_times_ns(i), int(sc.stamp_ns[i]), layouts[lid])
+                    for i in scans
+                ]
+                times.append(_column_times(cells[lid], [int(sc.stamp_ns[i]) for i in scans]))
+            T_odom_base, valid = poses.interpolate(np.concatenate(times), return_valid=True)
+            first = 0
+            for (lid, scans), t in zip(missing.items(), times, strict=True):
+                rows = slice(first, first + len(t))
+                first += len(t)
+                T = T_odom_base[rows] @ self.T_base_lidar[lid]
+                images = _with_poses(cells[lid], T, valid[rows], layouts[lid])
+                for i, img in zip(scans, images, strict=True):
+                    self._cache[(lid, i)] = img
+        out = {}
+        for lid, scans in wanted.items():
+            for i in scans:
+                out[(lid, i)] = self._cache.get((lid, i))
+                if (lid, i) in self._cache:
+                    self._cache.move_to_end((lid, i))
         while len(self._cache) > CACHE_IMAGES:
             self._cache.popitem(last=False)
         return out
@@ -350,7 +377,7 @@ class LidarImages:
     def window(self, stamp_ns: int, before_s: float, after_s: float, poses) -> list[RangeImage]:
         """The images of every LiDAR's scans stamped within [t - before, t + after], and at least
         each LiDAR's scan nearest t; those the odometry does not cover are left out."""
-        found = []
+        wanted = {}
         lo, hi = stamp_ns - int(round(before_s * 1e9)), stamp_ns + int(round(after_s * 1e9))
         for lid, sc in self.scans.items():
             st = sc.stamp_ns
@@ -358,9 +385,11 @@ class LidarImages:
                 continue
             near = int(np.argmin(np.abs(st - stamp_ns)))
             idx = range(np.searchsorted(st, lo, "left"), np.searchsorted(st, hi, "right"))
-            scans = sorted({near, *idx})
-            for i, img in zip(scans, self._images(lid, scans, poses), strict=True):
-                if img is not None:
-                    found.append((abs(int(st[i]) - stamp_ns), lid, i, img))
+            wanted[lid] = sorted({near, *idx})
+        found = [
+            (abs(int(self.scans[lid].stamp_ns[i]) - stamp_ns), lid, i, img)
+            for (lid, i), img in self._images(wanted, poses).items()
+            if img is not None
+        ]
         # nearest in time first (the views most like the camera's), then in a fixed order
         return [img for *_, img in sorted(found, key=lambda f: f[:3])]
