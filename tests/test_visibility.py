@@ -12,6 +12,7 @@ import pytest
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.sim.lidar import VLP32C_ELEVATIONS_DEG
 from terrainrisk.terrain import lidar_view
+from terrainrisk.terrain.clouds import LidarScans
 from terrainrisk.terrain.labelling import LabelsConfig
 from terrainrisk.terrain.lidar_view import (
     RangeImage,
@@ -160,8 +161,8 @@ def lidar_scan(origin: np.ndarray) -> np.ndarray:
     return dirs[ok] * first[ok, None]
 
 
-def image_at(origin: np.ndarray, layout=None) -> RangeImage:
-    xyz = lidar_scan(origin)
+def image_at(origin: np.ndarray, layout=None, xyz=None) -> RangeImage:
+    xyz = lidar_scan(origin) if xyz is None else xyz
     T = np.eye(4)
     T[:3, 3] = origin
     layout = layout or beam_layout(xyz, "test")
@@ -171,9 +172,14 @@ def image_at(origin: np.ndarray, layout=None) -> RangeImage:
 
 
 @pytest.fixture(scope="module")
-def images():
-    first = image_at(LIDAR)
-    return [first, image_at(LATER, first.layout)]
+def scan_points():
+    return [lidar_scan(LIDAR), lidar_scan(LATER)]
+
+
+@pytest.fixture(scope="module")
+def images(scan_points):
+    first = image_at(LIDAR, xyz=scan_points[0])
+    return [first, image_at(LATER, first.layout, scan_points[1])]
 
 
 def precision_recall(occ: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -326,3 +332,50 @@ def test_lidar_views_of_a_window_are_those_of_each_scan(scene, images, monkeypat
     monkeypatch.setattr(lidar_view, "PAIRS_PER_CALL", 7)  # chunks of 2 points (3 scans)
     assert (free_space(window, pts, 0.15) == np.any(one_by_one, 0)).all()
     assert (lidar_verdicts(window, pts, 0.15)[0] == hidden).all()
+
+
+class _Drive:
+    """Poses along x at 5 m/s from t = 0, known until ``until_ns``."""
+
+    def __init__(self, until_ns: int) -> None:
+        self.until_ns = until_ns
+
+    def interpolate(self, t, return_valid=False):
+        t = np.asarray(t, np.int64)
+        T = np.tile(np.eye(4), (len(t), 1, 1))
+        T[:, 0, 3] = t * 5e-9
+        return T, t <= self.until_ns
+
+
+def test_lidar_images_window_is_its_scans_built_one_by_one(scan_points):
+    # a window's images are built together (one pose interpolation for all LiDARs) and cached:
+    # each is the image range_image makes of its scan alone; one the poses miss is left out
+    xyz = [scan_points[0], scan_points[1], scan_points[0]]
+    stamps = np.array([0, 100_000_000, 200_000_000])
+    offsets = np.concatenate([[0], np.cumsum([len(x) for x in xyz])])
+    fields = dict(zip("xyz", np.concatenate(xyz).astype(np.float32).T, strict=True))
+    T_side = np.eye(4)
+    T_side[:3, 3] = [0.1, 0.5, -0.2]
+    mounts = {"front": np.eye(4), "side": T_side}
+    lidars = lidar_view.LidarImages(Path("unused"), mounts, {})
+    lidars._scans = {lid: LidarScans.from_arrays(lid, stamps, offsets, fields) for lid in mounts}
+    poses = _Drive(until_ns=150_000_000)
+    window = lidars.window(100_000_000, 0.1, 0.1, poses)
+    assert len(window) == 4  # scans 0 and 1 of each LiDAR; scan 2 is past the poses
+    expected = {}
+    for lid, T_bl in mounts.items():
+        layout = lidars._layout(lid)
+        for i in range(3):
+            expected[(lid, i)] = range_image(xyz[i].astype(np.float32), None, int(stamps[i]),
+                                             lambda t, T_bl=T_bl: (poses.interpolate(t)[0] @ T_bl, poses.interpolate(t)[1]),
+                                             layout)  # fmt: skip
+    assert expected[("front", 2)] is None and lidars.image("side", 2, poses) is None
+    # nearest in time first: scan 1 of front, of side, then scan 0 of each
+    for img, key in zip(
+        window, [("front", 1), ("side", 1), ("front", 0), ("side", 0)], strict=True
+    ):
+        want = expected[key]
+        assert img.ref == want.ref and img.layout is want.layout
+        for name in ("ranges", "origin", "rot"):
+            assert np.array_equal(getattr(img, name), getattr(want, name), equal_nan=True)
+    assert lidars.image("front", 1, poses) is window[0]  # from the cache
