@@ -7,7 +7,10 @@ the current layout) and every method, it runs the labels stage's
 ``label_drive`` in-process (``labels.jobs`` 1, so the time per frame is one core's) into
 ``--out/labels/<method>/<bag>``, then scores the output as the score stage's ``labels`` group
 does (``mask_scores`` / ``summarise_masks`` over the usable frames, ``occlusion_scores`` of
-contacts.parquet against the truth's contacts, LIO-SAM poses). With ``--score-stage`` it also
+contacts.parquet against the truth's contacts, LIO-SAM poses), and times the labels core alone
+in-process (``core_ms_per_frame``: the LiDAR window and ``label_frame``, no I/O); each method's
+stage and core times are printed as ratios to spherical's of the same run (the cores are shared
+and noisy: compare within a run). With ``--score-stage`` it also
 runs ``python -m stages.score`` on each output (adds nothing to the table; its metrics.json lands
 in ``--out/score/<method>/<bag>``). The table is printed as Markdown.
 
@@ -38,6 +41,7 @@ from _machine import describe  # noqa: E402
 from terrainrisk.core.atomic import output_policy  # noqa: E402
 from terrainrisk.core.config import apply_overrides, read_params  # noqa: E402
 from terrainrisk.terrain import labelling  # noqa: E402
+from terrainrisk.terrain.labels import label_frame, trajectory_ahead  # noqa: E402
 from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 
 BAGS = "arroyo_train,mojave_train,redclay_train,meadow_train"
@@ -76,6 +80,33 @@ def run_one(params, data: Path, bag: str, out: Path) -> tuple[dict, float]:
     return meta, (time.perf_counter() - t0) / max(1, meta["frames"])
 
 
+def core_ms_per_frame(params, data: Path, bag: str) -> float:
+    """The labels core alone, in-process, ms per frame: the frame's LiDAR window (its range
+    images built as the stage builds them, cached across frames) and ``label_frame``
+    (projection, occlusion test, fill); no file read or written in the timing, every frame with
+    a trajectory and a cloud."""
+    cfg, vehicle, hood = labelling.load_config(params, bag)
+    d = data / "data"
+    frames, drive = labelling._open_drive(cfg, vehicle, hood, d / "extracted" / bag, d / "poses" / bag,
+                                          d / "clouds" / bag)  # fmt: skip
+    total, n = 0.0, 0
+    for fr in frames.itertuples(index=False):
+        stamp = int(fr.stamp_ns)
+        T_fut, _ = trajectory_ahead(drive.poses, stamp, cfg.step_s, cfg.horizon_s, cfg.horizon_m)
+        cloud, cloud_cls, n_points = labelling._occluders(cfg, drive, stamp)
+        if len(T_fut) < 2 or cloud is None or n_points == 0:
+            continue
+        t0 = time.perf_counter()
+        images = None
+        if drive.lidar_images is not None:
+            images = drive.lidar_images.window(stamp, *cfg.lidar_window(), drive.poses)
+        label_frame(drive.camera, drive.T_cam_base, T_fut[0], T_fut, drive.contacts, cloud,
+                    drive.hood, cfg, cloud_cls, images)  # fmt: skip
+        total += time.perf_counter() - t0
+        n += 1
+    return total / max(1, n) * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("/work/exp"))
@@ -95,10 +126,12 @@ def main() -> None:
             out = args.out / "labels" / method / bag
             meta, spf = run_one(params, args.data, bag, out)
             m = label_metrics(out, args.data / "data/truth" / bag)
-            rows.append({"bag": bag, "method": method, "s_per_frame": spf, **m})
+            core = core_ms_per_frame(params, args.data, bag)
+            rows.append({"bag": bag, "method": method, "s_per_frame": spf, "core_ms": core, **m})
             print(f"{bag} {method}: occluded P/R {m['occluded_precision']:.3f} / "
                   f"{m['occluded_recall']:.3f}, mask IoU/P {m['mask_iou']:.3f} / "
-                  f"{m['mask_precision']:.3f}, {spf * 1e3:.1f} ms/frame", flush=True)  # fmt: skip
+                  f"{m['mask_precision']:.3f}, {spf * 1e3:.1f} ms/frame, core {core:.1f} ms/frame",
+                  flush=True)  # fmt: skip
             if args.score_stage:
                 d, b = args.data / "data", bag
                 cmd = [sys.executable, "-m", "stages.score", "--params", str(args.data / "params.yaml"),
@@ -109,12 +142,20 @@ def main() -> None:
                        *args.set]  # fmt: skip
                 subprocess.run(cmd, check=True, cwd=ROOT)
     print()
-    print("| bag | occlusion | occluded P / R | mask IoU / P | labels ms/frame |")
-    print("|---|---|---|---|---|")
+    print("| bag | occlusion | occluded P / R | mask IoU / P | labels ms/frame | core ms/frame |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['bag']} | {r['method']} | {r['occluded_precision']:.3f} / "
               f"{r['occluded_recall']:.3f} | {r['mask_iou']:.3f} / {r['mask_precision']:.3f} | "
-              f"{r['s_per_frame'] * 1e3:.1f} |")  # fmt: skip
+              f"{r['s_per_frame'] * 1e3:.1f} | {r['core_ms']:.1f} |")  # fmt: skip
+    print()
+    for bag in dict.fromkeys(r["bag"] for r in rows):
+        by = {r["method"]: r for r in rows if r["bag"] == bag}
+        if "spherical" in by:
+            ratios = [f"{m} {r['s_per_frame'] / by['spherical']['s_per_frame']:.2f}x stage, "
+                      f"{r['core_ms'] / by['spherical']['core_ms']:.2f}x core"
+                      for m, r in by.items() if m != "spherical"]  # fmt: skip
+            print(f"{bag}, against spherical in this run: " + "; ".join(ratios))
     worst = {}
     for r in rows:
         score = min(r["occluded_precision"] or 0, r["occluded_recall"] or 0)
