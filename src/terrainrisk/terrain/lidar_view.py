@@ -100,14 +100,23 @@ def beam_layout(xyz_sensor: np.ndarray, source: str) -> BeamLayout:
 @dataclass
 class RangeImage:
     """One scan: ``ranges`` (columns, beams; NaN where no return) and, per column, the sensor's
-    origin in odom and the rotation odom -> sensor at the time the column fired."""
+    pose at the time the column fired (``rot``: odom -> sensor, ``origin``: in odom)."""
 
     ranges: np.ndarray
-    origin: np.ndarray
-    rot: np.ndarray
+    pose: np.ndarray
+    """(columns, 12): per column ``rot`` (row-major) then ``origin``, one row so that a look-up
+    reads a column's pose in one go"""
     layout: BeamLayout
     ref: int
     """a column with returns near the middle of the scan's time: the first guess of a lookup"""
+
+    @property
+    def rot(self) -> np.ndarray:
+        return self.pose[:, :9].reshape(-1, 3, 3)
+
+    @property
+    def origin(self) -> np.ndarray:
+        return self.pose[:, 9:]
 
 
 def range_image(
@@ -154,10 +163,10 @@ def _with_poses(cells: list[tuple], T_all: np.ndarray, valid_all: np.ndarray, la
         T = np.where(valid[:, None, None], T, T[np.flatnonzero(valid)[0]])
         filled = np.flatnonzero(count)
         ref = int(filled[np.argmin(np.abs(col_t[filled] - np.median(col_t[filled])))])
-        # odom -> sensor; contiguous copies: a look-up reads rows of them, and a row of a view
-        # into the (columns, 4, 4) poses reads much slower
-        rot = np.ascontiguousarray(np.transpose(T[:, :3, :3], (0, 2, 1)))
-        out.append(RangeImage(ranges, np.ascontiguousarray(T[:, :3, 3]), rot, layout, ref))
+        pose = np.empty((layout.columns, 12))
+        pose[:, :9] = np.transpose(T[:, :3, :3], (0, 2, 1)).reshape(-1, 9)  # odom -> sensor
+        pose[:, 9:] = T[:, :3, 3]
+        out.append(RangeImage(ranges, pose, layout, ref))
     return out
 
 
@@ -219,19 +228,19 @@ def _bracket(images: list[RangeImage], pts: np.ndarray):
     ``k * M + m`` is point m in image k.
 
     A window holds tens of scans and the points are a few hundred: the arithmetic runs on all
-    pairs at once, and only the reads of each image's rows go image by image (as many numpy
-    calls per image as there are arrays to read, instead of the whole look-up per image)."""
+    pairs at once, and only the reads of each image's rows go image by image (a numpy call per
+    image for its columns' poses, one for its ranges, instead of the whole look-up per image)."""
     lay = images[0].layout
     n_col, n = lay.columns, len(pts)
     at = np.tile(pts, (len(images), 1))
     rows = [slice(k * n, (k + 1) * n) for k in range(len(images))]
-    rot, origin = np.empty((len(at), 3, 3)), np.empty((len(at), 3))
+    pose = np.empty((len(at), 12))
     # the column's own pose: guessed from the scan's middle, then taken at that column
     c = [img.ref for img in images]  # per image: its middle column, then each pair's
     for _ in range(2):
         for k, img in enumerate(images):
-            rot[rows[k]], origin[rows[k]] = img.rot[c[k]], img.origin[c[k]]
-        p = np.einsum("mij,mj->mi", rot, at - origin)
+            pose[rows[k]] = img.pose[c[k]]
+        p = np.einsum("mij,mj->mi", pose[:, :9].reshape(-1, 3, 3), at - pose[:, 9:])
         fc = np.arctan2(p[:, 1], p[:, 0]) / lay.az_step
         column = np.round(fc).astype(np.int64) % n_col
         c = [column[s] for s in rows]
@@ -242,15 +251,14 @@ def _bracket(images: list[RangeImage], pts: np.ndarray):
     b1 = np.searchsorted(lay.elevations, e)
     inside = (b1 > 0) & (b1 < len(lay.elevations))
     b1 = np.clip(b1, 1, len(lay.elevations) - 1)
-    quad = np.empty((len(at), 2, 2), np.float32)
+    n_beam = len(lay.elevations)
+    cells = np.stack(
+        [c0 * n_beam + b1 - 1, c0 * n_beam + b1, c1 * n_beam + b1 - 1, c1 * n_beam + b1], 1
+    )
+    quad = np.empty((len(at), 4), np.float32)
     for k, img in enumerate(images):
-        below, above = b1[rows[k]] - 1, b1[rows[k]]
-        for side, col in enumerate((c0[rows[k]], c1[rows[k]])):
-            quad[rows[k], side, 0], quad[rows[k], side, 1] = (
-                img.ranges[col, below],
-                img.ranges[col, above],
-            )
-    quad = quad.astype(np.float64)
+        quad[rows[k]] = img.ranges.reshape(-1)[cells[rows[k]]]
+    quad = quad.reshape(-1, 2, 2).astype(np.float64)
     quad[~inside] = np.nan
     spacing = r * np.maximum(lay.az_step, lay.elevations[b1] - lay.elevations[b1 - 1])
     return r, quad, spacing
