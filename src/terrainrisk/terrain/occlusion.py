@@ -386,7 +386,11 @@ def raycast_occluded(
     ray = np.repeat(np.arange(n), counts)
     first = np.cumsum(counts) - counts
     j = np.arange(total) - np.repeat(first, counts)
-    s = origin + vec[ray] * ((j + 1) * step / length[ray])[:, None]
+    # (np.repeat: the values of vec[ray] and length[ray], without a gather's index reads)
+    s = (
+        origin
+        + np.repeat(vec, counts, axis=0) * ((j + 1) * step / np.repeat(length, counts))[:, None]
+    )
 
     blocked = np.zeros(total, bool)
     known = np.zeros(total, bool)
