@@ -111,3 +111,11 @@ def test_report_bad_input(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "r" / "table1.md").exists()
     assert run_main(main, [*argv, "report.decimals=9"]) == 2
     assert "report.decimals" in capsys.readouterr().err
+
+
+def test_density_architecture_names_features_and_input_size() -> None:
+    from terrainrisk.eval.report import _density_name
+
+    entry = {"components": 6, "features": ["lc_inv_centred", "L_std5"], "input_size": [192, 320]}
+    assert _density_name(entry) == "gmm6 lc_inv_centred+L_std5 @192x320"
+    assert _density_name({"components": 2, "features": ["L"]}) == "gmm2 L"

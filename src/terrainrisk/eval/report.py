@@ -61,9 +61,12 @@ class Evaluation:
 
 
 def _density_name(model: dict) -> str:
-    """``gmm6 a_centred+b_centred+...`` for a density model's metrics entry."""
+    """``gmm6 a_centred+b_centred+... @192x320`` for a density model's metrics entry (the input
+    size: the variants of one report may run at different sizes)."""
     feats = model.get("features") or []
-    return f"gmm{model.get('components') or '?'} {'+'.join(feats)}".strip()
+    size = model.get("input_size")
+    at = f" @{size[0]}x{size[1]}" if isinstance(size, list) and len(size) == 2 else ""
+    return f"gmm{model.get('components') or '?'} {'+'.join(feats)}{at}".strip()
 
 
 def load_evaluations(eval_dir: str | Path) -> list[Evaluation]:
