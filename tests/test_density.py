@@ -283,6 +283,20 @@ def test_variant_input_size_overrides_train_input_size(tmp_path) -> None:
     assert check_input_size(ModelConfig(kind="vae"), [96, 160]) == (96, 160)
 
 
+def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
+    # eager selects (kthvalue), exports sort: both must give the ((n - 1) // 2)-th smallest value
+    from terrainrisk.learn.density import _image_median
+
+    rng = torch.Generator().manual_seed(0)
+    for shape in [(2, 3, 48, 80), (1, 1, 5, 7), (3, 2, 4, 4), (1, 1, 1, 1)]:
+        x = torch.randn(*shape, generator=rng)
+        x[0, 0, : shape[2] // 2] = 0.25  # ties
+        flat = x.flatten(2)
+        k = (flat.shape[-1] - 1) // 2
+        want = flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
+        assert torch.equal(_image_median(x), want), shape
+
+
 def test_exports_match_eager(tmp_path) -> None:
     model = DensityModel(FEATURES, 2, (16, 32))
     x = torch.rand(3, 3, 16, 32)

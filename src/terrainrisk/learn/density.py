@@ -111,10 +111,15 @@ def rgb_to_lab(x: torch.Tensor, lin: torch.Tensor | None = None) -> torch.Tensor
 
 
 def _image_median(c: torch.Tensor) -> torch.Tensor:
-    """Per-image, per-channel median of (N, C, H, W) -> (N, C, 1, 1); by sort (exports to ONNX)."""
+    """Per-image, per-channel median of (N, C, H, W) -> (N, C, 1, 1): the ((n - 1) // 2)-th
+    smallest value. Eager by selection (kthvalue, O(n): a full sort was half the density fit's
+    feature time at 192 x 320); traced and exported by sort, which ONNX has: the same element,
+    so the same value."""
     flat = c.flatten(2)
     k = (flat.shape[-1] - 1) // 2
-    return flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
+    if torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export():
+        return flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
+    return flat.kthvalue(k + 1, dim=-1, keepdim=True).values.unsqueeze(-1)
 
 
 def _local_std(c: torch.Tensor, k: int, floor: float) -> torch.Tensor:
