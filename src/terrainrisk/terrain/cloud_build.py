@@ -42,6 +42,7 @@ from terrainrisk.terrain.clouds import (
     build_frame_cloud,
     camera_view_crop,
     dust_filter,
+    load_lidar_scans,
     processed_scan,
     reference_tree,
     save_frame_cloud,
@@ -141,12 +142,7 @@ def open_scans(
     lidar_ids = list(tfs["lidars"])
     if not lidar_ids:
         raise InputError(f"{extracted / 'transforms.yaml'} lists no LiDARs")
-    tf_ = time_fields or {}
-    scans = {
-        lid: LidarScans.load(extracted / "scans" / lid, lid, tf_.get(lid, "auto"))
-        for lid in lidar_ids
-    }
-    return tfs, lidar_ids, scans
+    return tfs, lidar_ids, load_lidar_scans(extracted / "scans", lidar_ids, time_fields)
 
 
 KEPT_FLAGS = ("pre_dust", "kept")

@@ -111,6 +111,36 @@ def range_mask(xyz_sensor: np.ndarray, min_range: float, max_range: float) -> np
     return (r >= min_range) & (r <= max_range)
 
 
+def load_lidar_scans(scans_dir: Path, lidar_ids, time_fields: dict[str, str] | None = None,
+                     ) -> dict[str, LidarScans]:  # fmt: skip
+    """Every listed LiDAR's scans in ``scans_dir`` (``scans/<lidar_id>/``), with the per-point
+    time of ``time_fields`` (``sensors.lidars.<id>.time_field``; auto where not given)."""
+    tf_ = time_fields or {}
+    return {
+        lid: LidarScans.load(Path(scans_dir) / lid, lid, tf_.get(lid, "auto")) for lid in lidar_ids
+    }
+
+
+class LazyLidarScans:
+    """A drive's LiDAR scans, opened on first use. Objects handed to pool workers by pickling
+    build on it: each worker opens its own scans (``__getstate__`` leaves them out; a subclass
+    leaves out its caches too)."""
+
+    def __init__(self, scans_dir: Path, T_base_lidar: dict[str, np.ndarray],
+                 time_fields: dict[str, str]) -> None:  # fmt: skip
+        self.scans_dir, self.T_base_lidar, self.time_fields = scans_dir, T_base_lidar, time_fields
+        self._scans: dict[str, LidarScans] | None = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_scans": None}
+
+    @property
+    def scans(self) -> dict[str, LidarScans]:
+        if self._scans is None:
+            self._scans = load_lidar_scans(self.scans_dir, self.T_base_lidar, self.time_fields)
+        return self._scans
+
+
 def outside_box_mask(xyz: np.ndarray, box_min, box_max) -> np.ndarray:
     inside = np.all((xyz >= np.asarray(box_min)) & (xyz <= np.asarray(box_max)), axis=1)
     return ~inside

@@ -215,7 +215,6 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         polygon_mask(hood_polygon, camera.width, camera.height),
         np.array(vehicle.projected_wheels),
     )
-    lidars = {}
     if cfg.refine_poses == "icp" or cfg.occlusion in LIDAR_TESTS:
         lidars = load_transforms(extracted / "transforms.yaml")["lidars"]
         if not lidars or not (extracted / "scans").is_dir():
@@ -224,20 +223,17 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
                 f"params 'labels.{key}' is {getattr(cfg, key)}, but {extracted} holds no LiDAR "
                 f"scans (expected {extracted / 'scans'}/<lidar>/)"
             )
-    if cfg.occlusion in LIDAR_TESTS:
-        drive.lidar_images = LidarImages(
-            extracted / "scans",
-            {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()},
-            time_fields or {},
-        )
-    if cfg.refine_poses == "icp":
-        drive.scan_sets = ScanSets(
-            extracted / "scans",
-            {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()},
-            time_fields or {},
-            BodyBox(vehicle.body_box_min, vehicle.body_box_max),
-            cfg.icp(),
-        )
+        T_base_lidar = {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()}
+        if cfg.occlusion in LIDAR_TESTS:
+            drive.lidar_images = LidarImages(extracted / "scans", T_base_lidar, time_fields or {})
+        if cfg.refine_poses == "icp":
+            drive.scan_sets = ScanSets(
+                extracted / "scans",
+                T_base_lidar,
+                time_fields or {},
+                BodyBox(vehicle.body_box_min, vehicle.body_box_max),
+                cfg.icp(),
+            )
     return frames, drive
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from terrainrisk.core.errors import InputError
-from terrainrisk.terrain.clouds import LidarScans
+from terrainrisk.terrain.clouds import LazyLidarScans
 
 log = logging.getLogger(__name__)
 
@@ -301,28 +301,18 @@ def lidar_verdicts(
     return hidden, clear
 
 
-class LidarImages:
+class LidarImages(LazyLidarScans):
     """The drive's LiDAR scans as range images (``range_image``), a frame's window at a time;
     opened lazily (the labels stage hands it to its workers by pickling), recent images cached."""
 
     def __init__(self, scans_dir: Path, T_base_lidar: dict[str, np.ndarray],
                  time_fields: dict[str, str]) -> None:  # fmt: skip
-        self.scans_dir, self.T_base_lidar, self.time_fields = scans_dir, T_base_lidar, time_fields
-        self._scans: dict[str, LidarScans] | None = None
+        super().__init__(scans_dir, T_base_lidar, time_fields)
         self._layouts: dict[str, BeamLayout | None] = {}
         self._cache: OrderedDict = OrderedDict()
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_scans": None, "_layouts": {}, "_cache": OrderedDict()}
-
-    @property
-    def scans(self) -> dict[str, LidarScans]:
-        if self._scans is None:
-            self._scans = {
-                lid: LidarScans.load(self.scans_dir / lid, lid, self.time_fields.get(lid, "auto"))
-                for lid in self.T_base_lidar
-            }
-        return self._scans
+        return {**super().__getstate__(), "_layouts": {}, "_cache": OrderedDict()}
 
     def _layout(self, lid: str) -> BeamLayout | None:
         """The LiDAR's beams, from its fullest scan; None (and a warning, once) where its scans

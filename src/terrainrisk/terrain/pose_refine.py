@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from terrainrisk.core.geometry import invert
-from terrainrisk.terrain.clouds import CloudParams, LidarScans, transform_scan
+from terrainrisk.terrain.clouds import CloudParams, LazyLidarScans, transform_scan
 
 REFINE_METHODS = ("none", "icp")
 DESKEW_SLICES = 16
@@ -173,29 +173,19 @@ def interpolate_corrections(
     return out
 
 
-class ScanSets:
+class ScanSets(LazyLidarScans):
     """The drive's LiDAR scans, deskewed into odom with the odometry and downsampled with normals,
     a set (the scan of every LiDAR nearest a time) at a time; opened lazily (the labels stage hands
     it to its workers by pickling), the recent sets cached."""
 
     def __init__(self, scans_dir: Path, T_base_lidar: dict[str, np.ndarray],
                  time_fields: dict[str, str], body_box, p: IcpParams) -> None:  # fmt: skip
-        self.scans_dir, self.T_base_lidar, self.time_fields = scans_dir, T_base_lidar, time_fields
+        super().__init__(scans_dir, T_base_lidar, time_fields)
         self.body_box, self.p = body_box, p
-        self._scans: dict[str, LidarScans] | None = None
         self._cache: OrderedDict = OrderedDict()
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_scans": None, "_cache": OrderedDict()}
-
-    @property
-    def scans(self) -> dict[str, LidarScans]:
-        if self._scans is None:
-            self._scans = {
-                lid: LidarScans.load(self.scans_dir / lid, lid, self.time_fields.get(lid, "auto"))
-                for lid in self.T_base_lidar
-            }
-        return self._scans
+        return {**super().__getstate__(), "_cache": OrderedDict()}
 
     def nearest(self, t_ns: int) -> tuple[int, ...]:
         """Per LiDAR, the index of its scan nearest ``t_ns`` (-1 for a LiDAR without scans)."""

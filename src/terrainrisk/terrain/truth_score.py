@@ -47,6 +47,7 @@ from terrainrisk.terrain.clouds import (
     OBSTACLE,
     LidarScans,
     load_frame_cloud,
+    load_lidar_scans,
 )
 from terrainrisk.terrain.labelling import LabelsConfig
 from terrainrisk.terrain.labels import label_frame, trajectory_ahead
@@ -303,7 +304,7 @@ def score_drive(
     tfs = load_transforms(extracted / "transforms.yaml")
     camera = CameraModel.load(extracted / "camera.yaml")
     lidar_ids = json.loads((clouds_dir / "meta.json").read_text())["lidars"]
-    scans = {lid: LidarScans.load(extracted / "scans" / lid, lid) for lid in lidar_ids}
+    scans = load_lidar_scans(extracted / "scans", lidar_ids)
     metrics: dict = {"clouds": _cloud_scores(truth, clouds_dir, scans), "labels": {}}
     metrics["labels_true_poses"] = {}
 
