@@ -1,7 +1,7 @@
 """Choosing the density model's features: every site's model on every site's test set, over seeds.
 
 How the default's features were chosen (README "Risk models"): each candidate is fitted, exactly
-as the ``train`` stage fits it (``sample_driven_pixels``, ``fit_mixture``, the stage's train /
+as the ``train`` stage fits it (``site_training.fit_density``, the stage's train /
 validation split), on the labels of every site, and scored on every test set. The choice is made
 on the cells whose test set is a *held-out* site (``--select``, by default redclay and meadow):
 the candidate with the best worst case wins, ties within the seed spread going to the simpler
@@ -57,11 +57,11 @@ from terrainrisk.learn.dataset import (  # noqa: E402
 )
 from terrainrisk.learn.density import (  # noqa: E402
     DensityModel,
-    fit_mixture,
     map_adapt,
     sample_driven_pixels,
 )
-from terrainrisk.learn.site_training import limit_drive, scale_errors_on_validation  # noqa: E402
+from terrainrisk.learn.model import ModelConfig  # noqa: E402
+from terrainrisk.learn.site_training import fit_density, limit_drive  # noqa: E402
 
 SITES = "arroyo,mojave,redclay,meadow"
 
@@ -129,19 +129,18 @@ def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | 
 
 
 def fitted(data: Path, site: str, seed: int, feats: list[str], a) -> DensityModel:
-    """The train stage's fit: the mixture on the train split's driven pixels, the error scale
-    (``set_error_scale``) on the validation split's."""
+    """The train stage's fit (``fit_density``): the mixture on the train split's driven pixels,
+    the error scale on the validation split's."""
     frames = load_site_frames(data / "data/labels" / site, site, 0.01).frames
     train_idx, val_idx = split_frames(frames, 0.2, seed, "random", 10)
+    model_cfg = ModelConfig(
+        kind="density", features=feats, components=a.components, covariance="full",
+        reg_covar=1e-3, pixels_per_frame=2000, max_iter=200, inits=1, trim=a.trim,
+        shadows=a.shadows,
+    )  # fmt: skip
     train_set = FramesDataset(frames, train_idx, a.size, cache=False)
-    train = [train_set.load(int(r)) for r in train_set.indices]
-    model = DensityModel(feats, a.components, a.size)
-    samples = sample_driven_pixels([f[0] for f in train], [f[1] for f in train],
-                                   model.featurize, 2000, seed, a.shadows)  # fmt: skip
-    fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, a.trim)
     val_set = FramesDataset(frames, val_idx, a.size, cache=False)
-    scale_errors_on_validation(model, val_set)
-    return model.eval()
+    return fit_density(model_cfg, seed, train_set, val_set)
 
 
 def adaptation(a, feats: list[str], seeds: list[int]) -> None:
