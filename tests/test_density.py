@@ -84,6 +84,26 @@ def test_window_features_are_local_mean_and_contrast() -> None:
     assert c[4, 4] < -10 and c[0, 0].abs() < 1e-4 and c[3, 3] > 0  # beside the spot: brighter
 
 
+def test_minstd_is_the_least_textured_window_that_holds_the_pixel() -> None:
+    """``L_minstd<k>`` is the smallest ``L_std<k>`` over the k x k windows that contain the pixel:
+    flat ground beside a textured block keeps a window of flat ground (low where ``L_std`` sees
+    the block's edge); inside the block every window is textured."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.full((1, 3, 24, 40), 0.6)
+    x[..., :, 20:] = 0.3 + 0.4 * torch.rand(1, 3, 24, 20, generator=g)  # texture right of col 20
+    f = PixelFeatures(["L_std5", "L_minstd5"])(x)[0].numpy()
+    std, minstd = f[0], f[1]
+    want = np.empty_like(std)
+    for r in range(std.shape[0]):
+        for c in range(std.shape[1]):
+            want[r, c] = std[max(r - 2, 0) : r + 3, max(c - 2, 0) : c + 3].min()
+    np.testing.assert_allclose(minstd, want, rtol=1e-6)
+    # ground one and two pixels left of the block: the plain std sees the block, minstd does not
+    assert std[12, 18] > 5 and std[12, 19] > 5
+    assert minstd[12, 18] < 0.3 and minstd[12, 19] < 0.3
+    assert minstd[12, 30] > 5  # inside the block
+
+
 def _srgb(lin: torch.Tensor) -> torch.Tensor:
     return torch.where(
         lin > 0.0031308, 1.055 * lin.clamp(min=1e-8) ** (1 / 2.4) - 0.055, 12.92 * lin
@@ -126,7 +146,8 @@ def test_relative_and_positive_contrast() -> None:
 
 @pytest.mark.parametrize(
     "bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"], ["L_contrast4"],
-            ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"]],
+            ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"], ["L_minstd4"],
+            ["a_minstd5"]],
 )  # fmt: skip
 def test_unknown_features_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError, match="model.features"):
@@ -298,10 +319,11 @@ def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
 
 
 def test_exports_match_eager(tmp_path) -> None:
-    model = DensityModel(FEATURES, 2, (16, 32))
+    features = [*FEATURES, "L_minstd5", "lc_inv_centred"]
+    model = DensityModel(features, 2, (16, 32))
     x = torch.rand(3, 3, 16, 32)
     with torch.no_grad():
-        f = model.featurize(x).permute(0, 2, 3, 1).reshape(-1, len(FEATURES)).double().numpy()
+        f = model.featurize(x).permute(0, 2, 3, 1).reshape(-1, len(features)).double().numpy()
     fit_mixture(model, f, "full", 1e-3, 50, seed=0)
     assert export_torchscript(model, tmp_path / "m.ts", check=x, tol=1e-3) <= 1e-3
     assert export_onnx(model, tmp_path / "m.onnx", check=x, tol=1e-3) <= 1e-3

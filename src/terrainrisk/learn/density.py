@@ -13,6 +13,9 @@ Features (``model.<variant>.features``), computed per image, at the model input 
   colour cast: the dominant surface of a forward-looking drive image is ground, so what stays is
   how a pixel differs from it (grey-green shrubs against any soil);
 - ``L_std<k>``: the local standard deviation of L in a k x k window (texture; k odd);
+- ``L_minstd<k>``, ``logY_minstd<k>``: the smallest ``_std<k>`` among the k x k windows that
+  contain the pixel (Kuwahara's choice of the most homogeneous window). A shrub is textured in
+  every window; ground next to it, or in its cast shadow, has a window that sees only ground;
 - ``<c>_mean<k>`` and ``<c>_contrast<k>`` (c in L, a, b; k odd): the k x k mean of the centred
   channel, and the channel minus it. ``L_contrast21`` (in the default) tells a pixel darker or
   brighter than its surroundings (a shrub's shaded side, the gaps between leaves, a pale stone)
@@ -58,7 +61,7 @@ BASE_FEATURES = (
     "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
     "lc_rg_centred", "lc_bg_centred", "lc_inv_centred",
 )  # fmt: skip
-_STD_RE = re.compile(r"^(L|logY)_std(\d+)$")
+_STD_RE = re.compile(r"^(L|logY)_(std|minstd)(\d+)$")
 _WINDOW_RE = re.compile(r"^(L|a|b|logY)_(mean|contrast|contrastpos)(\d+)$")
 # the 8-bit black level: floors linear RGB / luminance before a log
 _BLACK = 1.0 / 255.0
@@ -76,14 +79,14 @@ def check_features(features: list[str], key: str = "model.features") -> None:
     for name in features:
         m = _STD_RE.match(name)
         w = _WINDOW_RE.match(name)
-        if name in BASE_FEATURES or (m and int(m.group(2)) % 2 == 1 and int(m.group(2)) >= 3):
+        if name in BASE_FEATURES or (m and int(m.group(3)) % 2 == 1 and int(m.group(3)) >= 3):
             continue
         if w and int(w.group(3)) % 2 == 1 and int(w.group(3)) >= 3:
             continue
         raise ConfigError(
             f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
-            "or L_std<k> / logY_std<k> / <L|a|b|logY>_<mean|contrast|contrastpos><k> with k odd "
-            "and >= 3 (e.g. L_std5, L_contrast5, logY_contrast21)"
+            "or <L|logY>_<std|minstd><k> / <L|a|b|logY>_<mean|contrast|contrastpos><k> with k "
+            "odd and >= 3 (e.g. L_std5, L_minstd5, L_contrast5, logY_contrast21)"
         )
 
 
@@ -209,10 +212,20 @@ class PixelFeatures(nn.Module):
                     out.append(c - mean)
                 else:  # contrastpos: only brighter than the surroundings counts
                     out.append((c - mean).clamp(min=0))
-            elif name.startswith("logY_std"):
-                out.append(_local_std(log_lum(), int(name[len("logY_std") :]), _STD_FLOOR_LOG_Y))
             else:
-                out.append(_local_std(centred[:, :1], int(name[len("L_std") :]), _STD_FLOOR_L))
+                m = _STD_RE.match(name)
+                assert m is not None  # check_features: every other name is a std
+                k = int(m.group(3))
+                if m.group(1) == "logY":
+                    std = _local_std(log_lum(), k, _STD_FLOOR_LOG_Y)
+                else:
+                    std = _local_std(centred[:, :1], k, _STD_FLOOR_L)
+                if m.group(2) == "minstd":
+                    # the least textured of the k x k windows that contain the pixel (Kuwahara):
+                    # ground beside a shrub, or inside the shrub's cast shadow, has one window
+                    # that sees only ground, where the plain std also sees the shrub's edge
+                    std = -F.max_pool2d(-std, k, 1, k // 2)
+                out.append(std)
         return torch.cat(out, 1)
 
 
