@@ -220,8 +220,17 @@ def test_cast_shadows_darken_and_blue_only_the_shadow_keeping_lc_inv() -> None:
     assert out.shape == img.shape and out.dtype == np.uint8
     lum = out.astype(float).sum(-1)
     dark = lum < 0.8 * lum.max()
-    assert dark[40:50, 45:55].mean() > 0.5  # centred on the driven area
+    import cv2
+
+    n, blobs = cv2.connectedComponents(dark.astype(np.uint8))
+    assert n > 1
+    for k in range(1, n):  # each shadow (or overlapping group) is centred on a driven pixel
+        assert (mask & (blobs == k)).any()
     assert dark.mean() < 0.5  # a few soft ellipses, not the whole frame
+    # sizes from a far bush's sliver to a near one's wide shadow (SHADOW_AXES of the height)
+    rng = np.random.default_rng(0)
+    areas = [(cast_shadows(img, mask, rng).sum(-1) < 0.8 * lum.max()).mean() for _ in range(40)]
+    assert min(areas) < 0.01 and max(areas) > 0.05
     assert (out[dark][:, 2] / out[dark][:, 0]).min() >= 90 / 150 - 0.02  # bluer (or as blue)
     feats = PixelFeatures(["lc_inv_centred"])
     before = feats(torch.from_numpy(img.transpose(2, 0, 1))[None].float() / 255)

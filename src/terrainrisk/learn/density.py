@@ -272,6 +272,8 @@ class DensityModel(nn.Module):
 #: than the sunlit ground it is (B/G up and R/G down by this factor: the sky is bluer than the sun).
 SHADOW_LIGHT = (0.1, 0.5)
 SHADOW_BLUE = (1.0, 1.6)
+#: ... and its ellipse's semi-axes, as shares of the image height (log-uniform)
+SHADOW_AXES = (0.01, 0.25)
 
 
 def _srgb_encode(lin: np.ndarray) -> np.ndarray:
@@ -283,8 +285,10 @@ def _srgb_encode(lin: np.ndarray) -> np.ndarray:
 def cast_shadows(img: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A copy of an 8-bit RGB image (H, W, 3) with 1-3 synthetic cast shadows on the driven area.
 
-    Each shadow is a soft-edged ellipse centred on a random driven pixel (semi-axes 5-25 % of the
-    image height, any orientation) in which linear RGB is scaled by the sky-only light of
+    Each shadow is a soft-edged ellipse centred on a random driven pixel (each semi-axis drawn
+    log-uniformly from ``SHADOW_AXES`` of the image height, any orientation: from a near bush's
+    wide shadow to the thin sliver a far one casts) in which linear RGB is scaled by the sky-only
+    light of
     ``SHADOW_LIGHT`` / ``SHADOW_BLUE``, then re-encoded to 8 bits as a camera would. Physics only,
     no site's numbers: a vehicle that drove where no shadow fell still learns that shadowed
     ground is ground (the same surface under less, bluer light).
@@ -298,7 +302,7 @@ def cast_shadows(img: np.ndarray, mask: np.ndarray, rng: np.random.Generator) ->
     shade = np.zeros((h, w), np.float32)
     for _ in range(int(rng.integers(1, 4))):
         cy, cx = np.unravel_index(int(rng.choice(driven)), (h, w))
-        axes = (rng.uniform(0.05, 0.25, 2) * h).round().astype(int).clip(min=1)
+        axes = (np.exp(rng.uniform(*np.log(SHADOW_AXES), 2)) * h).round().astype(int).clip(min=1)
         cv2.ellipse(shade, (int(cx), int(cy)), (int(axes[0]), int(axes[1])),
                     float(rng.uniform(0, 180)), 0, 360, 1.0, -1)  # fmt: skip
     shade = cv2.GaussianBlur(shade, (0, 0), 1.0)[..., None]  # penumbra of about a pixel
