@@ -18,6 +18,7 @@ visibility_lift_m: 0.1        # contact points are tested for visibility this fa
 hood_height_m: 1.0            # the rendered hood (outline = sensors.camera.hood_polygon)
 vehicle_color: [60.0, 62.0, 66.0]
 contact_sheet_frames: 4
+jobs: 0                       # threads rendering frames and scans ahead of the bag writer (0: one per usable core); same bytes for any value
 odometry:                     # LIO-SAM-like /lio_sam/mapping/odometry (pose of the LiDAR frame)
   period_s: 0.15
   latency_s: 0.05

@@ -26,7 +26,8 @@ import concurrent.futures as cf
 import multiprocessing as mp
 import os
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from tqdm import tqdm
@@ -69,6 +70,33 @@ def chunks(n: int, jobs: int, per_job: int = 4) -> list[range]:
     parts = 1 if jobs <= 1 else min(n, jobs * per_job)
     bounds = [round(k * n / parts) for k in range(parts + 1)]
     return [range(a, b) for a, b in zip(bounds, bounds[1:], strict=False) if b > a]
+
+
+def in_order(
+    fn: Callable[[Any], Any], items: Iterable[Any], threads: int, ahead: int = 2
+) -> Iterator[Any]:
+    """``fn(item)`` for each item, yielded in item order, computed by ``threads`` worker threads
+    at most ``ahead * threads`` items ahead of the consumer: memory stays bounded whatever the
+    number of items. For work that spends its time in code that releases the GIL (numpy on large
+    arrays, open3d, OpenCV) and shares big read-only state (the simulator's world), where
+    processes would each need a copy. ``fn`` must not touch shared mutable state. A call that
+    raises re-raises here, at its item; ``threads`` <= 1 calls ``fn`` in this thread."""
+    if threads <= 1:
+        yield from (fn(item) for item in items)
+        return
+    window: deque[cf.Future] = deque()
+    ex = cf.ThreadPoolExecutor(threads)
+    try:
+        for item in items:
+            window.append(ex.submit(fn, item))
+            if len(window) > ahead * threads:
+                yield window.popleft().result()
+        while window:
+            yield window.popleft().result()
+    finally:
+        for f in window:
+            f.cancel()
+        ex.shutdown(wait=True)
 
 
 def _limit_threads() -> None:

@@ -298,6 +298,10 @@ class SimulateConfig:
     """hood paint (RGB)"""
     contact_sheet_frames: int = 4
     """frames shown in contact_sheet.png"""
+    jobs: int = 0
+    """threads rendering camera frames and LiDAR scans ahead of the bag writer (0 or null: one
+    per usable core); the outputs are the same bytes for any value (each frame and scan has its
+    own seeded noise)"""
     odometry: OdometrySimConfig = field(default_factory=OdometrySimConfig)
     """LIO-SAM-like odometry"""
     lidar: LidarSimConfig = field(default_factory=LidarSimConfig)

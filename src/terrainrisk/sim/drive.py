@@ -16,6 +16,7 @@ import json
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -36,6 +37,7 @@ from terrainrisk.core.geometry import (
     transform_points,
 )
 from terrainrisk.core.ontology import class_id, ids_in_group, to_classes_yaml
+from terrainrisk.core.pool import in_order, resolve_jobs
 from terrainrisk.core.sensors import SensorsConfig
 from terrainrisk.core.vehicle import VehicleConfig
 from terrainrisk.io.pcd import write_lio_sam_transformations
@@ -161,6 +163,13 @@ class Simulation:
         self.end_ns = self.start_ns + int(round(sim.duration_s * NS))
         self.wheels = list(vehicle.projected_wheels)
         self.hood_mask = polygon_mask(sensors.camera.hood_polygon, cm.width, cm.height)
+        self.threads = resolve_jobs(sim.jobs, "simulate.jobs")
+        # open3d builds a RaycastingScene's index on its first query: make that query now, in one
+        # thread, before the render threads query the scenes at the same time
+        o, d = np.zeros((1, 3)), np.array([[1.0, 0.0, -0.5]])
+        self.world.cast(o, d)
+        self.vehicle_geo.hood_hit(o, d)
+        self.vehicle_geo.shadows(o, d)
 
     def _gain_noise(self, t_s: np.ndarray) -> np.ndarray:
         """Slow exposure variation over the drive (same phases every call: seeded)."""
@@ -245,11 +254,16 @@ class Simulation:
         topic = sensors.tf_static_topic
         bw.write(topic, rec, bw.tf_message(topic, self.start_ns, sensors.base_frame, children))
 
-    def _write_scan(self, bw: BagWriter, rec: int, lid: str, i: int, sched, truth) -> None:
-        """Scan ``i`` of LiDAR ``lid`` into the bag, its per-point truth into ``truth``."""
-        t = int(sched.lid_t[lid][i])
+    def _lidar_scan(self, lid: str, i: int, t: int) -> dict:
+        """Scan ``i`` of LiDAR ``lid`` (stamp ``t``), from its own seeded generator (a worker
+        thread runs it)."""
         rng = np.random.default_rng([self.seed, 20 + list(self.lidars).index(lid), i])
-        scan = self.lidars[lid].scan(self.traj, t, rng)
+        return self.lidars[lid].scan(self.traj, t, rng)
+
+    def _write_scan(
+        self, bw: BagWriter, rec: int, lid: str, t: int, scan: dict, sched, truth
+    ) -> None:
+        """A scan of LiDAR ``lid`` into the bag, its per-point truth into ``truth``."""
         fields = {f: scan[f] for f in ("x", "y", "z", "intensity", "ring", "time")}
         topic = self.sensors.lidars[lid].topic
         bw.write(topic, rec, bw.pointcloud(topic, t, self.sensors.lidars[lid].frame, fields))
@@ -279,22 +293,34 @@ class Simulation:
             np.linspace(0.1 * len(cam_t), 0.8 * len(cam_t), nsheet).astype(int).tolist()
         )
         truth = _Truth(lidar={k: {"stamp_ns": [], "cls": [], "dust": []} for k in self.lidars})
+
+        def render(event: tuple) -> Any:
+            _, _, kind, i, lid = event
+            if kind == "cam":
+                return self._render_camera(out, i, int(cam_t[i]))
+            if kind == "lidar":
+                return self._lidar_scan(lid, i, int(sched.lid_t[lid][i]))
+            return None
+
         with BagWriter(bag_path, self.sim.bag_format) as bw:
             self._add_topics(bw)
-            for rec, _, kind, i, lid in tqdm(
-                sched.events, desc=f"simulate {self.name}", unit="msg", mininterval=2.0
-            ):
+            # frames and scans are rendered ahead by worker threads, written here in order
+            rendered = in_order(render, sched.events, self.threads)
+            for (rec, _, kind, i, lid), result in tqdm(
+                zip(sched.events, rendered, strict=True), total=len(sched.events),
+                desc=f"simulate {self.name}", unit="msg", mininterval=2.0,
+            ):  # fmt: skip
                 if kind == "tf":
                     self._write_static_tf(bw, rec)
                 elif kind == "cam":
-                    rng = np.random.default_rng([self.seed, 10, i])
-                    row, rows, keep = self._camera_frame(bw, out, int(cam_t[i]), rec, i, rng)
+                    payload, row, rows, keep = result
+                    self._write_camera(bw, rec, int(cam_t[i]), payload)
                     truth.frames.append(row)
                     truth.contacts.append(rows)
                     if i in sheet_idx:
                         truth.sheet[i] = keep
                 elif kind == "lidar":
-                    self._write_scan(bw, rec, lid, i, sched, truth)
+                    self._write_scan(bw, rec, lid, int(sched.lid_t[lid][i]), result, sched, truth)
                 else:
                     self._write_odometry(bw, rec, i, sched)
             counts = dict(bw.counts)
@@ -357,26 +383,22 @@ class Simulation:
             "test_region_s_m": [self.test_s0, self.test_s1],
         }  # fmt: skip
 
-    def _camera_frame(
-        self, bw: BagWriter, out: Path, t: int, rec: int, i: int, rng
-    ) -> tuple[dict, dict, dict]:
-        sim, sensors = self.sim, self.sensors
+    def _render_camera(self, out: Path, i: int, t: int) -> tuple[Any, dict, dict, dict]:
+        """Camera frame ``i`` (stamp ``t``): the image as the bag stores it, its truth files in
+        ``out``, its truth row, contact rows and contact-sheet data. Touches no shared state (a
+        worker thread runs it); the noise comes from the frame's own seeded generator."""
+        sim = self.sim
+        rng = np.random.default_rng([self.seed, 10, i])
         T_wb = self.traj.pose_at(t)[0]
         gain = float(self._gain_noise(np.array([(t - self.start_ns) / NS]))[0])
         fr = self.renderer.render(T_wb, rng, gain)
-        frame_id = sensors.camera.frame
         if sim.image_format == "jpeg":
             ok, buf = cv2.imencode(
                 ".jpg", fr.image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(sim.jpeg_quality)]
             )
-            msg = bw.compressed_image(sensors.camera.image_topic, t, frame_id, buf.tobytes())
+            payload: Any = buf.tobytes()
         else:
-            msg = bw.raw_image(sensors.camera.image_topic, t, frame_id, fr.image)
-        bw.write(sensors.camera.image_topic, rec, msg)
-        bw.write(
-            sensors.camera.info_topic, rec, bw.camera_info(sensors.camera.info_topic, t, self.cam)
-        )
-        # truth
+            payload = fr.image
         cb = contact_points_base(self.vehicle, self.wheels).mean(1)[:, None, :]  # tyre centre lines
         paths = wheel_paths(self.traj, cb, t, sim.truth_horizon_s, 0.005)[:, 0]
         mask = trajectory_mask(fr.points, fr.geom, paths, self.vehicle.tyre_width, self.hood_mask)
@@ -390,10 +412,24 @@ class Simulation:
                "shadow_file": f"shadow/{t}.png", "px": p[0], "py": p[1], "pz": p[2],
                "qx": q[0], "qy": q[1], "qz": q[2], "qw": q[3],
                "_ground": bool(np.isin(fr.labels, list(GROUND)).any())}  # fmt: skip
-        return (
-            row,
-            rows,
-            {"image": fr.image, "labels": fr.labels, "mask": mask, "T_wc": T_wb @ self.T_base_cam},
+        keep = {
+            "image": fr.image,
+            "labels": fr.labels,
+            "mask": mask,
+            "T_wc": T_wb @ self.T_base_cam,
+        }
+        return payload, row, rows, keep
+
+    def _write_camera(self, bw: BagWriter, rec: int, t: int, payload: Any) -> None:
+        sensors = self.sensors
+        frame_id = sensors.camera.frame
+        if self.sim.image_format == "jpeg":
+            msg = bw.compressed_image(sensors.camera.image_topic, t, frame_id, payload)
+        else:
+            msg = bw.raw_image(sensors.camera.image_topic, t, frame_id, payload)
+        bw.write(sensors.camera.image_topic, rec, msg)
+        bw.write(
+            sensors.camera.info_topic, rec, bw.camera_info(sensors.camera.info_topic, t, self.cam)
         )
 
     def _write_sheet(self, path: Path, sheet: dict[int, dict]) -> None:
@@ -418,11 +454,17 @@ class Simulation:
         T = viewpoints(self.world, self.vehicle, s, lat, dyaw)
         for d in ("images", "labels", "shadow"):
             (out / d).mkdir()
-        rows = []
-        for i in tqdm(range(n), desc=f"testset {self.name}", unit="img", mininterval=2.0):
+
+        def render(i: int):
             r = np.random.default_rng([self.seed, 31, i])
             gain = 1 + self.site.look.exposure_variation * r.uniform(-1, 1)
-            fr = self.renderer.render(T[i], r, gain)
+            return self.renderer.render(T[i], r, gain)
+
+        rows = []
+        for i, fr in tqdm(
+            enumerate(in_order(render, range(n), self.threads)), total=n,
+            desc=f"testset {self.name}", unit="img", mininterval=2.0,
+        ):  # fmt: skip
             name = f"{self.name}_{i:04d}"
             cv2.imwrite(
                 str(out / "images" / f"{name}.jpg"),
