@@ -1,4 +1,8 @@
-"""Speed of the clouds and labels stages with ``jobs=2`` against ``jobs=1``, in one run.
+"""Speed of the simulate, clouds and labels stages with ``jobs=2`` against ``jobs=1``, in one run.
+
+simulate: the stage's library call (``simulate_site``: world, drive, bag, truth, test set) of the
+drive below with ``simulate.jobs`` = 1 and N (render threads); its bags, truth and test sets are
+compared byte for byte too. World building (~10 s a site, one thread) is inside the timed runs.
 
 Simulates a short arroyo drive (the default LiDARs and camera; ``--small-camera``: 160x99),
 extracts it and imports its poses, then runs ``build_clouds`` and ``label_drive`` (the stages'
@@ -67,6 +71,24 @@ def main() -> None:
         params, bag = d["params"], d["bag_id"]
         ccfg, box, tfields = cloud_build.load_config(params, bag)
         lcfg, vehicle, hood = labelling.load_config(params, bag)
+        from terrainrisk.core.config import apply_overrides
+        from terrainrisk.sim.drive import simulate_site
+
+        times = {}
+        for jobs in (1, args.jobs):
+            sim_params = apply_overrides(params, [f"simulate.jobs={jobs}"])
+            out = Path(tmp) / f"simulate{jobs}"
+
+            def run(out=out, sim_params=sim_params):
+                shutil.rmtree(out, ignore_errors=True)
+                simulate_site(sim_params, args.site, out / "drive.bag", out / "truth",
+                              out / "testset")  # fmt: skip
+
+            times[jobs] = _best(run, args.repeats)
+        same = _files(Path(tmp) / "simulate1") == _files(Path(tmp) / f"simulate{args.jobs}")
+        print(f"simulate: jobs=1 {times[1]:6.2f} s, jobs={args.jobs} {times[args.jobs]:6.2f} s"
+              f"  ratio {times[1] / times[args.jobs]:.2f}x  outputs identical: {same}"
+              f"  ({args.seconds:g} s drive)")  # fmt: skip
         outs = {}
         for stage in ("clouds", "labels"):
             times = {}
