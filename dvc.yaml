@@ -20,7 +20,28 @@ stages:
         - src/terrainrisk/sim
       params:
         - sites.${key}
-        - simulate
+        # every key of 'simulate' but simulate.jobs (how many render threads; the outputs do not
+        # depend on it): tests/test_parallel_jobs.py checks that this list covers the section
+        - simulate.bag_format
+        - simulate.start_time_s
+        - simulate.duration_s
+        - simulate.speed_kmh
+        - simulate.speed_variation
+        - simulate.lateral_wander_m
+        - simulate.camera_rate_hz
+        - simulate.image_format
+        - simulate.jpeg_quality
+        - simulate.camera_latency_s
+        - simulate.gt_rate_hz
+        - simulate.truth_horizon_s
+        - simulate.truth_step_s
+        - simulate.visibility_lift_m
+        - simulate.hood_height_m
+        - simulate.vehicle_color
+        - simulate.contact_sheet_frames
+        - simulate.odometry
+        - simulate.lidar
+        - simulate.testset
         - sensors
         - vehicle
       outs:

@@ -151,11 +151,13 @@ def test_jobs_default_is_the_usable_cores():
 
 
 def test_dvc_tracks_every_key_of_the_sections_but_jobs():
-    """Changing *.jobs must not re-run a stage: dvc.yaml lists the keys of clouds, labels and
-    score explicitly, jobs left out; a key added to a section must be added there too."""
+    """Changing *.jobs must not re-run a stage: dvc.yaml lists the keys of simulate, clouds,
+    labels and score explicitly, jobs left out; a key added to a section must be added there
+    too."""
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
-    reads = {"clouds": ["clouds"], "labels": ["labels"], "score": ["clouds", "labels", "score"]}
+    reads = {"simulate": ["simulate"], "clouds": ["clouds"], "labels": ["labels"],
+             "score": ["clouds", "labels", "score"]}  # fmt: skip
     for stage, sections in reads.items():
         tracked = stages[stage]["do"]["params"]
         for section in sections:
