@@ -170,6 +170,7 @@ stages:
         - labels.ray_ground_cell
         - labels.ray_end_margin
         - labels.lidar_margin
+        - labels.lidar_free
         - labels.lidar_before_s
         - labels.lidar_after_s
         - labels.occluders
@@ -260,6 +261,7 @@ stages:
         - labels.ray_ground_cell
         - labels.ray_end_margin
         - labels.lidar_margin
+        - labels.lidar_free
         - labels.lidar_before_s
         - labels.lidar_after_s
         - labels.occluders

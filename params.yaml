@@ -690,6 +690,7 @@ labels:
   ray_ground_cell: 0.25
   ray_end_margin: 0.15
   lidar_margin: 0.15
+  lidar_free: vote
   lidar_before_s: 0.5
   lidar_after_s: 2.0
   occluders: all

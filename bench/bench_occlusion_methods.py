@@ -9,10 +9,15 @@ the current layout) and every method, it runs the labels stage's
 does (``mask_scores`` / ``summarise_masks`` over the usable frames, ``occlusion_scores`` of
 contacts.parquet against the truth's contacts, LIO-SAM poses), and times the labels core alone
 in-process (``core_ms_per_frame``: the LiDAR window and ``label_frame``, no I/O); each method's
-stage and core times are printed as ratios to spherical's of the same run (the cores are shared
+stage and core times are printed as ratios to spherical's of the same run (without
+spherical: to the first method's) (the cores are shared
 and noisy: compare within a run). With ``--score-stage`` it also
 runs ``python -m stages.score`` on each output (adds nothing to the table; its metrics.json lands
 in ``--out/score/<method>/<bag>``). The table is printed as Markdown.
+
+A method may carry its own labels keys after ``+`` (``combined+lidar_free=all_rays``: the
+combined test with the free-space rule before issue 17's vote), to compare settings of one test
+in one run; its output folder is the spec with ``+`` and ``=`` as ``_``.
 
     .venv/bin/python bench/bench_occlusion_methods.py [--data /work/exp] [--out /tmp/occl]
         [--bags arroyo_train,mojave_train,redclay_train,meadow_train]
@@ -122,8 +127,10 @@ def main() -> None:
     rows = []
     for bag in args.bags.split(","):
         for method in args.methods.split(","):
-            params = apply_overrides(base, [f"labels.occlusion={method}"])
-            out = args.out / "labels" / method / bag
+            name, *keys = method.split("+")
+            extra = [f"labels.{k}" for k in keys]
+            params = apply_overrides(base, [f"labels.occlusion={name}", *extra])
+            out = args.out / "labels" / method.replace("+", "_").replace("=", "_") / bag
             meta, spf = run_one(params, args.data, bag, out)
             m = label_metrics(out, args.data / "data/truth" / bag)
             core = core_ms_per_frame(params, args.data, bag)
@@ -138,8 +145,8 @@ def main() -> None:
                        "--bag-id", b, "--truth", str(d / "truth" / b), "--extracted",
                        str(d / "extracted" / b), "--poses", str(d / "poses" / b), "--clouds",
                        str(d / "clouds" / b), "--labels", str(out), "--out",
-                       str(args.out / "score" / method / b), f"labels.occlusion={method}",
-                       *args.set]  # fmt: skip
+                       str(args.out / "score" / out.parent.name / b), f"labels.occlusion={name}",
+                       *args.set, *extra]  # fmt: skip
                 subprocess.run(cmd, check=True, cwd=ROOT)
     print()
     print("| bag | occlusion | occluded P / R | mask IoU / P | labels ms/frame | core ms/frame |")
@@ -151,11 +158,12 @@ def main() -> None:
     print()
     for bag in dict.fromkeys(r["bag"] for r in rows):
         by = {r["method"]: r for r in rows if r["bag"] == bag}
-        if "spherical" in by:
-            ratios = [f"{m} {r['s_per_frame'] / by['spherical']['s_per_frame']:.2f}x stage, "
-                      f"{r['core_ms'] / by['spherical']['core_ms']:.2f}x core"
-                      for m, r in by.items() if m != "spherical"]  # fmt: skip
-            print(f"{bag}, against spherical in this run: " + "; ".join(ratios))
+        ref = "spherical" if "spherical" in by else next(iter(by))
+        if len(by) > 1:
+            ratios = [f"{m} {r['s_per_frame'] / by[ref]['s_per_frame']:.2f}x stage, "
+                      f"{r['core_ms'] / by[ref]['core_ms']:.2f}x core"
+                      for m, r in by.items() if m != ref]  # fmt: skip
+            print(f"{bag}, against {ref} in this run: " + "; ".join(ratios))
     worst = {}
     for r in rows:
         score = min(r["occluded_precision"] or 0, r["occluded_recall"] or 0)

@@ -19,8 +19,14 @@ ran, ``metrics/score/<bag>/metrics.json``), and what the truth shows at each hid
 flagged contact pixel: for a truly hidden point the class in front of it (its occluder: ground =
 a crest or bank), for a false occlusion the non-ground classes within a few pixels above it.
 
+``--labels DIR`` reads each bag's labels from ``DIR/<bag>/`` instead of the checkout's
+``data/labels/<site>/<bag>/`` (e.g. what ``bench/bench_occlusion_methods.py`` wrote into
+``<its --out>/labels/<method>``); the score stage's metrics.json is then not compared (it scored
+the checkout's labels), and ``--tag`` names the labels in each picture's header.
+
     .venv/bin/python bench/occlusion_errors.py [--data /work/exp] [--out docs/images]
-        [--sites arroyo,mojave,redclay,meadow] [--frames 3] [--spacing-s 2]
+        [--labels DIR] [--tag TEXT] [--sites arroyo,mojave,redclay,meadow] [--frames 3]
+        [--spacing-s 2]
 """
 
 from __future__ import annotations
@@ -211,11 +217,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=3)
     ap.add_argument("--spacing-s", type=float, default=2.0)
     ap.add_argument("--quality", type=int, default=85, help="JPEG quality")
+    ap.add_argument("--labels", type=Path, default=None, help="labels of each bag in DIR/<bag>")
+    ap.add_argument("--tag", default="", help="what the labels are, for the pictures' headers")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     for site in args.sites.split(","):
         bag = f"{site}_train"
-        labels_dir = args.data / "data" / "labels" / site / bag
+        if args.labels is None:
+            labels_dir = args.data / "data" / "labels" / site / bag
+        else:
+            labels_dir = args.labels / bag
         truth = args.data / "data" / "truth" / bag
         pred = pd.read_parquet(labels_dir / "contacts.parquet")
         tcontacts = pd.read_parquet(truth / "contacts.parquet")
@@ -226,7 +237,9 @@ def main() -> None:
         ref = occlusion_scores(pred, tcontacts)
         assert (ref["occluded_precision"], ref["occluded_recall"]) == (prec, rec), (ref, prec, rec)
         mfile = args.data / "metrics" / "score" / bag / "metrics.json"
-        if mfile.is_file():
+        if args.labels is not None:
+            check = f"labels of {labels_dir}; occlusion_scores agrees"
+        elif mfile.is_file():
             lab = json.loads(mfile.read_text())["labels"]
             agree = (lab["occluded_precision"], lab["occluded_recall"]) == (prec, rec)
             check = f"metrics/score: {lab['occluded_precision']:.3f} / {lab['occluded_recall']:.3f}"
@@ -265,7 +278,8 @@ def main() -> None:
             tiles.append(render_frame(image, label, rows, title))
             print(f"  frame {stamp}: TP {c.get('TP', 0)} FP {c.get('FP', 0)} FN {c.get('FN', 0)}")
         sep = np.full((6, tiles[0].shape[1], 3), 255, np.uint8)
-        header = (f"{site} ({bag}): occluded-flag precision {prec:.3f}, recall {rec:.3f} "
+        tag = f", {args.tag}" if args.tag else ""
+        header = (f"{site} ({bag}{tag}): occluded-flag precision {prec:.3f}, recall {rec:.3f} "
                   f"(TP {n.TP}, FP {n.FP}, FN {n.FN}); {len(tiles)} frames with the most errors")  # fmt: skip
         body = [legend(tiles[0].shape[1], header)]
         for t in tiles:

@@ -214,13 +214,15 @@ def test_lidar_range_against_the_lidars_own_truth_and_the_cameras(scene, images)
     assert ((hidden + clear) > 0).mean() > 0.85  # most points have evidence
 
 
-def test_combined_precision_recall(scene, images):
+@pytest.mark.parametrize("rule", ["vote", "all_rays"])
+def test_combined_precision_recall(scene, images, rule):
     xyz, cls, query, truth = scene
     whole = raycast_occluded(CAMERA, query, xyz, cls == 1, 0.15, 0.25, 0.15, None)[0]
     occ, ev = raycast_occluded(CAMERA, query, xyz, cls == 1, 0.15, 0.25, 0.15, None,
-                               seen_through=lambda s: free_space(images, s, 0.15))  # fmt: skip
+                               seen_through=lambda s: free_space(images, s, 0.15, rule=rule))  # fmt: skip
     p, r = precision_recall(occ, truth)
     p_whole, _ = precision_recall(whole, truth)
+    # (measured: vote 0.988 / 0.971, all_rays 0.975 / 1.000 with these two scans)
     assert p >= 0.95 and r >= 0.95, (p, r)
     assert p > p_whole  # the LiDARs' free space clears false blocks of the whole voxels
     assert not (occ & ~whole).any()  # and never blocks what the voxels did not
@@ -240,6 +242,47 @@ def test_free_space_is_where_the_lidar_saw_through(images):
     near_wall = np.array([[9.95, -2.0, 1.0]])
     assert free_space(images[:1], near_wall, 0.0)[0]
     assert not free_space(images[:1], near_wall, 0.15)[0]
+
+
+def test_free_space_by_vote_is_where_the_lidar_saw_through(images):
+    pts = np.array([
+        [6.0, -2.0, 1.0],  # open air, before the wall
+        [10.15, -2.0, 0.7],  # inside the wall: its nearest ray returns at its range
+        [12.0, -2.0, 0.3],  # behind the wall: the nearest ray ended before it, no vote
+        [14.0, 1.5, 0.6],  # inside the bush
+        [8.0, 0.0, -0.5],  # under the ground: no vote
+    ])  # fmt: skip
+    assert list(free_space(images[:1], pts, 0.15, rule="vote")) == [
+        True,
+        False,
+        False,
+        False,
+        False,
+    ]
+    near_wall = np.array([[9.95, -2.0, 1.0]])
+    assert free_space(images[:1], near_wall, 0.0, rule="vote")[0]
+    assert not free_space(images[:1], near_wall, 0.15, rule="vote")[0]
+    # the votes of all scans are counted: the same scan three times says what it says once
+    # (all_rays asks for one scan, vote for a majority)
+    assert (free_space(images[:1] * 3, pts, 0.15, rule="vote") == free_space(images[:1], pts, 0.15, rule="vote")).all()  # fmt: skip
+    assert not free_space([], pts, 0.15, rule="vote").any()
+    assert free_space(images, np.zeros((0, 3)), 0.15, rule="vote").shape == (0,)
+    with pytest.raises(ValueError, match="free-space rule 'any'"):
+        free_space(images, pts, 0.15, rule="any")
+
+
+def test_vote_clears_the_air_just_above_grass_tops(images):
+    """The camera's rays to the far track graze the tops of grass tufts and bush rims; the whole
+    voxels there block them, and all four rays around such a sample seldom all pass over the
+    tuft (the lower ones meet it). The nearest ray does pass over it: the vote clears them."""
+    rng = np.random.default_rng(5)
+    tops = np.array([(gx, gy, h) for gx, gy, _, h in GRASS])
+    above = np.repeat(tops, 40, 0) + np.c_[rng.uniform(-0.05, 0.05, (200, 2)), np.full(200, 0.1)]
+    assert not np.logical_or(*solid(above)).any()
+    vote = free_space(images, above, 0.15, rule="vote")
+    all_rays = free_space(images, above, 0.15, rule="all_rays")
+    assert vote.mean() >= 0.95, vote.mean()
+    assert vote.mean() > all_rays.mean() + 0.2, (vote.mean(), all_rays.mean())
 
 
 def test_lidar_views_handle_empty_and_nan_input(images):
@@ -290,6 +333,8 @@ def test_lidar_keys_are_validated():
         LabelsConfig(occlusion="combined", lidar_margin=-0.1).validate()
     with pytest.raises(ConfigError, match=r"labels\.lidar_after_s"):
         LabelsConfig(occlusion="combined", lidar_after_s=20.0).validate()
+    with pytest.raises(ConfigError, match=r"labels\.lidar_free.*'any'.*vote, all_rays"):
+        LabelsConfig(occlusion="combined", lidar_free="any").validate()
     with pytest.raises(ConfigError, match=r"labels\.lidar_before_s"):
         LabelsConfig(lidar_before_s=-1.0).validate()
 

@@ -37,6 +37,9 @@ ray_radius: 0.1           # voxel: a sample in an occupied voxel is blocked with
 ray_ground_cell: 0.25     # voxel: ground height map cell (m; the clouds' ground_cell); a ray below a cell's highest ground point is blocked
 ray_end_margin: 0.15      # voxel: the last metres before the contact point are not tested (its own voxel)
 lidar_margin: 0.15        # lidar_range, combined: a LiDAR return nearer / farther than a point by more than this (m; range noise, drift, the lift); 0.05-0.6 measured, within 0.02
+lidar_free: vote          # combined: which blocked samples the LiDARs saw through: vote (each scan's ray nearest the sample votes, empty when it
+                          #   returned beyond it, occupied when at it; free when empty outnumbers occupied) or all_rays (the four rays
+                          #   around it all returned beyond it in some scan, the rule before; bench/occlusion_methods.md "Free space by vote")
 lidar_before_s: 0.5       # combined: free space from the scans stamped 0.5 s before to 2 s after the frame (and the nearest of each LiDAR):
 lidar_after_s: 2.0        #   the later ones see the far end of the 4 s track from nearer (meadow 0.3 / 1.0 s: P / R 0.84 / 0.91, 0.5 / 2.0 s: 0.88 / 0.88)
 occluders: all            # all points, or obstacles only

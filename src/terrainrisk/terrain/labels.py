@@ -23,7 +23,7 @@ from terrainrisk.core.errors import ConfigError
 from terrainrisk.core.geometry import invert
 from terrainrisk.terrain import occlusion
 from terrainrisk.terrain.clouds import OBSTACLE
-from terrainrisk.terrain.lidar_view import RangeImage, free_space, lidar_verdicts
+from terrainrisk.terrain.lidar_view import FREE_RULES, RangeImage, free_space, lidar_verdicts
 from terrainrisk.terrain.occlusion import (
     METHODS,
     OCCLUSION_TESTS,
@@ -84,6 +84,11 @@ class LabelOptions:
     lidar_margin: float = 0.15
     """lidar_range, combined: a LiDAR return is nearer or farther than a point by more than this
     (m): range noise, odometry drift between the scan and the frame, the point's lift"""
+    lidar_free: str = "vote"
+    """combined: which blocked ray samples the LiDARs saw through (``lidar_view.free_space``):
+    vote (each scan's ray nearest the sample votes, empty when it returned beyond the sample,
+    occupied when at it; free when empty outnumbers occupied) or all_rays (the four rays around
+    the sample all returned beyond it in some scan: the rule before issue 17's vote)"""
     lidar_before_s: float = 0.5
     """combined: the scans stamped from this long before the frame (s) ..."""
     lidar_after_s: float = 2.0
@@ -143,6 +148,11 @@ class LabelOptions:
         check_range("labels.ray_ground_cell", self.ray_ground_cell, 0, 5, lo_open=True)
         check_range("labels.ray_end_margin", self.ray_end_margin, 0, 5)
         check_range("labels.lidar_margin", self.lidar_margin, 0, 5)
+        if self.lidar_free not in FREE_RULES:
+            raise ConfigError(
+                f"params 'labels.lidar_free' is '{self.lidar_free}'; expected one of "
+                f"{', '.join(FREE_RULES)}"
+            )
         check_range("labels.lidar_before_s", self.lidar_before_s, 0, 10)
         check_range("labels.lidar_after_s", self.lidar_after_s, 0, 10)
 
@@ -412,7 +422,9 @@ def label_frame(
                 opts.ray_end_margin,
                 # combined: the LiDARs' free space trims the voxels, as ray_radius did for voxel
                 None if combined else opts.ray_radius,
-                (lambda s: free_space(images, s, opts.lidar_margin)) if combined else None,
+                (lambda s: free_space(images, s, opts.lidar_margin, rule=opts.lidar_free))
+                if combined
+                else None,
             )
         else:
             T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)

@@ -10,9 +10,16 @@ Looking a point up in a scan's image finds the four rays that bracket its direct
 columns either side of its azimuth, the two beams either side of its elevation) and their
 ranges. That answers two questions about the point, with no threshold tied to a site:
 
-- **free**: all four rays went on past the point (their returns are farther than it): the space
-  at the point is empty, as seen by that LiDAR (``free_space``; the ``combined`` occlusion test
-  clears the camera-ray samples the cloud's voxels block where the LiDARs saw through them);
+- **free**: the space at the point is empty as the LiDARs saw it (``free_space``; the
+  ``combined`` occlusion test clears the camera-ray samples the cloud's voxels block where the
+  LiDARs saw through them). Two rules (``FREE_RULES``): ``vote``, each scan's ray nearest the
+  point's direction (its range image read at the nearest cell) votes: a return beyond the point
+  says empty, one at the point's range says occupied, one before it (the point hidden from that
+  view) or none says nothing; free when more scans say empty than occupied. ``all_rays``, all
+  four rays around the direction went on past the point in some scan. The four rays of a cell
+  are 0.8 deg of azimuth and 0.3-1.3 deg of elevation apart (10-40 cm at 25 m), wider than a
+  grass tuft's top: ``all_rays`` clears a sample inside a tuft that one scan's rays straddled,
+  and blocks one just above a tuft whose lower ray met it in every scan;
 - **hidden from the LiDAR**: the two rays just above its direction ended before it: something
   stands between the sensor and the point (``lidar_verdicts``; the ``lidar_range`` test).
 
@@ -220,12 +227,13 @@ def _chunks(todo: np.ndarray, images: list[RangeImage]):
         yield todo[i : i + per_chunk]
 
 
-def _bracket(images: list[RangeImage], pts: np.ndarray):
+def _bracket(images: list[RangeImage], pts: np.ndarray, nearest: bool = False):
     """For points (M, 3) in odom, in each of the images (K, of one beam layout): their range from
     the sensor, the ranges (K * M, 2, 2) of the four rays around their direction (columns either
     side, beams below then above; NaN: no return or outside the beams) and how far apart those
-    rays are at the point's range (m, the larger of the column and the beam spacing). Pair
-    ``k * M + m`` is point m in image k.
+    rays are at the point's range (m, the larger of the column and the beam spacing); with
+    ``nearest``, also the range (K * M) of the one of the four nearest the direction (the nearer
+    column's nearer beam). Pair ``k * M + m`` is point m in image k.
 
     A window holds tens of scans and the points are a few hundred: the arithmetic runs on all
     pairs at once, and only the reads of each image's rows go image by image (a numpy call per
@@ -261,15 +269,40 @@ def _bracket(images: list[RangeImage], pts: np.ndarray):
     quad = quad.reshape(-1, 2, 2).astype(np.float64)
     quad[~inside] = np.nan
     spacing = r * np.maximum(lay.az_step, lay.elevations[b1] - lay.elevations[b1 - 1])
-    return r, quad, spacing
+    if not nearest:
+        return r, quad, spacing
+    # the ray nearest the direction: the nearer column, the nearer beam (NaN outside the beams)
+    ic = (fc - np.floor(fc) >= 0.5).astype(np.int64)
+    ib = (e - lay.elevations[b1 - 1] >= lay.elevations[b1] - e).astype(np.int64)
+    near = quad[np.arange(len(quad)), ic, ib]
+    return r, quad, spacing, near
+
+
+FREE_RULES = ("vote", "all_rays")
+"""``free_space``'s rules (``labels.lidar_free``; the module's docstring)."""
 
 
 def free_space(
-    images: list[RangeImage], pts: np.ndarray, margin: float, max_spacing: float = np.inf
+    images: list[RangeImage],
+    pts: np.ndarray,
+    margin: float,
+    max_spacing: float = np.inf,
+    rule: str = "all_rays",
 ) -> np.ndarray:
-    """Which points (M, 3; odom) some scan saw through: the four rays around the point's direction,
-    no farther apart there than ``max_spacing`` (m), all returned farther than the point by more
-    than ``margin`` (m)."""
+    """Which points (M, 3; odom) the scans saw through.
+
+    ``rule`` ``all_rays``: in some scan the four rays around the point's direction, no farther
+    apart there than ``max_spacing`` (m), all returned farther than the point by more than
+    ``margin`` (m). ``vote``: in each scan the ray nearest the point's direction votes, empty when
+    it returned farther than the point by more than ``margin``, occupied when it returned within
+    ``margin`` of the point's range (a return nearer than that, or none, does not vote); free
+    when the empty votes outnumber the occupied (``max_spacing`` unused)."""
+    if rule == "vote":
+        return _free_by_vote(images, pts, margin)
+    if rule != "all_rays":
+        raise ValueError(
+            f"free-space rule '{rule}' unknown; expected one of {', '.join(FREE_RULES)}"
+        )
     free = np.zeros(len(pts), bool)
     for group in _by_layout(images):
         for todo in _chunks(np.flatnonzero(~free), group):
@@ -279,6 +312,21 @@ def free_space(
             past &= spacing <= max_spacing
             free[todo] |= past.reshape(len(group), len(todo)).any(0)
     return free
+
+
+def _free_by_vote(images: list[RangeImage], pts: np.ndarray, margin: float) -> np.ndarray:
+    """``free_space`` with ``rule`` vote: the nearest ray of every scan votes (all LiDARs')."""
+    empty = np.zeros(len(pts), np.int64)
+    occupied = np.zeros(len(pts), np.int64)
+    for group in _by_layout(images):
+        for todo in _chunks(np.arange(len(pts)), group):
+            r, _, _, near = _bracket(group, pts[todo], nearest=True)
+            with np.errstate(invalid="ignore"):  # NaN (no return, outside the beams): no vote
+                past = near > r + margin
+                at = np.abs(near - r) <= margin
+            empty[todo] += past.reshape(len(group), len(todo)).sum(0)
+            occupied[todo] += at.reshape(len(group), len(todo)).sum(0)
+    return empty > occupied
 
 
 def lidar_verdicts(
