@@ -17,11 +17,13 @@ in ``--out/score/<method>/<bag>``). The table is printed as Markdown.
 
 A method may carry its own labels keys after ``+`` (``combined+lidar_free=all_rays``: the
 combined test with the free-space rule before issue 17's vote), to compare settings of one test
-in one run; its output folder is the spec with ``+`` and ``=`` as ``_``.
+in one run; its output folder is the spec with ``+`` and ``=`` as ``_``. ``--no-core`` skips the
+core timing (a sweep of settings: half the time).
 
     .venv/bin/python bench/bench_occlusion_methods.py [--data /work/exp] [--out /tmp/occl]
         [--bags arroyo_train,mojave_train,redclay_train,meadow_train]
         [--methods spherical,voxel,lidar_range,combined] [--set labels.key=value ...] [--score-stage]
+        [--no-core]
 """
 
 from __future__ import annotations
@@ -120,6 +122,7 @@ def main() -> None:
     ap.add_argument("--methods", default="spherical,voxel,lidar_range,combined")
     ap.add_argument("--set", nargs="*", default=[], help="labels.key=value overrides for all")
     ap.add_argument("--score-stage", action="store_true")
+    ap.add_argument("--no-core", action="store_true", help="skip the in-process core timing")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print(describe())
@@ -133,7 +136,7 @@ def main() -> None:
             out = args.out / "labels" / method.replace("+", "_").replace("=", "_") / bag
             meta, spf = run_one(params, args.data, bag, out)
             m = label_metrics(out, args.data / "data/truth" / bag)
-            core = core_ms_per_frame(params, args.data, bag)
+            core = float("nan") if args.no_core else core_ms_per_frame(params, args.data, bag)
             rows.append({"bag": bag, "method": method, "s_per_frame": spf, "core_ms": core, **m})
             print(f"{bag} {method}: occluded P/R {m['occluded_precision']:.3f} / "
                   f"{m['occluded_recall']:.3f}, mask IoU/P {m['mask_iou']:.3f} / "

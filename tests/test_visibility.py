@@ -252,21 +252,20 @@ def test_free_space_by_vote_is_where_the_lidar_saw_through(images):
         [14.0, 1.5, 0.6],  # inside the bush
         [8.0, 0.0, -0.5],  # under the ground: no vote
     ])  # fmt: skip
-    assert list(free_space(images[:1], pts, 0.15, rule="vote")) == [
-        True,
-        False,
-        False,
-        False,
-        False,
-    ]
+    vote = {"rule": "vote", "max_offset": 0.15}  # the labels stage's: ray_voxel
+    expected = [True, False, False, False, False]
+    assert list(free_space(images[:1], pts, 0.15, **vote)) == expected
     near_wall = np.array([[9.95, -2.0, 1.0]])
-    assert free_space(images[:1], near_wall, 0.0, rule="vote")[0]
-    assert not free_space(images[:1], near_wall, 0.15, rule="vote")[0]
+    assert free_space(images[:1], near_wall, 0.0, **vote)[0]
+    assert not free_space(images[:1], near_wall, 0.15, **vote)[0]
+    # only rays passing within max_offset of a point vote: none within 0 m, nothing is free
+    assert not free_space(images, pts, 0.15, rule="vote", max_offset=0.0).any()
     # the votes of all scans are counted: the same scan three times says what it says once
     # (all_rays asks for one scan, vote for a majority)
-    assert (free_space(images[:1] * 3, pts, 0.15, rule="vote") == free_space(images[:1], pts, 0.15, rule="vote")).all()  # fmt: skip
-    assert not free_space([], pts, 0.15, rule="vote").any()
-    assert free_space(images, np.zeros((0, 3)), 0.15, rule="vote").shape == (0,)
+    three = free_space(images[:1] * 3, pts, 0.15, **vote)
+    assert (three == free_space(images[:1], pts, 0.15, **vote)).all()
+    assert not free_space([], pts, 0.15, **vote).any()
+    assert free_space(images, np.zeros((0, 3)), 0.15, **vote).shape == (0,)
     with pytest.raises(ValueError, match="free-space rule 'any'"):
         free_space(images, pts, 0.15, rule="any")
 
@@ -279,7 +278,7 @@ def test_vote_clears_the_air_just_above_grass_tops(images):
     tops = np.array([(gx, gy, h) for gx, gy, _, h in GRASS])
     above = np.repeat(tops, 40, 0) + np.c_[rng.uniform(-0.05, 0.05, (200, 2)), np.full(200, 0.1)]
     assert not np.logical_or(*solid(above)).any()
-    vote = free_space(images, above, 0.15, rule="vote")
+    vote = free_space(images, above, 0.15, rule="vote", max_offset=0.15)
     all_rays = free_space(images, above, 0.15, rule="all_rays")
     assert vote.mean() >= 0.95, vote.mean()
     assert vote.mean() > all_rays.mean() + 0.2, (vote.mean(), all_rays.mean())

@@ -86,9 +86,10 @@ class LabelOptions:
     (m): range noise, odometry drift between the scan and the frame, the point's lift"""
     lidar_free: str = "vote"
     """combined: which blocked ray samples the LiDARs saw through (``lidar_view.free_space``):
-    vote (each scan's ray nearest the sample votes, empty when it returned beyond the sample,
-    occupied when at it; free when empty outnumbers occupied) or all_rays (the four rays around
-    the sample all returned beyond it in some scan: the rule before issue 17's vote)"""
+    vote (each scan's ray nearest the sample votes where it passes within ``ray_voxel`` of it,
+    empty when it returned beyond the sample, occupied when at it, within ``lidar_margin``; free
+    when empty outnumbers occupied) or all_rays (the four rays around the sample all returned
+    beyond it in some scan: the rule before issue 17's vote)"""
     lidar_before_s: float = 0.5
     """combined: the scans stamped from this long before the frame (s) ..."""
     lidar_after_s: float = 2.0
@@ -412,6 +413,13 @@ def label_frame(
             occ, ev = hidden > clear, (hidden + clear) > 0
         elif opts.occlusion in ("voxel", "combined"):
             combined = opts.occlusion == "combined"
+
+            def seen_through(samples: np.ndarray) -> np.ndarray:
+                # all_rays ignores max_offset; vote: a scan's nearest ray votes on a sample where
+                # it passes within a voxel edge of it
+                return free_space(images, samples, opts.lidar_margin, rule=opts.lidar_free,
+                                  max_offset=opts.ray_voxel)  # fmt: skip
+
             occ, ev = raycast_occluded(
                 T_odom_cam[:3, 3],
                 query_odom,
@@ -422,9 +430,7 @@ def label_frame(
                 opts.ray_end_margin,
                 # combined: the LiDARs' free space trims the voxels, as ray_radius did for voxel
                 None if combined else opts.ray_radius,
-                (lambda s: free_space(images, s, opts.lidar_margin, rule=opts.lidar_free))
-                if combined
-                else None,
+                seen_through if combined else None,
             )
         else:
             T_cam_odom = (T_cam_base @ invert(T_odom_base_t)).astype(np.float32)

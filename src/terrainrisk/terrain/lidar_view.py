@@ -13,9 +13,10 @@ ranges. That answers two questions about the point, with no threshold tied to a 
 - **free**: the space at the point is empty as the LiDARs saw it (``free_space``; the
   ``combined`` occlusion test clears the camera-ray samples the cloud's voxels block where the
   LiDARs saw through them). Two rules (``FREE_RULES``): ``vote``, each scan's ray nearest the
-  point's direction (its range image read at the nearest cell) votes: a return beyond the point
-  says empty, one at the point's range says occupied, one before it (the point hidden from that
-  view) or none says nothing; free when more scans say empty than occupied. ``all_rays``, all
+  point's direction (its range image read at the nearest cell) votes where it passes close to
+  the point: a return beyond the point says empty, one at the point's range says occupied, one
+  before it (the point hidden from that view) or none says nothing; free when more scans say
+  empty than occupied. ``all_rays``, all
   four rays around the direction went on past the point in some scan. The four rays of a cell
   are 0.8 deg of azimuth and 0.3-1.3 deg of elevation apart (10-40 cm at 25 m), wider than a
   grass tuft's top: ``all_rays`` clears a sample inside a tuft that one scan's rays straddled,
@@ -233,7 +234,8 @@ def _bracket(images: list[RangeImage], pts: np.ndarray, nearest: bool = False):
     side, beams below then above; NaN: no return or outside the beams) and how far apart those
     rays are at the point's range (m, the larger of the column and the beam spacing); with
     ``nearest``, also the range (K * M) of the one of the four nearest the direction (the nearer
-    column's nearer beam). Pair ``k * M + m`` is point m in image k.
+    column's nearer beam) and how far from the point that ray passes (m). Pair ``k * M + m`` is
+    point m in image k.
 
     A window holds tens of scans and the points are a few hundred: the arithmetic runs on all
     pairs at once, and only the reads of each image's rows go image by image (a numpy call per
@@ -271,11 +273,14 @@ def _bracket(images: list[RangeImage], pts: np.ndarray, nearest: bool = False):
     spacing = r * np.maximum(lay.az_step, lay.elevations[b1] - lay.elevations[b1 - 1])
     if not nearest:
         return r, quad, spacing
-    # the ray nearest the direction: the nearer column, the nearer beam (NaN outside the beams)
-    ic = (fc - np.floor(fc) >= 0.5).astype(np.int64)
+    # the ray nearest the direction: the nearer column, the nearer beam (NaN outside the beams),
+    # and how far it passes from the point (m; its angular offsets times the point's range)
+    frac = fc - np.floor(fc)
+    ic = (frac >= 0.5).astype(np.int64)
     ib = (e - lay.elevations[b1 - 1] >= lay.elevations[b1] - e).astype(np.int64)
     near = quad[np.arange(len(quad)), ic, ib]
-    return r, quad, spacing, near
+    offset = r * np.hypot(lay.az_step * np.abs(frac - ic), np.abs(e - lay.elevations[b1 - 1 + ib]))
+    return r, quad, spacing, near, offset
 
 
 FREE_RULES = ("vote", "all_rays")
@@ -288,17 +293,19 @@ def free_space(
     margin: float,
     max_spacing: float = np.inf,
     rule: str = "all_rays",
+    max_offset: float = np.inf,
 ) -> np.ndarray:
     """Which points (M, 3; odom) the scans saw through.
 
     ``rule`` ``all_rays``: in some scan the four rays around the point's direction, no farther
     apart there than ``max_spacing`` (m), all returned farther than the point by more than
-    ``margin`` (m). ``vote``: in each scan the ray nearest the point's direction votes, empty when
-    it returned farther than the point by more than ``margin``, occupied when it returned within
-    ``margin`` of the point's range (a return nearer than that, or none, does not vote); free
-    when the empty votes outnumber the occupied (``max_spacing`` unused)."""
+    ``margin`` (m). ``vote``: in each scan the ray nearest the point's direction votes if it
+    passes within ``max_offset`` (m) of the point: empty when it returned farther than the point
+    by more than ``margin``, occupied when it returned within ``margin`` of the point's range (a
+    return nearer than that, or none, does not vote); free when the empty votes outnumber the
+    occupied (``max_spacing`` unused)."""
     if rule == "vote":
-        return _free_by_vote(images, pts, margin)
+        return _free_by_vote(images, pts, margin, max_offset)
     if rule != "all_rays":
         raise ValueError(
             f"free-space rule '{rule}' unknown; expected one of {', '.join(FREE_RULES)}"
@@ -314,16 +321,19 @@ def free_space(
     return free
 
 
-def _free_by_vote(images: list[RangeImage], pts: np.ndarray, margin: float) -> np.ndarray:
+def _free_by_vote(
+    images: list[RangeImage], pts: np.ndarray, margin: float, max_offset: float
+) -> np.ndarray:
     """``free_space`` with ``rule`` vote: the nearest ray of every scan votes (all LiDARs')."""
     empty = np.zeros(len(pts), np.int64)
     occupied = np.zeros(len(pts), np.int64)
     for group in _by_layout(images):
         for todo in _chunks(np.arange(len(pts)), group):
-            r, _, _, near = _bracket(group, pts[todo], nearest=True)
+            r, _, _, near, offset = _bracket(group, pts[todo], nearest=True)
             with np.errstate(invalid="ignore"):  # NaN (no return, outside the beams): no vote
-                past = near > r + margin
-                at = np.abs(near - r) <= margin
+                votes = offset <= max_offset
+                past = votes & (near > r + margin)
+                at = votes & (np.abs(near - r) <= margin)
             empty[todo] += past.reshape(len(group), len(todo)).sum(0)
             occupied[todo] += at.reshape(len(group), len(todo)).sum(0)
     return empty > occupied
