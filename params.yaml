@@ -689,7 +689,7 @@ labels:
   ray_radius: 0.1
   ray_ground_cell: 0.25
   ray_end_margin: 0.15
-  lidar_margin: 0.15
+  lidar_margin: 0.1
   lidar_free: vote
   lidar_before_s: 0.5
   lidar_after_s: 2.0

@@ -163,8 +163,8 @@ def main() -> None:
         by = {r["method"]: r for r in rows if r["bag"] == bag}
         ref = "spherical" if "spherical" in by else next(iter(by))
         if len(by) > 1:
-            ratios = [f"{m} {r['s_per_frame'] / by[ref]['s_per_frame']:.2f}x stage, "
-                      f"{r['core_ms'] / by[ref]['core_ms']:.2f}x core"
+            ratios = [f"{m} {r['s_per_frame'] / by[ref]['s_per_frame']:.2f}x stage"
+                      + ("" if args.no_core else f", {r['core_ms'] / by[ref]['core_ms']:.2f}x core")
                       for m, r in by.items() if m != ref]  # fmt: skip
             print(f"{bag}, against {ref} in this run: " + "; ".join(ratios))
     worst = {}

@@ -15,16 +15,18 @@ step_s: 0.1
 # map; keys ray_*), with no site-tuned threshold. lidar_range: the LiDAR scans nearest the frame as
 # range images in their own frames: hidden when more scans' rays just above the point ended
 # before it than went on (key lidar_margin). combined: voxel with whole voxels, less the ray
-# samples some LiDAR scan of lidar_before_s .. lidar_after_s saw through (its four rays around the
-# sample all ended beyond it). Measured on four sites (bench/occlusion_methods.md,
-# bench/bench_occlusion_methods.py, LIO-SAM poses, occluded-flag P / R), chosen on the worst site,
-# min(P, R): spherical 0.69 (meadow R), voxel 0.71, lidar_range 0.58 (meadow R; it sees from
-# 0.3 m above and behind the camera, over what hides the ground from it), combined 0.88 (meadow
-# P 0.88 / R 0.89), and combined is better on every site (arroyo 0.97 / 0.93, mojave 1.00 / 0.99,
-# redclay 0.91 / 0.88), so it is the default. It costs time: the labels stage is 2.5-3x slower
-# per frame (27-40 against 11-15 ms, the occlusion test alone 22-33 against 2-3 ms). A LiDAR whose
-# scans are not a spinning multi-beam one's gives no free space (a warning): the voxel test with
-# whole voxels there. None meets 0.95 / 0.90 on meadow or redclay.
+# samples the LiDAR scans of lidar_before_s .. lidar_after_s saw through (lidar_free). Measured on
+# four sites (bench/occlusion_methods.md, bench/bench_occlusion_methods.py, LIO-SAM poses,
+# occluded-flag P / R), chosen on the worst site, min(P, R): spherical 0.69 (meadow R), voxel
+# 0.71, lidar_range 0.58 (meadow R; it sees from 0.3 m above and behind the camera, over what
+# hides the ground from it), combined with the four-ray free space (lidar_free all_rays, margin
+# 0.15) 0.88 (meadow P 0.88 / R 0.89), combined with the vote (lidar_free vote, margin 0.1) 0.92
+# (meadow P 0.93 / R 0.92; arroyo 0.98 / 0.97, mojave 1.00 / 1.00, redclay 0.95 / 0.96), so it is
+# the default. It costs time: the labels stage is ~2.5x slower per frame than with spherical
+# (24-25 against 9-10 ms; the vote costs what all_rays did). A LiDAR whose scans are not a
+# spinning multi-beam one's gives no free space (a warning): the voxel test with whole voxels
+# there. Meadow's precision (0.93) is short of 0.95: its remaining errors graze grass tops and
+# tuft edges within a few cm (bench/occlusion_methods.md).
 occlusion: combined
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray
@@ -36,10 +38,13 @@ ray_voxel: 0.15           # voxel: obstacle voxel edge (m; the clouds' voxel); r
 ray_radius: 0.1           # voxel: a sample in an occupied voxel is blocked within this of its points' mean (m; null: anywhere)
 ray_ground_cell: 0.25     # voxel: ground height map cell (m; the clouds' ground_cell); a ray below a cell's highest ground point is blocked
 ray_end_margin: 0.15      # voxel: the last metres before the contact point are not tested (its own voxel)
-lidar_margin: 0.15        # lidar_range, combined: a LiDAR return nearer / farther than a point by more than this (m; range noise, drift, the lift); 0.05-0.6 measured, within 0.02
-lidar_free: vote          # combined: which blocked samples the LiDARs saw through: vote (each scan's ray nearest the sample votes, empty when it
-                          #   returned beyond it, occupied when at it; free when empty outnumbers occupied) or all_rays (the four rays
-                          #   around it all returned beyond it in some scan, the rule before; bench/occlusion_methods.md "Free space by vote")
+lidar_margin: 0.1         # lidar_range, combined: a LiDAR return nearer / farther than a point by more than this (m; range noise, drift, the lift);
+                          #   combined with the vote 0.05-0.2 swept, worst site (meadow) min(P, R) 0.86 / 0.90 / 0.92 / 0.92 / 0.91 / 0.89 at
+                          #   0.05 / 0.075 / 0.1 / 0.125 / 0.15 / 0.2 (lidar_range: 0.05-0.6 measured, within 0.02)
+lidar_free: vote          # combined: which blocked samples the LiDARs saw through: vote (each scan's ray nearest the sample votes where it
+                          #   passes within ray_voxel of it: empty when it returned beyond the sample, occupied when at it, within lidar_margin;
+                          #   free when empty outnumbers occupied) or all_rays (the four rays around it all returned beyond it in some scan,
+                          #   the rule before; bench/occlusion_methods.md "Free space by vote")
 lidar_before_s: 0.5       # combined: free space from the scans stamped 0.5 s before to 2 s after the frame (and the nearest of each LiDAR):
 lidar_after_s: 2.0        #   the later ones see the far end of the 4 s track from nearer (meadow 0.3 / 1.0 s: P / R 0.84 / 0.91, 0.5 / 2.0 s: 0.88 / 0.88)
 occluders: all            # all points, or obstacles only

@@ -81,9 +81,10 @@ class LabelOptions:
     """occlusion voxel: cell of the ground height map (m)"""
     ray_end_margin: float = 0.15
     """occlusion voxel: the last metres of a ray before the contact point are not tested"""
-    lidar_margin: float = 0.15
+    lidar_margin: float = 0.1
     """lidar_range, combined: a LiDAR return is nearer or farther than a point by more than this
-    (m): range noise, odometry drift between the scan and the frame, the point's lift"""
+    (m): range noise, odometry drift between the scan and the frame, the point's lift (combined
+    with the vote: 0.05-0.2 swept, 0.1 best on the worst site, meadow)"""
     lidar_free: str = "vote"
     """combined: which blocked ray samples the LiDARs saw through (``lidar_view.free_space``):
     vote (each scan's ray nearest the sample votes where it passes within ``ray_voxel`` of it,
