@@ -51,8 +51,8 @@ class LabelOptions:
     """spacing of the contact lines (s); the paper samples at 10 Hz"""
     occlusion: str = "combined"
     """the occlusion test: combined (the default: voxel with whole voxels, less the ray samples
-    some LiDAR scan of the window saw through; keys ray_voxel, ray_ground_cell, ray_end_margin,
-    lidar_*), spherical (the paper's: a cloud point near the ray and closer by the fraction rho;
+    the LiDAR scans of the window saw through, by lidar_free; keys ray_voxel, ray_ground_cell,
+    ray_end_margin, lidar_*), spherical (the paper's: a cloud point near the ray and closer by the fraction rho;
     keys rho, gate_deg, gate_below_deg, method, cell_deg), voxel (the segment from the camera to
     the point cast through the frame cloud's obstacle voxels and ground height map; keys ray_*)
     or lidar_range (the range images of the LiDAR scans nearest the frame, each in its own
