@@ -52,7 +52,7 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from _machine import describe  # noqa: E402
-from omegaconf import open_dict  # noqa: E402
+from omegaconf import OmegaConf, open_dict  # noqa: E402
 
 import terrainrisk.terrain.clouds as tc  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
@@ -74,15 +74,23 @@ def make_drive(
     """Simulate a short drive of ``site``, extract it and import its poses, all under ``work``.
 
     ``camera``: (width, height) of the rendered camera, or None for ``sensors.camera.model``;
-    ``drop_lidars``: ids of ``sensors.lidars`` left out of the drive.
+    ``drop_lidars``: ids of ``sensors.lidars`` left out of the drive. A ``site`` that params.yaml
+    does not compose (redclay, meadow) is taken from ``conf/site/<site>.yaml``.
     Returns the paths, the params used and timings.
     """
     work.mkdir(parents=True, exist_ok=True)
     bag_id = f"{site}_train"
     paths = {k: work / k for k in ("truth", "testset", "extracted", "poses")}
     paths["bag"] = work / f"{bag_id}.bag"
+    base = read_params(ROOT / "params.yaml")
+    if site not in base.sites:  # a preset of conf/site/ the composed params leave out
+        preset = ROOT / "conf" / "site" / f"{site}.yaml"
+        if not preset.is_file():
+            raise SystemExit(f"site '{site}': not in params.yaml's sites nor {preset}")
+        with open_dict(base):
+            base.sites[site] = OmegaConf.load(preset)
     params = apply_overrides(
-        read_params(ROOT / "params.yaml"),
+        base,
         [
             f"simulate.duration_s={seconds}",
             "simulate.testset.frames=1",
@@ -97,6 +105,7 @@ def make_drive(
                 else []
             ),  # fmt: skip
             f"dataset.bags.{bag_id}.path={paths['bag']}",
+            f"dataset.bags.{bag_id}.site={site}",
             *extra,
         ],
     )

@@ -12,8 +12,15 @@ Scores (``terrainrisk.terrain.scoring``):
   truth's ``visible`` (contacts.parquet; a point is truly occluded when not visible);
 - mask IoU / precision / recall: the filled mask against the truth's visible trajectory mask.
 
+With ``--test combined`` it sweeps the ``combined`` test's keys instead (``labels.lidar_margin`` x
+``labels.lidar_after_s`` x ``labels.occlusion_lift``, the LiDAR scans of the drive as range
+images, ``terrain.lidar_view.LidarImages``); otherwise the ``spherical`` test's rho x gate. A site
+that params.yaml does not compose (redclay, meadow) comes from ``conf/site/<site>.yaml``.
+
     .venv/bin/python bench/bench_occlusion_sweep.py [--quick] [--seconds 10] [--site arroyo]
         [--rho 0.15,0.25,0.35,0.5] [--gate 0.25,0.5,1.0] [--poses true|pipeline]
+    .venv/bin/python bench/bench_occlusion_sweep.py --test combined [--site meadow]
+        [--margin 0.05,0.1,0.15] [--after 1,2,3] [--lifts 0.05,0.1,0.15] [--poses true|pipeline]
 """
 
 from __future__ import annotations
@@ -49,8 +56,9 @@ from terrainrisk.terrain.clouds import (  # noqa: E402
     LidarScans,
     ScanCache,
 )
-from terrainrisk.terrain.labelling import LabelsConfig  # noqa: E402
+from terrainrisk.terrain.labelling import LabelsConfig, lidar_time_fields  # noqa: E402
 from terrainrisk.terrain.labels import future_poses, horizon_offsets_ns, label_frame  # noqa: E402
+from terrainrisk.terrain.lidar_view import LidarImages  # noqa: E402
 from terrainrisk.terrain.scoring import mask_scores, occlusion_scores, summarise_masks  # noqa: E402
 
 
@@ -100,18 +108,27 @@ def frames_to_label(
         T_odom_cam = T_fut[0] @ T_base_cam
         fc = camera_frame_cloud(cache, int(stamp), lidar_ids, camera, T_odom_cam, clouds_cfg)
         cloud = labels_cfg.occluding(fc.xyz, fc.cls)
+        cloud_cls = labels_cfg.occluding_cls(fc.cls)
         truth_mask = cv2.imread(str(truth / tframes.loc[stamp, "trajectory_file"]), cv2.IMREAD_UNCHANGED) > 0  # fmt: skip
-        out.append({"stamp": int(stamp), "T_fut": T_fut, "cloud": cloud, "truth_mask": truth_mask})
-    return out, camera, invert(T_base_cam)
+        out.append({"stamp": int(stamp), "T_fut": T_fut, "cloud": cloud, "cloud_cls": cloud_cls,
+                    "truth_mask": truth_mask})  # fmt: skip
+    return out, camera, invert(T_base_cam), poses
 
 
-def sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate, tcontacts):
+def sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate, tcontacts,
+              lidar=None):  # fmt: skip
+    """One setting over every frame. ``lidar``: (LidarImages, poses) for the combined test, whose
+    keys ``cfg`` carries (rho and gate then unused)."""
     counts, rows = [], []
     swept = dataclasses.replace(cfg, rho=rho, gate_deg=gate)
     t0 = time.perf_counter()
     for f in frames:
         T_fut = f["T_fut"]
-        lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, f["cloud"], hood, swept)
+        images = None
+        if lidar is not None:
+            images = lidar[0].window(f["stamp"], *swept.lidar_window(), lidar[1])
+        lab = label_frame(camera, T_cam_base, T_fut[0], T_fut, contacts, f["cloud"], hood, swept,
+                          f["cloud_cls"], images)  # fmt: skip
         counts.append(mask_scores(lab.mask > 0, f["truth_mask"]))
         k, w, s = np.meshgrid(
             np.arange(len(f["T_fut"])), np.arange(len(wheels)), np.arange(2), indexing="ij"
@@ -160,7 +177,15 @@ def main() -> None:
     )
     ap.add_argument("--poses", choices=("true", "pipeline"), default="true",
                     help="true: the simulator's poses (as score's labels_true_poses); pipeline: LIO-SAM's")  # fmt: skip
+    ap.add_argument("--test", choices=("spherical", "combined"), default="spherical",
+                    help="the occlusion test swept (labels.occlusion)")  # fmt: skip
+    ap.add_argument("--margin", default="0.05,0.1,0.15", help="combined: labels.lidar_margin (m)")
+    ap.add_argument("--after", default="1,2,3", help="combined: labels.lidar_after_s (s)")
+    ap.add_argument("--lifts", default="0.05,0.1,0.15", help="combined: labels.occlusion_lift (m)")
     args = ap.parse_args()
+    if args.test == "combined":
+        combined_sweep(args)
+        return
     logging.basicConfig(level=logging.WARNING)
     seconds = args.seconds or (6.0 if args.quick else 12.0)
     print(describe())
@@ -169,7 +194,9 @@ def main() -> None:
         d = make_drive(Path(tmp), args.site, seconds, camera=None)
         params = d["params"]
         clouds_cfg, body_box = clouds_config(params)
-        cfg = load_section(LabelsConfig, "labels", params)
+        cfg = dataclasses.replace(
+            load_section(LabelsConfig, "labels", params), occlusion="spherical"
+        )
         vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
         hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
         gates = (
@@ -183,7 +210,7 @@ def main() -> None:
             if args.below
             else [cfg.gate_below_deg]
         )
-        frames, camera, T_cam_base = frames_to_label(
+        frames, camera, T_cam_base, _ = frames_to_label(
             d, clouds_cfg, body_box, cfg, args.poses == "true"
         )
         hood = polygon_mask(hood_poly, camera.width, camera.height)
@@ -222,6 +249,59 @@ def main() -> None:
         print(f"{rho:5.2f} {gate:5.2f} {bl:>5}{star} |   {_f(r['occluded_precision'])}   {_f(r['occluded_recall'])} |   "
               f"{_f(r['mask_iou'])}  {_f(r['mask_precision'])}  {_f(r['mask_recall'])} | "
               f"{r['flagged']:>7} | {1e3 * r['s'] / max(1, r['frames']):7.1f}")  # fmt: skip
+
+
+def combined_sweep(args) -> None:
+    """``--test combined``: lidar_margin x lidar_after_s x occlusion_lift, the other keys as
+    configured (labels.occlusion combined)."""
+    seconds = args.seconds or (6.0 if args.quick else 12.0)
+    print(describe())
+    with tempfile.TemporaryDirectory(prefix="bench_occ_") as tmp:
+        t0 = time.perf_counter()
+        d = make_drive(Path(tmp), args.site, seconds, camera=None)
+        params = d["params"]
+        clouds_cfg, body_box = clouds_config(params)
+        cfg = dataclasses.replace(
+            load_section(LabelsConfig, "labels", params), occlusion="combined"
+        )
+        vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
+        hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
+        frames, camera, T_cam_base, poses = frames_to_label(
+            d, clouds_cfg, body_box, cfg, args.poses == "true"
+        )
+        tfs = load_transforms(d["extracted"] / "transforms.yaml")
+        T_base_lidar = {k: np.asarray(v["T_base_frame"], float) for k, v in tfs["lidars"].items()}
+        images = LidarImages(d["extracted"] / "scans", T_base_lidar,
+                             lidar_time_fields(params, d["bag_id"]))  # fmt: skip
+        hood = polygon_mask(hood_poly, camera.width, camera.height)
+        tcontacts = pd.read_parquet(d["truth"] / "contacts.parquet")
+        print(f"site {args.site}, {seconds:.0f} s drive, camera {camera.width}x{camera.height}, "
+              f"{len(frames)} frames labelled with {args.poses} poses (inputs built in "
+              f"{time.perf_counter() - t0:.0f} s); combined, lidar_free {cfg.lidar_free}, "
+              f"lidar_before_s {cfg.lidar_before_s}; defaults margin {cfg.lidar_margin}, after "
+              f"{cfg.lidar_after_s} s, lift {cfg.occlusion_lift} m (*)")  # fmt: skip
+        wheels = np.array(vehicle.projected_wheels)
+        contacts = vehicle.contact_points()
+        res = []
+        for lift in [float(v) for v in args.lifts.split(",")]:
+            for after in [float(v) for v in args.after.split(",")]:
+                for margin in [float(v) for v in args.margin.split(",")]:
+                    c = dataclasses.replace(cfg, lidar_margin=margin, lidar_after_s=after,
+                                            occlusion_lift=lift)  # fmt: skip
+                    r = sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, c, cfg.rho,
+                                  cfg.gate_deg, tcontacts, (images, poses))  # fmt: skip
+                    res.append((margin, after, lift, r))
+    r0 = res[0][3]
+    print(f"contact points in view (pred and truth): {r0['contact_points']}, truly occluded: "
+          f"{r0['truly_occluded']} ({100 * r0['truly_occluded'] / max(1, r0['contact_points']):.1f} %)")  # fmt: skip
+    print(f"\n{'margin':>6} {'after':>5} {'lift':>5}  | {'occ prec':>8} {'occ rec':>8} | "
+          f"{'mask IoU':>8} {'mask P':>7} | ms/frame")  # fmt: skip
+    for margin, after, lift, r in res:
+        star = "*" if (np.isclose(margin, cfg.lidar_margin) and np.isclose(after, cfg.lidar_after_s)
+                       and np.isclose(lift, cfg.occlusion_lift)) else " "  # fmt: skip
+        print(f"{margin:6.3f} {after:5.1f} {lift:5.2f}{star} |   {_f(r['occluded_precision'])}   "
+              f"{_f(r['occluded_recall'])} |   {_f(r['mask_iou'])}  {_f(r['mask_precision'])} | "
+              f"{1e3 * r['s'] / max(1, r['frames']):7.1f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -369,6 +369,8 @@ def test_lidar_views_of_a_window_are_those_of_each_scan(scene, images, monkeypat
     window = [images[0], images[1], images[0]]
     one_by_one = [free_space([img], pts, 0.15) for img in window]
     assert (free_space(window, pts, 0.15) == np.any(one_by_one, 0)).all()
+    vote = {"rule": "vote", "max_offset": 0.15}
+    voted = free_space(window, pts, 0.15, **vote)
     verdicts = [lidar_verdicts([img], pts, 0.15) for img in window]
     hidden, clear = lidar_verdicts(window, pts, 0.15)
     assert (hidden == sum(v[0] for v in verdicts)).all()
@@ -376,6 +378,9 @@ def test_lidar_views_of_a_window_are_those_of_each_scan(scene, images, monkeypat
     monkeypatch.setattr(lidar_view, "PAIRS_PER_CALL", 7)  # chunks of 2 points (3 scans)
     assert (free_space(window, pts, 0.15) == np.any(one_by_one, 0)).all()
     assert (lidar_verdicts(window, pts, 0.15)[0] == hidden).all()
+    # the votes are counted over every chunk and scan of the window: the same verdicts
+    assert (free_space(window, pts, 0.15, **vote) == voted).all()
+    assert 0.05 < voted.mean() < 0.95
 
 
 class _Drive:

@@ -12,15 +12,15 @@ ranges. That answers two questions about the point, with no threshold tied to a 
 
 - **free**: the space at the point is empty as the LiDARs saw it (``free_space``; the
   ``combined`` occlusion test clears the camera-ray samples the cloud's voxels block where the
-  LiDARs saw through them). Two rules (``FREE_RULES``): ``vote``, each scan's ray nearest the
-  point's direction (its range image read at the nearest cell) votes where it passes close to
-  the point: a return beyond the point says empty, one at the point's range says occupied, one
-  before it (the point hidden from that view) or none says nothing; free when more scans say
-  empty than occupied. ``all_rays``, all
-  four rays around the direction went on past the point in some scan. The four rays of a cell
-  are 0.8 deg of azimuth and 0.3-1.3 deg of elevation apart (10-40 cm at 25 m), wider than a
-  grass tuft's top: ``all_rays`` clears a sample inside a tuft that one scan's rays straddled,
-  and blocks one just above a tuft whose lower ray met it in every scan;
+  LiDARs saw through them). Two rules (``FREE_RULES``). ``vote``: each scan's ray nearest the
+  point's direction (its range image read at the nearest cell) votes where it passes within
+  ``max_offset`` of the point (the labels stage: ``ray_voxel``): a return beyond the point says
+  empty, one at the point's range says occupied, one before it (the point hidden from that view)
+  or none says nothing; free when more scans say empty than occupied. ``all_rays``: the four
+  rays around the direction all went on past the point in some scan. The four rays are 0.8 deg
+  of azimuth and 0.3-1.3 deg of elevation apart (10-40 cm at 25 m), wider than a grass tuft's
+  top: ``all_rays`` clears a sample inside a tuft that one scan of a window straddled, and keeps
+  one just above a tuft whose lower rays met the tuft in every scan;
 - **hidden from the LiDAR**: the two rays just above its direction ended before it: something
   stands between the sensor and the point (``lidar_verdicts``; the ``lidar_range`` test).
 
