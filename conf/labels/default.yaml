@@ -22,8 +22,8 @@ step_s: 0.1
 # hides the ground from it), combined with the four-ray free space (lidar_free all_rays, margin
 # 0.15) 0.88 (meadow P 0.88 / R 0.89), combined with the vote (lidar_free vote, margin 0.1) 0.92
 # (meadow P 0.93 / R 0.92; arroyo 0.98 / 0.97, mojave 1.00 / 1.00, redclay 0.95 / 0.96), so it is
-# the default. It costs time: the labels stage is ~2.5x slower per frame than with spherical
-# (24-25 against 9-10 ms; the vote costs what all_rays did). A LiDAR whose scans are not a
+# the default. It costs time: the labels stage is 1.4-2.8x slower per frame than with spherical
+# (17-26 against 9-13 ms, one run; the vote costs what all_rays did). A LiDAR whose scans are not a
 # spinning multi-beam one's gives no free space (a warning): the voxel test with whole voxels
 # there. Meadow's precision (0.93) is short of 0.95: its remaining errors graze grass tops and
 # tuft edges within a few cm (bench/occlusion_methods.md).
@@ -46,7 +46,8 @@ lidar_free: vote          # combined: which blocked samples the LiDARs saw throu
                           #   free when empty outnumbers occupied) or all_rays (the four rays around it all returned beyond it in some scan,
                           #   the rule before; bench/occlusion_methods.md "Free space by vote")
 lidar_before_s: 0.5       # combined: free space from the scans stamped 0.5 s before to 2 s after the frame (and the nearest of each LiDAR):
-lidar_after_s: 2.0        #   the later ones see the far end of the 4 s track from nearer (meadow 0.3 / 1.0 s: P / R 0.84 / 0.91, 0.5 / 2.0 s: 0.88 / 0.88)
+lidar_after_s: 2.0        #   the later ones see the far end of the 4 s track from nearer (meadow 0.3 / 1.0 s: P / R 0.84 / 0.91, 0.5 / 2.0 s: 0.88 / 0.88;
+                          #   with the vote, margin 0.1, after 1 / 2 / 3 s: 0.908 / 0.917, 0.926 / 0.923, 0.939 / 0.916)
 occluders: all            # all points, or obstacles only
 near_plane: 0.5           # clip quadrilaterals at this depth (m)
 without_cloud: skip       # skip, or project without occlusion filtering
