@@ -450,8 +450,7 @@ model:
     features:
     - lc_inv_centred
     - L_std5
-    - L_std11
-    - L_contrast21
+    - L_minstd11
     components: 6
     covariance: full
     reg_covar: 0.001

@@ -27,7 +27,7 @@ from terrainrisk.learn.risk import error_maps, load_model
 from terrainrisk.learn.site_training import fit_density, seeds_of, train_site
 from terrainrisk.learn.training import TrainConfig
 
-FEATURES = ["a_centred", "b_centred", "L_std5", "L_std11", "L_contrast21"]  # the default
+FEATURES = ["a_centred", "b_centred", "L_std5", "L_std11", "L_contrast21"]  # an earlier default
 
 
 def test_lab_matches_opencv() -> None:

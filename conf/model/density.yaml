@@ -2,14 +2,16 @@
 # The default risk model (terrainrisk.learn.density): a Gaussian mixture over a shadow-invariant
 # chromaticity (lc_inv_centred: log(R/G) + log(B/G) of linear RGB, minus the image's median; the
 # direction orthogonal to the sun-to-sky-only shift, so about unchanged across a sky-lit cast
-# shadow), texture (local std of L at two scales) and local contrast (L minus its 21x21 mean:
-# darker or brighter than the surroundings), fitted on the driven pixels; the features were chosen
-# on the redclay and meadow sites. Translation-equivariant and robust to a site's soil colour and
-# exposure; see README "Risk models". Every conf/model file has the same keys.
+# shadow) and texture at two scales (L_std5: the local std of L in a 5x5 window; L_minstd11: the
+# least textured 11x11 window holding the pixel, so ground beside a shrub or in its shadow is not
+# textured by the shrub's edge), fitted on the driven pixels; the features were chosen on the
+# redclay, meadow and saltpan sites (best worst held-out AUROC over 3 seeds). Translation-equivariant
+# and robust to a site's soil colour and exposure; see README "Risk models". Every conf/model file
+# has the same keys.
 kind: density
 seeds: 0                        # 0 = train.seeds
 input_size: [192, 320]          # [H, W]: twice train.input_size; better in all 8 held-out cells (README "Risk models")
-features: [lc_inv_centred, L_std5, L_std11, L_contrast21]   # names: terrainrisk.learn.density
+features: [lc_inv_centred, L_std5, L_minstd11]   # names: terrainrisk.learn.density
 components: 6                   # mixture components
 covariance: full                # full | diag
 reg_covar: 1.0e-3               # added to the covariance diagonal (standardised units)
