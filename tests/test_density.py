@@ -331,11 +331,32 @@ def test_exports_match_eager(tmp_path) -> None:
     features = [*FEATURES, "L_minstd5", "lc_inv_centred"]
     model = DensityModel(features, 2, (16, 32))
     x = torch.rand(3, 3, 16, 32)
+    # flat windows far from the image's median (sky, deep shadow): where float32 box sums lost
+    # the variance's digits and the eager and exported std differed by ~1e-2 of L
+    x[0, :, :, :10] = 0.95
+    x[0, :, :, 10:14] = 0.05
     with torch.no_grad():
         f = model.featurize(x).permute(0, 2, 3, 1).reshape(-1, len(features)).double().numpy()
     fit_mixture(model, f, "full", 1e-3, 50, seed=0)
-    assert export_torchscript(model, tmp_path / "m.ts", check=x, tol=1e-3) <= 1e-3
-    assert export_onnx(model, tmp_path / "m.onnx", check=x, tol=1e-3) <= 1e-3
+    assert export_torchscript(model, tmp_path / "m.ts", check=x, tol=1e-3) <= 1e-4
+    assert export_onnx(model, tmp_path / "m.onnx", check=x, tol=1e-3) <= 1e-4
+
+
+def test_local_std_is_the_float64_window_std() -> None:
+    """``L_std<k>``: the std of L over the k x k window's pixels inside the image, floored, to
+    float32 precision also where the window is flat and far from the image's median."""
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(1, 3, 12, 20, generator=g)
+    x[..., :, :8] = 0.97  # flat sky
+    f = PixelFeatures(["L_centred", "L_std5"])(x)[0].double().numpy()
+    lum, std = f[0], f[1]
+    want = np.empty_like(std)
+    for r in range(12):
+        for c in range(20):
+            w = lum[max(r - 2, 0) : r + 3, max(c - 2, 0) : c + 3]
+            want[r, c] = np.sqrt(w.var() + 0.25**2)
+    np.testing.assert_allclose(std, want, atol=2e-5)
+    assert abs(std[6, 2] - 0.25) < 1e-5  # the flat window: the floor
 
 
 def test_aggregate_seeds_mean_and_sample_std() -> None:

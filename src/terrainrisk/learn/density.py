@@ -125,17 +125,39 @@ def _image_median(c: torch.Tensor) -> torch.Tensor:
     return flat.kthvalue(k + 1, dim=-1, keepdim=True).values.unsqueeze(-1)
 
 
+def _box_mean64(c: torch.Tensor, k: int) -> torch.Tensor:
+    """The k x k mean of (N, C, H, W) over the window's pixels inside the image (``avg_pool2d``
+    with ``count_include_pad=False``), in float64 from an integral image: a float32 box filter's
+    sums are rounded in an order each kernel picks, which made the eager and exported std differ by
+    up to 1e-2 of L where a flat window lies far from the image's median (float64 average pooling
+    is not in ONNX Runtime; cumulative sums, pads and slices are)."""
+    h, w = c.shape[-2:]
+    r = k // 2
+
+    def box_sum(x: torch.Tensor) -> torch.Tensor:
+        # one zero row / column more at the top / left, so that S[i + k] - S[i] sums rows
+        # i - r .. i + r of the image
+        s = F.pad(x, (r + 1, r, r + 1, r)).cumsum(2).cumsum(3)
+        return (
+            s[..., k : k + h, k : k + w]
+            - s[..., :h, k : k + w]
+            - s[..., k : k + h, :w]
+            + s[..., :h, :w]
+        )
+
+    ones = torch.ones((1, 1, h, w), dtype=torch.float64, device=c.device)
+    return box_sum(c.double()) / box_sum(ones)
+
+
 def _local_std(c: torch.Tensor, k: int, floor: float) -> torch.Tensor:
-    # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the float32
-    # moments stay small and their difference keeps its digits (exported kernels then agree)
-    c = c - _image_median(c)
-    pad = k // 2
-    mean = F.avg_pool2d(c, k, 1, pad, count_include_pad=False)
-    mean_sq = F.avg_pool2d(c * c, k, 1, pad, count_include_pad=False)
-    # sqrt(var + floor^2): the slope of sqrt at 0 turns float32 noise in a flat window's var
-    # into visible std (eager and exported kernels then differed by ~5e-3 in risk); the floor is
-    # below what the camera resolves, so texture is unchanged
-    return ((mean_sq - mean * mean).clamp(min=0) + floor**2).sqrt()
+    # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the moments
+    # stay small; in float64 (_box_mean64) their difference keeps its digits in every kernel
+    c = (c - _image_median(c)).double()
+    mean = _box_mean64(c, k)
+    mean_sq = _box_mean64(c * c, k)
+    # sqrt(var + floor^2): the slope of sqrt at 0 turns rounding noise in a flat window's var into
+    # visible std; the floor is below what the camera resolves, so texture is unchanged
+    return ((mean_sq - mean * mean).clamp(min=0) + floor**2).sqrt().float()
 
 
 def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
