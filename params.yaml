@@ -594,7 +594,7 @@ simulate:
   - 62.0
   - 66.0
   contact_sheet_frames: 4
-  jobs: 0
+  jobs: 1
   odometry:
     period_s: 0.15
     latency_s: 0.05

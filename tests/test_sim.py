@@ -341,10 +341,10 @@ def test_same_seed_identical_files(outputs, tmp_path):
 
 def test_render_threads_write_the_same_bytes(outputs, tmp_path):
     """``simulate.jobs``: frames and scans rendered ahead by threads are written in the order and
-    with the bytes of one thread (the module's outputs use the default, one per usable core)."""
-    one = _simulate(tmp_path / "one", "simulate.jobs=1")
+    with the bytes of one thread (the module's outputs use the default, one thread)."""
+    per_core = _simulate(tmp_path / "per_core", "simulate.jobs=0")
     three = _simulate(tmp_path / "three", "simulate.jobs=3")
-    for run in (one, three):
+    for run in (per_core, three):
         assert run[0].read_bytes() == outputs[0].read_bytes()
         assert _digest(run[1]) == _digest(outputs[1])
         assert _digest(run[2]) == _digest(outputs[2])

@@ -18,7 +18,7 @@ visibility_lift_m: 0.1        # contact points are tested for visibility this fa
 hood_height_m: 1.0            # the rendered hood (outline = sensors.camera.hood_polygon)
 vehicle_color: [60.0, 62.0, 66.0]
 contact_sheet_frames: 4
-jobs: 0                       # threads rendering frames and scans ahead of the bag writer (0: one per usable core); same bytes for any value
+jobs: 1                       # threads rendering frames and scans ahead of the bag writer (0: one per usable core; same bytes for any value): 1 on 2 cores, where open3d already casts on both and 2 threads ran 0.94x (bench/bench_jobs.py)
 odometry:                     # LIO-SAM-like /lio_sam/mapping/odometry (pose of the LiDAR frame)
   period_s: 0.15
   latency_s: 0.05

@@ -298,10 +298,11 @@ class SimulateConfig:
     """hood paint (RGB)"""
     contact_sheet_frames: int = 4
     """frames shown in contact_sheet.png"""
-    jobs: int = 0
+    jobs: int = 1
     """threads rendering camera frames and LiDAR scans ahead of the bag writer (0 or null: one
     per usable core); the outputs are the same bytes for any value (each frame and scan has its
-    own seeded noise)"""
+    own seeded noise). open3d's ray casting already runs on every core, so threads only pay where
+    the numpy shading leaves cores idle: on 2 cores 2 threads were no faster (0.94x)"""
     odometry: OdometrySimConfig = field(default_factory=OdometrySimConfig)
     """LIO-SAM-like odometry"""
     lidar: LidarSimConfig = field(default_factory=LidarSimConfig)
