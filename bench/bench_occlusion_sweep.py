@@ -26,6 +26,7 @@ that params.yaml does not compose (redclay, meadow) comes from ``conf/site/<site
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import os
@@ -33,6 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "src"), str(ROOT), str(Path(__file__).parent)]
@@ -158,6 +160,41 @@ def _f(v) -> str:
     return "   n/a" if v is None else f"{v:6.3f}"
 
 
+@contextlib.contextmanager
+def drive_inputs(args, occlusion: str):
+    """A fresh drive of ``args.site`` simulated, extracted and posed in a temporary folder (kept
+    while the ``with`` block runs), its frames to label (``frames_to_label``) and what every
+    sweep point shares: the labels config with ``occlusion``, camera, hood mask, truth contacts,
+    wheels and contact lines."""
+    seconds = args.seconds or (6.0 if args.quick else 12.0)
+    print(describe())
+    with tempfile.TemporaryDirectory(prefix="bench_occ_") as tmp:
+        t0 = time.perf_counter()
+        d = make_drive(Path(tmp), args.site, seconds, camera=None)
+        params = d["params"]
+        clouds_cfg, body_box = clouds_config(params)
+        cfg = dataclasses.replace(load_section(LabelsConfig, "labels", params), occlusion=occlusion)
+        vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
+        hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
+        frames, camera, T_cam_base, poses = frames_to_label(
+            d, clouds_cfg, body_box, cfg, args.poses == "true"
+        )
+        yield SimpleNamespace(
+            drive=d, params=params, cfg=cfg, frames=frames, camera=camera, T_cam_base=T_cam_base,
+            poses=poses, hood=polygon_mask(hood_poly, camera.width, camera.height),
+            tcontacts=pd.read_parquet(d["truth"] / "contacts.parquet"),
+            wheels=np.array(vehicle.projected_wheels), contacts=vehicle.contact_points(),
+            header=(f"site {args.site}, {seconds:.0f} s drive, camera {camera.width}x"
+                    f"{camera.height}, {len(frames)} frames labelled with {args.poses} poses "
+                    f"(inputs built in {time.perf_counter() - t0:.0f} s)"),
+        )  # fmt: skip
+
+
+def _print_counts(r: dict) -> None:
+    print(f"contact points in view (pred and truth): {r['contact_points']}, truly occluded: "
+          f"{r['truly_occluded']} ({100 * r['truly_occluded'] / max(1, r['contact_points']):.1f} %)")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a 6 s drive instead of 12 s")
@@ -187,18 +224,8 @@ def main() -> None:
         combined_sweep(args)
         return
     logging.basicConfig(level=logging.WARNING)
-    seconds = args.seconds or (6.0 if args.quick else 12.0)
-    print(describe())
-    with tempfile.TemporaryDirectory(prefix="bench_occ_") as tmp:
-        t0 = time.perf_counter()
-        d = make_drive(Path(tmp), args.site, seconds, camera=None)
-        params = d["params"]
-        clouds_cfg, body_box = clouds_config(params)
-        cfg = dataclasses.replace(
-            load_section(LabelsConfig, "labels", params), occlusion="spherical"
-        )
-        vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
-        hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
+    with drive_inputs(args, "spherical") as x:
+        cfg = x.cfg
         gates = (
             [float(g) for g in args.gate.split(",")]
             if args.gate
@@ -210,17 +237,8 @@ def main() -> None:
             if args.below
             else [cfg.gate_below_deg]
         )
-        frames, camera, T_cam_base, _ = frames_to_label(
-            d, clouds_cfg, body_box, cfg, args.poses == "true"
-        )
-        hood = polygon_mask(hood_poly, camera.width, camera.height)
-        tcontacts = pd.read_parquet(d["truth"] / "contacts.parquet")
-        print(f"site {args.site}, {seconds:.0f} s drive, camera {camera.width}x{camera.height}, "
-              f"{len(frames)} frames labelled with {args.poses} poses (inputs built in "
-              f"{time.perf_counter() - t0:.0f} s); labels method {cfg.method}, cell {cfg.cell_deg} deg, "
+        print(f"{x.header}; labels method {cfg.method}, cell {cfg.cell_deg} deg, "
               f"occluders {cfg.occluders}; defaults rho {cfg.rho}, gate {cfg.gate_deg} deg (*)")  # fmt: skip
-        wheels = np.array(vehicle.projected_wheels)
-        contacts = vehicle.contact_points()
         res = []
         default_below = cfg.gate_below_deg
         if args.lift is not None:
@@ -229,12 +247,10 @@ def main() -> None:
             cfg.gate_below_deg = below
             for rho in rhos:
                 for gate in gates:
-                    r = sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, cfg, rho, gate,
-                                  tcontacts)  # fmt: skip
+                    r = sweep_one(x.frames, x.camera, x.T_cam_base, x.contacts, x.wheels, x.hood,
+                                  cfg, rho, gate, x.tcontacts)  # fmt: skip
                     res.append((rho, gate, below, r))
-    r0 = res[0][3]
-    print(f"contact points in view (pred and truth): {r0['contact_points']}, truly occluded: "
-          f"{r0['truly_occluded']} ({100 * r0['truly_occluded'] / max(1, r0['contact_points']):.1f} %)")  # fmt: skip
+    _print_counts(res[0][3])
     print(f"\n{'rho':>5} {'gate':>6} {'below':>5} | {'occ prec':>8} {'occ rec':>8} | {'mask IoU':>8} "
           f"{'mask P':>7} {'mask R':>7} | flagged | ms/frame")  # fmt: skip
     for rho, gate, below, r in res:
@@ -254,46 +270,25 @@ def main() -> None:
 def combined_sweep(args) -> None:
     """``--test combined``: lidar_margin x lidar_after_s x occlusion_lift, the other keys as
     configured (labels.occlusion combined)."""
-    seconds = args.seconds or (6.0 if args.quick else 12.0)
-    print(describe())
-    with tempfile.TemporaryDirectory(prefix="bench_occ_") as tmp:
-        t0 = time.perf_counter()
-        d = make_drive(Path(tmp), args.site, seconds, camera=None)
-        params = d["params"]
-        clouds_cfg, body_box = clouds_config(params)
-        cfg = dataclasses.replace(
-            load_section(LabelsConfig, "labels", params), occlusion="combined"
-        )
-        vehicle = load_section(VehicleConfig, "vehicle", params).geometry()
-        hood_poly = OmegaConf.to_container(select(params, "sensors.camera.hood_polygon"))
-        frames, camera, T_cam_base, poses = frames_to_label(
-            d, clouds_cfg, body_box, cfg, args.poses == "true"
-        )
+    with drive_inputs(args, "combined") as x:
+        cfg, d = x.cfg, x.drive
         tfs = load_transforms(d["extracted"] / "transforms.yaml")
         T_base_lidar = {k: np.asarray(v["T_base_frame"], float) for k, v in tfs["lidars"].items()}
         images = LidarImages(d["extracted"] / "scans", T_base_lidar,
-                             lidar_time_fields(params, d["bag_id"]))  # fmt: skip
-        hood = polygon_mask(hood_poly, camera.width, camera.height)
-        tcontacts = pd.read_parquet(d["truth"] / "contacts.parquet")
-        print(f"site {args.site}, {seconds:.0f} s drive, camera {camera.width}x{camera.height}, "
-              f"{len(frames)} frames labelled with {args.poses} poses (inputs built in "
-              f"{time.perf_counter() - t0:.0f} s); combined, lidar_free {cfg.lidar_free}, "
+                             lidar_time_fields(x.params, d["bag_id"]))  # fmt: skip
+        print(f"{x.header}; combined, lidar_free {cfg.lidar_free}, "
               f"lidar_before_s {cfg.lidar_before_s}; defaults margin {cfg.lidar_margin}, after "
               f"{cfg.lidar_after_s} s, lift {cfg.occlusion_lift} m (*)")  # fmt: skip
-        wheels = np.array(vehicle.projected_wheels)
-        contacts = vehicle.contact_points()
         res = []
         for lift in [float(v) for v in args.lifts.split(",")]:
             for after in [float(v) for v in args.after.split(",")]:
                 for margin in [float(v) for v in args.margin.split(",")]:
                     c = dataclasses.replace(cfg, lidar_margin=margin, lidar_after_s=after,
                                             occlusion_lift=lift)  # fmt: skip
-                    r = sweep_one(frames, camera, T_cam_base, contacts, wheels, hood, c, cfg.rho,
-                                  cfg.gate_deg, tcontacts, (images, poses))  # fmt: skip
+                    r = sweep_one(x.frames, x.camera, x.T_cam_base, x.contacts, x.wheels, x.hood,
+                                  c, cfg.rho, cfg.gate_deg, x.tcontacts, (images, x.poses))  # fmt: skip
                     res.append((margin, after, lift, r))
-    r0 = res[0][3]
-    print(f"contact points in view (pred and truth): {r0['contact_points']}, truly occluded: "
-          f"{r0['truly_occluded']} ({100 * r0['truly_occluded'] / max(1, r0['contact_points']):.1f} %)")  # fmt: skip
+    _print_counts(res[0][3])
     print(f"\n{'margin':>6} {'after':>5} {'lift':>5}  | {'occ prec':>8} {'occ rec':>8} | "
           f"{'mask IoU':>8} {'mask P':>7} | ms/frame")  # fmt: skip
     for margin, after, lift, r in res:
