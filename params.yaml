@@ -470,6 +470,7 @@ model:
     - 16
     decoder_upsample: nearest
     norm: batch
+    photometric: none
     weights: ''
   colour:
     kind: density
@@ -499,6 +500,7 @@ model:
     - 16
     decoder_upsample: nearest
     norm: batch
+    photometric: none
     weights: ''
   vae:
     kind: vae
@@ -514,6 +516,7 @@ model:
     - 16
     decoder_upsample: nearest
     norm: batch
+    photometric: none
     weights: ''
     features:
     - a_centred
@@ -546,6 +549,7 @@ train:
   split_blocks: 10
   min_mask_share: 0.01
   select: best
+  ema_decay: 0.0
   augment_flip: 0.5
   augment_shift: 0.3
   shuffle: true

@@ -315,7 +315,7 @@ def test_variant_input_size_overrides_train_input_size(tmp_path) -> None:
 
 def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
     # eager selects (kthvalue), exports sort: both must give the ((n - 1) // 2)-th smallest value
-    from terrainrisk.learn.density import _image_median
+    from terrainrisk.learn.density import image_median
 
     rng = torch.Generator().manual_seed(0)
     for shape in [(2, 3, 48, 80), (1, 1, 5, 7), (3, 2, 4, 4), (1, 1, 1, 1)]:
@@ -324,7 +324,7 @@ def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
         flat = x.flatten(2)
         k = (flat.shape[-1] - 1) // 2
         want = flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
-        assert torch.equal(_image_median(x), want), shape
+        assert torch.equal(image_median(x), want), shape
 
 
 def test_exports_match_eager(tmp_path) -> None:

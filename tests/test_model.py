@@ -113,3 +113,33 @@ def test_local_weights_are_loaded_and_mismatch_names_both(tmp_path: Path) -> Non
         TerrainVAE(ModelConfig(weights=str(bad), **TINY), (32, 32))
     with pytest.raises(InputError, match="not found"):
         TerrainVAE(ModelConfig(weights=str(tmp_path / "none.pth"), **TINY), (32, 32))
+
+
+def test_photometric_normalisation_of_input_and_target() -> None:
+    torch.manual_seed(0)
+    x = 0.2 + 0.3 * torch.rand(2, 3, 32, 64)
+    none = TerrainVAE(ModelConfig(**TINY), (32, 64))
+    assert torch.equal(none.target(x), x)  # the paper: RGB as recorded
+    shift = TerrainVAE(ModelConfig(photometric="shift", **TINY), (32, 64))
+    scale = TerrainVAE(ModelConfig(photometric="scale", **TINY), (32, 64))
+    for model in (shift, scale):
+        t = model.target(x)
+        med = t.flatten(2).median(dim=-1).values
+        torch.testing.assert_close(med, torch.full_like(med, 0.5))  # each channel's median
+    # shift removes an offset of the whole image, scale a gain per channel (a white balance)
+    offset = torch.tensor([0.05, -0.04, 0.02]).view(1, 3, 1, 1)
+    torch.testing.assert_close(shift.target(x + offset), shift.target(x))
+    gain = torch.tensor([1.3, 0.8, 1.1]).view(1, 3, 1, 1)
+    torch.testing.assert_close(scale.target(x * gain), scale.target(x))
+    # the error map compares the reconstruction with the normalised image, not the raw one
+    scale.eval()
+    with torch.no_grad():
+        recon, err = scale.inference(x)
+    torch.testing.assert_close(err, ((recon - scale.target(x)) ** 2).mean(1))
+    # a black channel does not blow up the gain; the target stays in the decoder's [0, 1]
+    dark = x.clone()
+    dark[:, 2] = 0.0
+    t = scale.target(dark)
+    assert torch.isfinite(t).all() and t.min() >= 0 and t.max() <= 1
+    with pytest.raises(ConfigError, match="model.photometric"):
+        ModelConfig(photometric="gamma", **TINY).validate()

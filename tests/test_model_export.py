@@ -20,9 +20,10 @@ from terrainrisk.learn.export import (
 from terrainrisk.learn.model import ModelConfig, TerrainVAE
 
 
-def _model() -> TerrainVAE:
+def _model(photometric: str = "none") -> TerrainVAE:
     torch.manual_seed(0)
-    model = TerrainVAE(ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16), (32, 64))
+    cfg = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16, photometric=photometric)
+    model = TerrainVAE(cfg, (32, 64))
     # a few training-mode passes give BatchNorm non-trivial running statistics
     model.train()
     with torch.no_grad():
@@ -31,14 +32,15 @@ def _model() -> TerrainVAE:
     return model.eval()
 
 
-def test_torchscript_and_onnx_match_eager(tmp_path: Path) -> None:
-    model = _model()
+@pytest.mark.parametrize("photometric", ["none", "scale"])
+def test_torchscript_and_onnx_match_eager(tmp_path: Path, photometric: str) -> None:
+    model = _model(photometric)
     x = torch.rand(5, 3, 32, 64, generator=torch.Generator().manual_seed(7))
     with torch.no_grad():
         want_r, want_e = InferenceModule(model)(x)
         eager_r, _, _ = model(x)
     assert torch.equal(want_r, eager_r)  # export wrapper = model in eval mode
-    torch.testing.assert_close(want_e, ((eager_r - x) ** 2).mean(1))
+    torch.testing.assert_close(want_e, ((eager_r - model.target(x)) ** 2).mean(1))
 
     assert export_torchscript(model, tmp_path / "m.ts") <= 1e-4
     ts = torch.jit.load(str(tmp_path / "m.ts"))

@@ -13,7 +13,7 @@ from test_train_fixture import make_site
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.learn.dataset import FramesDataset, load_site_frames, split_frames
 from terrainrisk.learn.model import ModelConfig
-from terrainrisk.learn.training import TrainConfig, TrainingError, fit
+from terrainrisk.learn.training import TrainConfig, TrainingError, fit, validation_loss
 
 TINY_MODEL = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16)
 
@@ -208,3 +208,30 @@ def test_a_planted_checkpoint_is_not_executed(tmp_path: Path, caplog) -> None:
     assert result.resumed_from is None and result.epochs_done == 1  # trained afresh
     assert "not a plain checkpoint" in caplog.text
     assert "weights_only=False" not in caplog.text  # torch's advice to run the file's code
+
+
+def test_moving_average_of_the_weights_is_kept_and_resumed(tmp_path: Path) -> None:
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)
+    cfg = tiny_cfg(epochs=3, ema_decay=0.9, select="last")
+    raw = fit(TINY_MODEL, tiny_cfg(epochs=3, select="last"), train, val, tmp_path / "raw")
+    full = fit(TINY_MODEL, cfg, train, val, tmp_path / "a")
+    # the same steps (same seed), but the kept weights are the average, not the last step's
+    ck = torch.load(tmp_path / "a/epoch_0003.pt", weights_only=True)
+    last = ck["model"]
+    for k, v in raw.model.state_dict().items():
+        assert torch.equal(v, last[k]), k  # the optimizer's weights are unchanged by the average
+    kept = full.model.state_dict()
+    assert any(not torch.equal(kept[k], last[k]) for k in kept if kept[k].is_floating_point())
+    # the average is what the validation loss was computed on
+    torch.testing.assert_close(
+        validation_loss(full.model, val, torch.device("cpu"), cfg)["loss"],
+        full.history[-1]["val_loss"],
+    )
+    # an interrupted run resumes its average too
+    fit(TINY_MODEL, cfg, train, val, tmp_path / "b", stop_after=2)
+    resumed = fit(TINY_MODEL, cfg, train, val, tmp_path / "b")
+    assert resumed.resumed_from == 2
+    for k, v in resumed.model.state_dict().items():
+        assert torch.equal(v, kept[k]), k
+    with pytest.raises(ConfigError, match="ema_decay"):
+        tiny_cfg(ema_decay=1.0).validate()

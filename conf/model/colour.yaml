@@ -20,4 +20,5 @@ bottleneck: 256
 decoder_channels: [256, 128, 64, 32, 16]
 decoder_upsample: nearest
 norm: batch
+photometric: none
 weights: ""

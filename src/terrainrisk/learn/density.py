@@ -113,7 +113,7 @@ def rgb_to_lab(x: torch.Tensor, lin: torch.Tensor | None = None) -> torch.Tensor
     return torch.cat([lum, a, b], 1)
 
 
-def _image_median(c: torch.Tensor) -> torch.Tensor:
+def image_median(c: torch.Tensor) -> torch.Tensor:
     """Per-image, per-channel median of (N, C, H, W) -> (N, C, 1, 1): the ((n - 1) // 2)-th
     smallest value. Eager by selection (kthvalue, O(n): a full sort was half the density fit's
     feature time at 192 x 320); traced and exported by sort, which ONNX has: the same element,
@@ -152,7 +152,7 @@ def _box_mean64(c: torch.Tensor, k: int) -> torch.Tensor:
 def _local_std(c: torch.Tensor, k: int, floor: float) -> torch.Tensor:
     # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the moments
     # stay small; in float64 (_box_mean64) their difference keeps its digits in every kernel
-    c = (c - _image_median(c)).double()
+    c = (c - image_median(c)).double()
     mean = _box_mean64(c, k)
     mean_sq = _box_mean64(c * c, k)
     # sqrt(var + floor^2): the slope of sqrt at 0 turns rounding noise in a flat window's var into
@@ -164,7 +164,7 @@ def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
     """(r, g) = (R, G) / (R + G + B) of linear RGB, minus the image's median: unchanged when the
     light's intensity changes (a shadow of the same light's colour, an exposure change)."""
     rg = lin[:, :2] / (lin.sum(1, keepdim=True) + 1e-3)
-    return rg - _image_median(rg)
+    return rg - image_median(rg)
 
 
 def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
@@ -180,7 +180,7 @@ def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
     rg = log_rgb[:, 0:1] - log_rgb[:, 1:2]
     bg = log_rgb[:, 2:3] - log_rgb[:, 1:2]
     lc = torch.cat([rg, bg, (rg + bg) / math.sqrt(2.0)], 1)
-    return lc - _image_median(lc)
+    return lc - image_median(lc)
 
 
 class PixelFeatures(nn.Module):
@@ -194,7 +194,7 @@ class PixelFeatures(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lin = srgb_to_linear(x.float())
         lab = rgb_to_lab(x, lin)
-        centred = lab - _image_median(lab)
+        centred = lab - image_median(lab)
         chroma = log_y = log_chroma = None
 
         def log_lum() -> torch.Tensor:
@@ -223,7 +223,7 @@ class PixelFeatures(nn.Module):
             elif (w := _WINDOW_RE.match(name)) is not None:
                 if w.group(1) == "logY":
                     c = log_lum()
-                    c = c - _image_median(c)
+                    c = c - image_median(c)
                 else:
                     c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))

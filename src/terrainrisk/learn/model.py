@@ -18,11 +18,13 @@ import torchvision
 from torch import nn
 
 from terrainrisk.core.errors import ConfigError, InputError
+from terrainrisk.learn.density import image_median
 
 KINDS = ("vae", "density")
 BACKBONES = {"resnet18": 512, "resnet50": 2048}
 UPSAMPLE_MODES = ("nearest", "bilinear", "transposed")
 NORMS = ("batch", "group")
+PHOTOMETRIC = ("none", "shift", "scale")
 # ImageNet statistics: the usual input normalisation of a ResNet, also without pretrained weights.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -55,6 +57,11 @@ class ModelConfig:
     norm: str = "batch"
     """Normalisation layers of encoder and decoder: ``batch`` (BatchNorm, the ResNet default) or
     ``group`` (GroupNorm: independent of the batch, so DDP equals one process exactly)."""
+    photometric: str = "none"
+    """VAE: per-image photometric normalisation of what the VAE sees and reconstructs (its input
+    and target): ``none`` (the paper: RGB as recorded), ``shift`` (each channel minus the image's
+    median of it, plus 0.5) or ``scale`` (each channel times 0.5 / the image's median of it: grey
+    world, a von Kries white balance). Clipped to [0, 1], the decoder's range."""
     weights: str = ""
     """Optional local file with backbone weights (a torchvision ResNet state_dict); '' = random init.
     Nothing is downloaded."""
@@ -137,6 +144,11 @@ class ModelConfig:
             raise ConfigError(
                 f"params 'model.norm': expected one of {list(NORMS)}, found '{self.norm}'"
             )
+        if self.photometric not in PHOTOMETRIC:
+            raise ConfigError(
+                f"params 'model.photometric': expected one of {list(PHOTOMETRIC)}, "
+                f"found '{self.photometric}'"
+            )
 
 
 def check_input_size(cfg: ModelConfig, input_size: tuple[int, int] | list[int]) -> tuple[int, int]:
@@ -217,9 +229,10 @@ class Decoder(nn.Module):
 class TerrainVAE(nn.Module):
     """ResNet encoder, mu/logvar bottleneck, upsampling decoder.
 
-    ``forward(x)`` takes RGB in [0, 1] (N, 3, H, W) and returns ``(recon, mu, logvar)``. The latent
-    noise can be passed as ``eps`` (N, n) so that it does not depend on how a batch is composed
-    (this keeps DDP and resumed runs identical to one uninterrupted process).
+    ``forward(x)`` takes RGB in [0, 1] (N, 3, H, W) and returns ``(recon, mu, logvar)``: ``recon``
+    reconstructs ``target(x)``, the image after the ``photometric`` normalisation (``x`` itself for
+    ``none``). The latent noise can be passed as ``eps`` (N, n) so that it does not depend on how a
+    batch is composed (this keeps DDP and resumed runs identical to one uninterrupted process).
     """
 
     def __init__(
@@ -232,6 +245,7 @@ class TerrainVAE(nn.Module):
         super().__init__()
         cfg.validate()
         self.input_size = check_input_size(cfg, input_size)
+        self.photometric = cfg.photometric
         self.latent = cfg.bottleneck
         make = getattr(torchvision.models, cfg.backbone)
         encoder = make(weights=None, norm_layer=_norm_layer(cfg.norm))
@@ -248,9 +262,20 @@ class TerrainVAE(nn.Module):
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
 
+    def target(self, x: torch.Tensor) -> torch.Tensor:
+        """What the VAE sees and reconstructs of images ``x`` in [0, 1]: ``x`` after the per-image
+        ``photometric`` normalisation (module doc of ``ModelConfig.photometric``)."""
+        if self.photometric == "none":
+            return x
+        med = image_median(x)
+        if self.photometric == "shift":
+            return (x - med + 0.5).clamp(0.0, 1.0)
+        # a channel that is black in most of the image has no white point: 1/255 bounds the gain
+        return (x * (0.5 / med.clamp(min=1.0 / 255.0))).clamp(0.0, 1.0)
+
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Latent mean and log-variance of images in [0, 1]."""
-        h = self.encoder((x - self.mean) / self.std)
+        h = self.encoder((self.target(x) - self.mean) / self.std)
         # Clamp keeps exp(logvar) finite early in training; the KL term still sees the clamp.
         return self.mu(h), self.logvar(h).clamp(-30.0, 20.0)
 
@@ -270,7 +295,7 @@ class TerrainVAE(nn.Module):
         """Deterministic (latent mean) reconstruction (N, 3, H, W) and error (N, H, W)."""
         mu, _ = self.encode(image)
         recon = self.decoder(mu)
-        return recon, per_pixel_error(recon, image)
+        return recon, per_pixel_error(recon, self.target(image))
 
 
 def load_backbone_weights(encoder: nn.Module, path: str | Path, backbone: str) -> None:
@@ -380,6 +405,7 @@ def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
         "decoder_channels": [int(c) for c in cfg.decoder_channels],
         "decoder_upsample": cfg.decoder_upsample,
         "norm": cfg.norm,
+        "photometric": cfg.photometric,
         "output": "sigmoid RGB in [0, 1]",
     }
 
@@ -396,6 +422,7 @@ def build_from_arch(arch: dict[str, Any], normalization: dict[str, list[float]])
         decoder_channels=list(arch["decoder_channels"]),
         decoder_upsample=arch["decoder_upsample"],
         norm=arch.get("norm", "batch"),
+        photometric=arch.get("photometric", "none"),
         weights="",
     )
     return TerrainVAE(

@@ -87,6 +87,10 @@ class TrainConfig:
     """Frames whose mask covers less than this share of the image are left out (and counted)."""
     select: str = "best"
     """Which weights are kept: ``best`` (lowest validation loss) or ``last``."""
+    ema_decay: float = 0.0
+    """Exponential moving average of the weights (and BatchNorm statistics), updated after every
+    optimizer step with this decay; validation, ``select`` and the kept model then use the
+    averaged weights. 0 = off (the paper)."""
     augment_flip: float = 0.5
     """Probability of a left-right mirror of a training frame and its mask (0 = off, the paper)."""
     augment_shift: float = 0.3
@@ -155,6 +159,7 @@ class TrainConfig:
             ("val_fraction", 0 < self.val_fraction < 1, "in (0, 1)"),
             ("min_mask_share", 0 <= self.min_mask_share <= 1, "in [0, 1]"),
             ("select", self.select in ("best", "last"), "'best' or 'last'"),
+            ("ema_decay", 0 <= self.ema_decay < 1, "in [0, 1)"),
             ("augment_flip", 0 <= self.augment_flip <= 1, "in [0, 1]"),
             ("augment_shift", 0 <= self.augment_shift <= 0.5, "in [0, 0.5]"),
             ("device", self.device in ("auto", "cpu", "cuda"), "'auto', 'cpu' or 'cuda'"),
@@ -346,7 +351,7 @@ def validation_loss(
     for x, m, _ in loader:
         x, m = x.to(device), m.to(device)
         recon, mu, logvar = model(x)
-        parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
+        parts = masked_vae_loss(recon, model.target(x), m, mu, logvar, cfg.beta, cfg.loss_norm)
         n = len(x)
         sums += torch.tensor(
             [parts["loss"].item() * n, parts["recon"].item() * n, parts["kl"].item() * n, n],
@@ -375,11 +380,17 @@ class _Run:
     rank: int
     world: int
     distributed: bool
+    ema: torch.optim.swa_utils.AveragedModel | None = None
     history: list[dict[str, float]] = field(default_factory=list)
     best_val: float = math.inf
     best_epoch: int = -1
     start: int = 0
     resumed_from: int | None = None
+
+    @property
+    def kept(self) -> TerrainVAE:
+        """The weights that are validated, selected and kept: the moving average, if any."""
+        return self.model if self.ema is None else self.ema.module
 
 
 @dataclass
@@ -456,7 +467,7 @@ def fit(
             if run.rank == 0:
                 _save_checkpoints(run, epoch, cfg, ckpt_dir)
                 if live is not None:
-                    _log_live(live, metrics, run.model, val_set, cfg, run.device)
+                    _log_live(live, metrics, run.kept, val_set, cfg, run.device)
                 if on_epoch is not None:
                     on_epoch(epoch + 1, metrics)
             if run.distributed:
@@ -464,13 +475,13 @@ def fit(
         if live is not None and run.start >= end and run.history:
             # resumed with every epoch already done (a setting the checkpoints do not depend on
             # changed): the last epoch's grid again, or live/plots/images, a stage output, is absent
-            _log_grid(live, run.model, val_set, cfg, run.device, int(run.history[-1]["epoch"]))
+            _log_grid(live, run.kept, val_set, cfg, run.device, int(run.history[-1]["epoch"]))
     finally:
         if live is not None:
             live.end()
 
     done = max(run.start, end) if end > run.start else run.start
-    model = run.model
+    model = run.kept
     if cfg.select == "best" and run.best_epoch > 0 and (ckpt_dir / "best.pt").is_file():
         if run.distributed:
             dist.barrier()
@@ -518,6 +529,13 @@ def _start_run(
     if init_state is not None:
         model.load_state_dict(init_state)
     model = model.to(device)
+    ema = None
+    if cfg.ema_decay > 0:
+        ema = torch.optim.swa_utils.AveragedModel(
+            model,
+            multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(cfg.ema_decay),
+            use_buffers=True,
+        )
     return _Run(
         model=model,
         optimizer=torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay),
@@ -528,6 +546,7 @@ def _start_run(
         rank=rank,
         world=world,
         distributed=distributed,
+        ema=ema,
     )
 
 
@@ -553,6 +572,8 @@ def _resume(run: _Run, cfg: TrainConfig, ckpt_dir: Path) -> None:
         ):
             run.model.load_state_dict(state["model"])
             run.optimizer.load_state_dict(state["optimizer"])
+            if run.ema is not None:
+                run.ema.load_state_dict(state["ema"])
             if run.use_amp and state.get("scaler"):
                 run.scaler.load_state_dict(state["scaler"])
             run.history = list(state["history"])
@@ -614,13 +635,15 @@ def _train_epoch(
         eps = latent_noise(rows, epoch, cfg.seed, model_cfg.bottleneck).to(run.device)
         with torch.autocast(run.device.type, dtype=torch.float16, enabled=run.use_amp):
             recon, mu, logvar = net(x, eps)
-        parts = masked_vae_loss(recon, x, m, mu, logvar, cfg.beta, cfg.loss_norm)
+        parts = masked_vae_loss(recon, run.model.target(x), m, mu, logvar, cfg.beta, cfg.loss_norm)
         loss = parts["loss"]
         _check_finite(loss, epoch, b, run.distributed, ckpt_dir)
         run.optimizer.zero_grad(set_to_none=True)
         run.scaler.scale(loss).backward()
         run.scaler.step(run.optimizer)
         run.scaler.update()
+        if run.ema is not None:
+            run.ema.update_parameters(run.model)
         n = len(x)
         sums += torch.tensor(
             [loss.item() * n, parts["recon"].item() * n, parts["kl"].item() * n],
@@ -646,11 +669,11 @@ def _end_epoch(
         seen_all = sums[3].item()
         # BatchNorm running stats are per process: validate (and keep) rank 0's, the weights
         # it saves, on every rank
-        for buf in run.model.buffers():
+        for buf in run.kept.buffers():
             dist.broadcast(buf, 0)
     else:
         seen_all = float(stats.seen)
-    val = validation_loss(run.model, val_shard, run.device, cfg, all_reduce=run.distributed)
+    val = validation_loss(run.kept, val_shard, run.device, cfg, all_reduce=run.distributed)
     metrics = {
         "epoch": epoch + 1,
         "train_loss": sums[0].item() / seen_all,
@@ -678,7 +701,7 @@ def _end_epoch(
 def _save_checkpoints(run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path) -> None:
     """best.pt when this epoch improved, the full resume state, and prune old epochs."""
     if run.best_epoch == epoch + 1:
-        _save({"state_dict": run.model.state_dict(), "epoch": epoch + 1, "val_loss":
+        _save({"state_dict": run.kept.state_dict(), "epoch": epoch + 1, "val_loss":
                run.best_val}, ckpt_dir / "best.pt")  # fmt: skip
     _save(
         {
@@ -687,6 +710,7 @@ def _save_checkpoints(run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path) -
             "epoch": epoch + 1,
             "model": run.model.state_dict(),
             "optimizer": run.optimizer.state_dict(),
+            "ema": run.ema.state_dict() if run.ema is not None else None,
             "scaler": run.scaler.state_dict() if run.use_amp else None,
             "history": run.history,
             "best_val": run.best_val,
@@ -760,6 +784,8 @@ def _log_grid(live, model, val_set, cfg: TrainConfig, device, epoch: int) -> Non
         m = torch.stack([it[1] for it in items])
         model.eval()
         with torch.no_grad():
-            recon, _, _ = model(x.to(device))
+            x = x.to(device)
+            recon, _, _ = model(x)
+            x = model.target(x).cpu()  # what the VAE reconstructs (photometric normalisation)
         grid = error_grid(x, recon.float().cpu(), m)
         live.log_image(f"reconstruction/epoch_{epoch:04d}.png", grid)
