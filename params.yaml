@@ -627,6 +627,7 @@ extract:
   workers: 2
   png_compression: 1
   scan_fields: []
+  scans: reference
 poses:
   source:
     kind: odometry

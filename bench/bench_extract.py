@@ -55,37 +55,51 @@ def _tree_bytes(folder: Path) -> int:
 
 
 def bench_one(bag_path: Path, work: Path, repeats: int) -> None:
-    params = read_params(params_for(str(bag_path), work))
-    cfg, entry, sensors = load_config(params, "tiny")
     size = bag_path.stat().st_size / 1e6
-    best_bare, best_stage, best_cp = float("inf"), float("inf"), float("inf")
+    best = {
+        "bare": float("inf"),
+        "cp": float("inf"),
+        "reference": float("inf"),
+        "copy": float("inf"),
+    }
+    written, scans = {}, {}
     for r in range(repeats):
-        sec, nbytes, frames = bare_read(bag_path, sensors)
-        best_bare = min(best_bare, sec)
-        t0 = time.perf_counter()
-        shutil.copyfile(bag_path, work / "copy.bag")
-        best_cp = min(best_cp, time.perf_counter() - t0)
-        (work / "copy.bag").unlink()
-        t0 = time.perf_counter()
-        m = extract_bag(cfg, entry, sensors, work / f"out{r}", "tiny")
-        best_stage = min(best_stage, time.perf_counter() - t0)
-        written = _tree_bytes(work / f"out{r}")
-        scans = _tree_bytes(work / f"out{r}" / "scans")
-        shutil.rmtree(work / f"out{r}")
+        for mode in ("reference", "copy"):
+            params = read_params(
+                params_for(str(bag_path), work, extra={"extract": {"scans": mode}})
+            )
+            cfg, entry, sensors = load_config(params, "tiny")
+            if mode == "reference":
+                sec, nbytes, frames = bare_read(bag_path, sensors)
+                best["bare"] = min(best["bare"], sec)
+                t0 = time.perf_counter()
+                shutil.copyfile(bag_path, work / "copy.bag")
+                best["cp"] = min(best["cp"], time.perf_counter() - t0)
+                (work / "copy.bag").unlink()
+            out = work / f"out_{mode}{r}"
+            t0 = time.perf_counter()
+            m = extract_bag(cfg, entry, sensors, out, "tiny")
+            best[mode] = min(best[mode], time.perf_counter() - t0)
+            modes = {v["mode"] for v in m["scans"].values()}
+            if modes != {mode}:
+                raise SystemExit(f"extract.scans={mode} kept the scans as {modes}")
+            written[mode] = _tree_bytes(out)
+            scans[mode] = _tree_bytes(out / "scans")
+            shutil.rmtree(out)
     mb = nbytes / 1e6
     print(f"  bag {bag_path.name}: {size:.1f} MB on disk, {mb:.1f} MB payload read, {frames} camera frames, "
           f"{m['frames']['selected']} selected ({OmegaConf.to_yaml(OmegaConf.create(m['frames']['selection'])).split()[1]})")  # fmt: skip
     print(
-        f"  bare rosbags read+deserialise: {best_bare:6.2f} s  {mb / best_bare:7.1f} MB/s  {frames / best_bare:7.1f} frames/s"
+        f"  bare rosbags read+deserialise : {best['bare']:6.3f} s  {size / best['bare']:7.1f} MB/s"
     )
-    print(
-        f"  extract stage               : {best_stage:6.2f} s  {mb / best_stage:7.1f} MB/s  {frames / best_stage:7.1f} frames/s"
-    )
-    print(f"  cp of the bag, same disk     : {best_cp:6.2f} s  {size / best_cp:7.1f} MB/s")
-    print(f"  stage / bare rate           : {best_bare / best_stage:.2f}")
-    print(f"  stage / cp rate (bag bytes) : {best_cp / best_stage:.2f} (goal >= 0.5)")
-    print(f"  bytes written per bag byte  : {written / 1e6 / size:.2f} (scans {scans / 1e6 / size:.2f}, "
-          f"images and tables {(written - scans) / 1e6 / size:.2f})")  # fmt: skip
+    print(f"  cp of the bag, same disk      : {best['cp']:6.3f} s  {size / best['cp']:7.1f} MB/s")
+    for mode in ("reference", "copy"):
+        sec = best[mode]
+        print(f"  extract, scans: {mode:<9}    : {sec:6.3f} s  {size / sec:7.1f} MB/s  "
+              f"{frames / sec:7.1f} frames/s  stage / cp {best['cp'] / sec:.2f} (goal >= 0.5)  "
+              f"stage / bare {best['bare'] / sec:.2f}  bytes written per bag byte "
+              f"{written[mode] / 1e6 / size:.4f} (scans {scans[mode] / 1e6 / size:.4f}, images and "
+              f"tables {(written[mode] - scans[mode]) / 1e6 / size:.4f})")  # fmt: skip
 
 
 def main() -> None:

@@ -152,7 +152,8 @@ def test_manifest_describes_bag_topics_and_outputs(ros1_drive):
     assert m["topics"]["/lio_sam/mapping/odometry"]["count"] == 41
     assert m["topics"]["/velodyne_left/velodyne_points"]["first_ns"] == T0 + 2000
     assert m["frames"]["available"] == 20 and m["frames"]["selected"] == 10
-    assert m["scans"]["front"] == {"folder": "scans/front/", "scans": 20, "points": 1240, "dropped": 40,
+    assert m["scans"]["front"] == {"folder": "scans/front/", "mode": "reference", "scans": 20,
+        "points": 1240, "dropped": 40,
         "fields": {"x": "float32", "y": "float32", "z": "float32", "time": "float32"},
         "fields_not_written": ["intensity", "ring"]}  # fmt: skip
 

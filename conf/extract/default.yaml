@@ -11,3 +11,4 @@ tf_dynamic: false         # also take sensor mounts from /tf when /tf_static lac
 workers: 2                # threads encoding and writing images
 png_compression: 1        # zlib level of PNGs written from raw sensor_msgs/Image (lossless)
 scan_fields: []           # LiDAR fields written beside x, y, z and the point time, e.g. [intensity, ring] (the pipeline reads none)
+scans: reference          # reference: read the scans' points from the bag (ROS1, uncompressed chunks; else copied, with an INFO line why): keep the bag where it is. copy: copy them here

@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from terrainrisk.core.config import select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.sensors import SensorsConfig
+from terrainrisk.io.bag_index import NotReferencable, ros1_raw_messages
 
 log = logging.getLogger(__name__)
 
@@ -196,8 +197,23 @@ class Bag:
             yield conn, int(t), msg
 
     def raw_messages(self, connections) -> Iterator[tuple[Any, int, bytes]]:
-        """Yield ``(connection, bag time ns, raw bytes)``; read errors become InputError."""
-        it = self.reader.messages(connections=list(connections))
+        """Yield ``(connection, bag time ns, raw bytes)``; read errors become InputError.
+
+        A ROS1 bag of uncompressed chunks is read message by message with positioned reads
+        (``bag_index.ros1_raw_messages``: the same messages in the same order, without reading the
+        chunks' other messages, e.g. the point clouds of a pass over the camera); any other
+        through rosbags.
+        """
+        connections = list(connections)
+        if not self.is_ros2 and connections:
+            try:
+                fast = ros1_raw_messages(self, connections, f"bag {self.name}")
+            except NotReferencable:
+                pass
+            else:
+                yield from fast
+                return
+        it = self.reader.messages(connections=connections)
         while True:
             try:
                 item = next(it)

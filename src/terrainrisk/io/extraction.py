@@ -10,8 +10,12 @@ writes, atomically, into ``out``:
 - ``images/``: the image files.
 - ``camera.yaml``: ``CameraModel.save`` format, from CameraInfo or ``sensors.camera.calibration``.
 - ``transforms.yaml``: extrinsics in base_link (see ``terrainrisk.io.tf``).
-- ``scans/<lidar_id>/``: every scan of each LiDAR, one raw ``.npy`` per array: x, y, z, the
-  per-point time field(s) and ``extract.scan_fields`` (see ``terrainrisk.io.scans``).
+- ``scans/<lidar_id>/``: every scan of each LiDAR (see ``terrainrisk.io.scans``). With
+  ``extract.scans: reference`` (the default) and a ROS1 bag of uncompressed chunks, an index of
+  where each scan's points lie in the bag (the points stay there: the folder needs the bag);
+  otherwise, or with ``extract.scans: copy``, one raw ``.npy`` per array: x, y, z, the per-point
+  time field(s) and ``extract.scan_fields``. A LiDAR whose scans cannot be referenced is copied,
+  with an INFO line saying why.
 - ``manifest.json``: the bag's identity, per-topic counts/types/time ranges, what was written.
 """
 
@@ -36,6 +40,7 @@ from terrainrisk.core.config import select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.sensors import SensorsConfig
 from terrainrisk.io import point_time, pointcloud2
+from terrainrisk.io.bag_index import NotReferencable, file_fingerprint, pointcloud2_refs
 from terrainrisk.io.bags import (
     BagEntry,
     bag_config,
@@ -44,11 +49,12 @@ from terrainrisk.io.bags import (
     open_bag,
 )
 from terrainrisk.io.images import IMAGE_TYPES, FrameSelector, encode_image
-from terrainrisk.io.scans import ScanWriter
+from terrainrisk.io.scans import ScanWriter, plan_reference, write_reference
 from terrainrisk.io.tf import save_transforms, tree_from_bag
 
 log = logging.getLogger(__name__)
 
+SCAN_MODES = ("reference", "copy")
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 
@@ -100,9 +106,17 @@ class ExtractConfig:
     scan_fields: list[str] = field(default_factory=list)
     """PointCloud2 fields written beside x, y, z and the per-point time (e.g. [intensity, ring]);
     the pipeline reads none of them, so by default they are not copied."""
+    scans: str = "reference"
+    """reference: index where each scan's points lie in the bag and read them from there (ROS1
+    bags of uncompressed chunks; others are copied, with an INFO line saying why): the extracted
+    folder then needs the bag where it was. copy: copy the points into the extracted folder."""
 
     def validate(self) -> None:
         self.select.validate()
+        if self.scans not in SCAN_MODES:
+            raise ConfigError(
+                f"params 'extract.scans' is '{self.scans}'; expected one of {', '.join(SCAN_MODES)}"
+            )
         if self.workers < 1 or not 0 <= self.png_compression <= 9:
             raise ConfigError("params 'extract': workers must be >= 1 and png_compression 0..9")
         bad = [f for f in self.scan_fields if not isinstance(f, str) or f in ("x", "y", "z")]
@@ -292,11 +306,24 @@ def extract_bag(
         transforms = _transforms(tree, sensors)
         selector, span = _selector(cfg.select, sensors.odometry.topic, bag)
 
+        fields = {lid: _scan_fields(lid, sensors, cfg.scan_fields) for lid in topics.lidars}
+        plans, reasons = _reference_plans(cfg, bag, topics, fields)
+        copied = _Topics(topics.images, topics.infos,
+                         {lid: cs for lid, cs in topics.lidars.items() if lid not in plans})  # fmt: skip
         with atomic_dir(out) as tmp:
             (tmp / "images").mkdir()
             (tmp / "scans").mkdir()
-            fields = {lid: _scan_fields(lid, sensors, cfg.scan_fields) for lid in topics.lidars}
-            passed = _MainPass(cfg, bag, tmp, selector, span, topics, cam.image_topic, fields).run()
+            with ThreadPoolExecutor(1) as ref_pool:  # the index reads x, y, z beside the main pass
+                refs = _start_references(ref_pool, plans, entry, bag, tmp, source)
+                passed = _MainPass(
+                    cfg, bag, tmp, selector, span, copied, cam.image_topic, fields
+                ).run()
+                referenced = {lid: f.result() for lid, f in refs.items()}
+            passed.scans = _scans_summary(topics, passed.scans, referenced, reasons, cfg.scans)
+            for lid, plan in plans.items():
+                passed.topic_stats[topics.lidars[lid][0].topic] = {
+                    "first_ns": plan.refs[0].time_ns, "last_ns": plan.refs[-1].time_ns,
+                }  # fmt: skip
             camera = calib if calib is not None else passed.camera
             if camera is None:
                 raise InputError(
@@ -321,6 +348,50 @@ def extract_bag(
             )
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest
+
+
+def _reference_plans(cfg: ExtractConfig, bag, topics: _Topics, fields: dict):
+    """Per LiDAR, the plan of its scans' index in the bag (``extract.scans: reference``), or why
+    its scans are copied."""
+    plans, reasons = {}, {}
+    if cfg.scans != "reference":
+        return plans, reasons
+    for lid, conns in topics.lidars.items():
+        source = f"LiDAR '{lid}' topic {conns[0].topic}"
+        try:
+            refs = pointcloud2_refs(bag, conns, source)
+            if refs:  # none: the copy says the topic has no messages
+                plans[lid] = plan_reference(refs, source, fields[lid])
+        except NotReferencable as e:
+            reasons[lid] = str(e)
+            log.info("LiDAR '%s': scans copied into the extracted folder (extract.scans: "
+                     "reference is not possible: %s)", lid, e)  # fmt: skip
+    return plans, reasons
+
+
+def _start_references(pool, plans: dict, entry: BagEntry, bag, tmp: Path, source: str) -> dict:
+    """Start writing the index of each planned LiDAR (futures of their summaries)."""
+    if not plans:
+        return {}
+    given = [entry.path] if isinstance(entry.path, str) else list(entry.path)
+    files = [{"path": str(g), **file_fingerprint(p)} for g, p in zip(given, bag.paths, strict=True)]
+    ident = {"source": source, "files": files}
+    return {
+        lid: pool.submit(write_reference, tmp / "scans" / lid, plan, ident, bag.paths)
+        for lid, plan in plans.items()
+    }
+
+
+def _scans_summary(topics: _Topics, copied: dict, referenced: dict, reasons: dict, mode: str):
+    """manifest.json's ``scans``, per LiDAR in the configured order: how its scans are kept."""
+    out = {}
+    for lid in topics.lidars:
+        if lid in referenced:
+            out[lid] = {"folder": f"scans/{lid}/", "mode": "reference", **referenced[lid]}
+        else:
+            why = {"reason": reasons[lid]} if lid in reasons else {}
+            out[lid] = {"folder": f"scans/{lid}/", "mode": "copy", **why, **copied[lid]}
+    return out
 
 
 @dataclass

@@ -66,17 +66,40 @@ def decode(msg, source: str = "PointCloud2") -> tuple[dict[str, np.ndarray], int
         ]
         data = np.concatenate(rows)  # a loop over rows (not points) to strip row padding
     points = np.frombuffer(data[: height * row_bytes], dtype=dtype, count=height * width)
+    return valid_fields(points, names)
+
+
+def valid_fields(points: np.ndarray, names) -> tuple[dict[str, np.ndarray], int]:
+    """``{field: array}`` of the valid points of a structured array of points (``decode``'s rule:
+    finite and not exactly (0, 0, 0)); native byte order, x, y, z as float32. The fields are
+    ``names`` (in that order), and the number of points dropped.
+
+    ``decode`` and the reader of scans indexed in the bag (``terrainrisk.io.scans``) both go
+    through here, so the copied and the referenced scans read alike.
+    """
     # validity on the float fields themselves (no float64 copy of xyz): finite and not (0, 0, 0)
-    x, y, z = points["x"], points["y"], points["z"]
-    valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
+    valid = valid_mask(points)
     out = {}
     for n in names:
         a = points[n][valid]  # boolean indexing copies out of the message buffer
         out[n] = a if a.dtype.isnative else a.astype(a.dtype.newbyteorder("="))
     for c in ("x", "y", "z"):
-        if out[c].dtype != np.float32:
+        if c in out and out[c].dtype != np.float32:
             out[c] = out[c].astype(np.float32)
     return out, int((~valid).sum())
+
+
+def valid_mask(points: np.ndarray) -> np.ndarray:
+    """Points with finite x, y, z that are not exactly (0, 0, 0) ("no return" of drivers)."""
+    x, y, z = points["x"], points["y"], points["z"]
+    return np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))
+
+
+def kept_dtype(name: str, dtype: np.dtype) -> np.dtype:
+    """The dtype ``valid_fields`` gives field ``name`` of ``dtype`` (native order; x, y, z: float32)."""
+    if name in ("x", "y", "z"):
+        return np.dtype(np.float32)
+    return dtype if dtype.isnative else dtype.newbyteorder("=")
 
 
 def encode(fields: dict[str, np.ndarray]) -> tuple[list[tuple[str, int, int, int]], int, bytes]:
