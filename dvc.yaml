@@ -93,6 +93,9 @@ stages:
     do:
       cmd: python -m stages.clouds --bag-id '${key}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --out 'data/clouds/${key}'
       deps:
+        # the bag: with extract.scans: reference, data/extracted/<bag>/scans/ is an index into it
+        # and the points are read from the bag itself
+        - ${item.path}
         - data/extracted/${key}
         - data/poses/${key}
         - stages/__init__.py
@@ -138,6 +141,7 @@ stages:
     do:
       cmd: python -m stages.labels --bag-id '${key}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --clouds 'data/clouds/${key}' --out 'data/labels/${item.site}/${key}'
       deps:
+        - ${item.path}  # the bag: the scans' points are read from it (extract.scans: reference)
         - data/extracted/${key}
         - data/poses/${key}
         - data/clouds/${key}
@@ -205,6 +209,10 @@ stages:
       cmd: python -m stages.score --bag-id '${key}' --truth '${item.path}' --extracted 'data/extracted/${key}' --poses 'data/poses/${key}' --clouds 'data/clouds/${key}' --labels 'data/labels/${item.site}/${key}' --out 'metrics/score/${key}'
       deps:
         - ${item.path}
+        # the bag, whose scans' points score reads (extract.scans: reference): truth exists only for
+        # simulated drives, whose bag simulate writes to data/raw/<bag id>.bag (dvc.yaml cannot
+        # look up dataset.bags.<bag id>.path from here: DVC has no nested interpolation)
+        - data/raw/${key}.bag
         - data/extracted/${key}
         - data/poses/${key}
         - data/clouds/${key}

@@ -82,6 +82,7 @@ class DriveSpec:
     time_layout: str = "velodyne"
     clock_offset_s: float = 0.0
     noise: bool = False  # textured images (realistic JPEG sizes, for benchmarks)
+    compression: str | None = None  # ROS1 chunk compression: None, "bz2" or "lz4"
 
 
 def _header(store, stamp_ns: int, frame: str, ros2: bool):
@@ -258,6 +259,8 @@ def write_drive(path: Path, spec: DriveSpec | None = None) -> Path:
 
         store = ros1_typestore()
         writer = Writer(path)
+        if spec.compression:
+            writer.set_compression(Writer.CompressionFormat[spec.compression.upper()])
         ser = store.serialize_ros1
     msgs: list[tuple[int, str, str, object]] = []  # (bag time, topic, type, msg)
     if spec.tf_static:

@@ -49,7 +49,7 @@ from terrainrisk.io.bags import (
     open_bag,
 )
 from terrainrisk.io.images import IMAGE_TYPES, FrameSelector, encode_image
-from terrainrisk.io.scans import ScanWriter, plan_reference, write_reference
+from terrainrisk.io.scans import ScanWriter, plan_reference, valid_counts, write_reference
 from terrainrisk.io.tf import save_transforms, tree_from_bag
 
 log = logging.getLogger(__name__)
@@ -298,55 +298,57 @@ def extract_bag(
                 f"bag {bag.name} holds no messages; expected camera, LiDAR and TF topics"
             )
         topics, calib = _topics(bag, sensors)
-        tree = tree_from_bag(
-            bag, sensors.tf_static_topic, sensors.tf_topic if cfg.tf_dynamic else None
-        )
-        if cfg.tf_dynamic:
-            tree.dynamic_as_static()
-        transforms = _transforms(tree, sensors)
-        selector, span = _selector(cfg.select, sensors.odometry.topic, bag)
-
         fields = {lid: _scan_fields(lid, sensors, cfg.scan_fields) for lid in topics.lidars}
         plans, reasons = _reference_plans(cfg, bag, topics, fields)
         copied = _Topics(topics.images, topics.infos,
                          {lid: cs for lid, cs in topics.lidars.items() if lid not in plans})  # fmt: skip
-        with atomic_dir(out) as tmp:
-            (tmp / "images").mkdir()
-            (tmp / "scans").mkdir()
-            with ThreadPoolExecutor(1) as ref_pool:  # the index reads x, y, z beside the main pass
-                refs = _start_references(ref_pool, plans, entry, bag, tmp, source)
+        # the index counts the valid points of each scan (reading x, y, z) beside everything else
+        with ThreadPoolExecutor(1) as ref_pool:
+            counting = _start_references(ref_pool, plans, entry, bag, source)
+            tree = tree_from_bag(
+                bag, sensors.tf_static_topic, sensors.tf_topic if cfg.tf_dynamic else None
+            )
+            if cfg.tf_dynamic:
+                tree.dynamic_as_static()
+            transforms = _transforms(tree, sensors)
+            selector, span = _selector(cfg.select, sensors.odometry.topic, bag)
+            with atomic_dir(out) as tmp:
+                (tmp / "images").mkdir()
+                (tmp / "scans").mkdir()
                 passed = _MainPass(
                     cfg, bag, tmp, selector, span, copied, cam.image_topic, fields
                 ).run()
-                referenced = {lid: f.result() for lid, f in refs.items()}
-            passed.scans = _scans_summary(topics, passed.scans, referenced, reasons, cfg.scans)
-            for lid, plan in plans.items():
-                passed.topic_stats[topics.lidars[lid][0].topic] = {
-                    "first_ns": plan.refs[0].time_ns, "last_ns": plan.refs[-1].time_ns,
-                }  # fmt: skip
-            camera = calib if calib is not None else passed.camera
-            if camera is None:
-                raise InputError(
-                    f"bag {bag.name}: camera info topic '{cam.info_topic}' has no messages"
-                )
-            if not passed.rows:
-                raise InputError(
-                    f"bag {bag.name}: no camera frames selected from '{cam.image_topic}' ({passed.n_frames} frames, "
-                    f"{passed.n_outside} outside the odometry span {span})"
-                )
-            frames = (
-                pd.DataFrame(passed.rows)
-                .sort_values("stamp_ns", kind="stable")
-                .reset_index(drop=True)
-            )
-            _check_camera(camera, frames, cam.frame)
-            frames.to_parquet(tmp / "frames.parquet", index=False)
-            camera.save(tmp / "camera.yaml")
-            save_transforms(tmp / "transforms.yaml", transforms)
-            manifest = _manifest(
-                bag_id, ident, bag, cfg.select, cam, passed, span, frames, calib, camera, tree
-            )
-            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+                referenced = _write_references(tmp, plans, counting, bag)
+                manifest = _finish(tmp, bag_id, ident, bag, cfg, cam, calib, passed, span, tree,
+                                   transforms, topics, plans, referenced, reasons)  # fmt: skip
+    return manifest
+
+
+def _finish(tmp, bag_id, ident, bag, cfg, cam, calib, passed, span, tree, transforms, topics,
+            plans, referenced, reasons) -> dict:  # fmt: skip
+    """Write frames.parquet, camera.yaml, transforms.yaml and manifest.json into ``tmp``."""
+    passed.scans = _scans_summary(topics, passed.scans, referenced, reasons, cfg.scans)
+    for lid, plan in plans.items():
+        passed.topic_stats[topics.lidars[lid][0].topic] = {
+            "first_ns": plan.refs[0].time_ns, "last_ns": plan.refs[-1].time_ns,
+        }  # fmt: skip
+    camera = calib if calib is not None else passed.camera
+    if camera is None:
+        raise InputError(f"bag {bag.name}: camera info topic '{cam.info_topic}' has no messages")
+    if not passed.rows:
+        raise InputError(
+            f"bag {bag.name}: no camera frames selected from '{cam.image_topic}' ({passed.n_frames} frames, "
+            f"{passed.n_outside} outside the odometry span {span})"
+        )
+    frames = pd.DataFrame(passed.rows).sort_values("stamp_ns", kind="stable").reset_index(drop=True)
+    _check_camera(camera, frames, cam.frame)
+    frames.to_parquet(tmp / "frames.parquet", index=False)
+    camera.save(tmp / "camera.yaml")
+    save_transforms(tmp / "transforms.yaml", transforms)
+    manifest = _manifest(
+        bag_id, ident, bag, cfg.select, cam, passed, span, frames, calib, camera, tree
+    )
+    (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest
 
 
@@ -369,15 +371,31 @@ def _reference_plans(cfg: ExtractConfig, bag, topics: _Topics, fields: dict):
     return plans, reasons
 
 
-def _start_references(pool, plans: dict, entry: BagEntry, bag, tmp: Path, source: str) -> dict:
-    """Start writing the index of each planned LiDAR (futures of their summaries)."""
+def _start_references(pool, plans: dict, entry: BagEntry, bag, source: str) -> dict:
+    """Start counting the valid points of each planned LiDAR's scans; ``{lid: future}`` and,
+    under ``None``, the future of the bag's identity for ``reference.json``."""
     if not plans:
         return {}
     given = [entry.path] if isinstance(entry.path, str) else list(entry.path)
-    files = [{"path": str(g), **file_fingerprint(p)} for g, p in zip(given, bag.paths, strict=True)]
-    ident = {"source": source, "files": files}
+
+    def identity() -> dict:
+        files = [
+            {"path": str(g), **file_fingerprint(p)} for g, p in zip(given, bag.paths, strict=True)
+        ]
+        return {"source": source, "files": files}
+
+    out = {lid: pool.submit(valid_counts, plan, bag.paths) for lid, plan in plans.items()}
+    out[None] = pool.submit(identity)
+    return out
+
+
+def _write_references(tmp: Path, plans: dict, counting: dict, bag) -> dict:
+    """Write each planned LiDAR's index (``scans/<lid>/``); their summaries."""
+    if not plans:
+        return {}
+    ident = counting[None].result()
     return {
-        lid: pool.submit(write_reference, tmp / "scans" / lid, plan, ident, bag.paths)
+        lid: write_reference(tmp / "scans" / lid, plan, ident, counting[lid].result())
         for lid, plan in plans.items()
     }
 

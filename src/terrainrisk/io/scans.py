@@ -257,7 +257,7 @@ def plan_reference(
     return ReferencePlan(source, refs, first.fields, first.is_bigendian, kept, names)
 
 
-def _valid_counts(plan: ReferencePlan, paths: Sequence[Path]) -> np.ndarray:
+def valid_counts(plan: ReferencePlan, paths: Sequence[Path]) -> np.ndarray:
     """Valid points per scan (``pointcloud2.valid_mask``), reading x, y, z of each scan once."""
     out = np.zeros(len(plan.refs), np.int64)
     fds: dict[int, int] = {}
@@ -283,19 +283,17 @@ def _valid_counts(plan: ReferencePlan, paths: Sequence[Path]) -> np.ndarray:
     return out
 
 
-def write_reference(
-    folder: str | Path, plan: ReferencePlan, bag: dict, paths: Sequence[Path]
-) -> dict:
+def write_reference(folder: str | Path, plan: ReferencePlan, bag: dict, valid: np.ndarray) -> dict:
     """Write the index of ``plan``'s scans into ``folder`` (the layout above).
 
     ``bag``: the bag's identity for ``reference.json`` (``source``: the params key of its path;
     ``files``: per file its path as configured, ``bytes`` and ``sha256`` of ``file_fingerprint``);
-    ``paths``: the files to read now. Returns the summary ``ScanWriter.close`` returns.
+    ``valid``: the valid points of each scan (``valid_counts``). Returns the summary
+    ``ScanWriter.close`` returns.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=False)
     refs = plan.refs
-    valid = _valid_counts(plan, paths)
     stamps = np.array([r.stamp_ns for r in refs], np.int64)
     order = np.argsort(stamps, kind="stable")
     points = np.array([r.height * r.width for r in refs], np.int64)[order]
