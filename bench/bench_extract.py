@@ -6,11 +6,13 @@ Without ``--bag`` it writes a simulator-style ROS1 bag per image size (textured 
 10 Hz, CameraInfo, /tf_static, three VLP-32C-sized PointCloud2 topics at 10 Hz, odometry) into a
 temporary folder. The bare loop reads and deserialises exactly the messages the stage reads
 (camera, camera info, LiDARs, /tf_static); `cp` copies the bag to the same disk (neither is synced
-to disk, and each reads the bag from the file cache, as the stage does in a pipeline). All are
-timed in the same run. Prints MB/s (bag bytes per second) for each, the ratios extract / cp and
-extract / bare read, and the bytes extract wrote per bag byte (images and scans: the scans keep
-only x, y, z and the point time, 16 of the simulator's 22 bytes per point, and each point is
-written once).
+to disk, and each reads the bag from the file cache, as the stage does in a pipeline). The stage
+runs twice per repeat, with ``extract.scans: reference`` (the default: the scans stay in the bag,
+``scans/<lidar>/`` is an index into it; the stage still reads x, y, z of every point once, to count
+the valid ones) and with ``extract.scans: copy`` (x, y, z and the point time copied out, 16 of the
+simulator's 22 bytes per point, each point written once). All are timed in the same run. Prints,
+per mode, the bag MB/s, the ratios extract / cp and extract / bare read, and the bytes extract
+wrote per bag byte (scans, and images and tables).
 """
 
 from __future__ import annotations

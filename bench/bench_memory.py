@@ -13,7 +13,8 @@ kernel's ``ru_maxrss`` is no use here: a child keeps the peak of the parent it w
 The last column of the summary is the ratio of the longest drive's peak to the shortest's
 (the issue's target: <= 1.2 for 300 s against 10 s). The drive's scan data grows with its length
 (bag size printed); memory that does not is what the stages are built for: the scans are read one
-window at a time from ``scans/<lidar>/*.npy``, and the clouds' keep flags are streamed to disk.
+window at a time (from the bag, or from ``scans/<lidar>/*.npy`` with ``extract.scans: copy``), and
+the clouds' keep flags are streamed to disk.
 """
 
 from __future__ import annotations
