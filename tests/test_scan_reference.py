@@ -348,3 +348,21 @@ def test_split_bags_reference_each_file(tmp_path):
     ref = ScanStore.open(tmp_path / "ref")
     assert np.load(tmp_path / "ref/bag_file.npy").tolist() == [0, 0, 0, 1, 1, 1]
     assert_same_reads(ScanStore.open(tmp_path / "copy"), ref)
+
+
+def test_positioned_reads_yield_what_rosbags_yields(tmp_path):
+    """Bag.raw_messages reads ROS1 messages in place: the same messages, bytes and order as
+    rosbags' chunk reads, for any subset of connections and for split files (with time ties)."""
+    a = write_drive(tmp_path / "a.bag", DriveSpec(duration_s=1.0, points=16))
+    b = write_drive(tmp_path / "b.bag", DriveSpec(duration_s=0.5, points=8, odom_hz=40))
+
+    def key(items):
+        return [(c.topic, id(c.owner), t, bytes(raw)) for c, t, raw in items]
+
+    for paths in ([a], [a, b]):
+        with open_bag(paths) as bag:
+            conns = list(bag.reader.connections)
+            for subset in (conns, conns[::2], conns[1:2], conns[::-1]):
+                fast = key(bag.raw_messages(subset))
+                slow = key(bag.reader.messages(connections=list(subset)))
+                assert fast == slow and len(fast) > 0

@@ -67,35 +67,42 @@ def _none_decompressor():
     return r1.decompressors["none"], {id(v): k for k, v in r1.decompressors.items()}
 
 
-def _entries(bag, conns) -> list[tuple[int, int, object, object, object]]:
+def _tagged(index, f: int, owner, conn):
+    for e in index:
+        yield e.time, f, owner, conn, e
+
+
+def _entries(bag, conns, source: str):
     """``(bag time, file index, reader, connection, IndexData)`` of ``conns`` in the order
     ``AnyReader.messages`` yields them: per file a merge of the connections' sorted indexes (ties in
-    the connections' order), files merged by time (ties in rosbags' order of the readers)."""
+    the connections' order), files merged by time (ties in rosbags' order of the readers). Lazy
+    (rosbags holds the index; this holds a cursor into it).
+
+    Raises:
+        NotReferencable: the bag is not ROS1, a file holding ``conns`` has a compressed chunk, or
+            rosbags' reader does not expose its index as expected.
+    """
     if bag.is_ros2:
         raise NotReferencable(f"the bag is ROS2 ({bag.storage()}); only ROS1 chunks are indexed")
-    readers = list(bag.reader.readers)
-    file_of = {id(r): i for i, r in enumerate(readers)}
     try:
+        readers = list(bag.reader.readers)
+        file_of = {id(r): i for i, r in enumerate(readers)}
+        none, names = _none_decompressor()
         streams = []
         for owner, cs in groupby(sorted(conns, key=lambda c: id(c.owner)), key=lambda c: c.owner):
             f = file_of[id(owner)]
-            per_conn = [[(e.time, f, owner, c, e) for e in owner.indexes[c.id]] for c in cs]
+            for pos, chunk in owner.chunks.items():
+                if chunk.decompressor is not none:
+                    kind = names.get(id(chunk.decompressor), "compressed")
+                    raise NotReferencable(
+                        f"{source}: the bag's chunks are {kind}-compressed (chunk at byte {pos} "
+                        f"of {owner.path}); the messages are not in the file as they are"
+                    )
+            per_conn = [_tagged(owner.indexes[c.id], f, owner, c) for c in cs]
             streams.append(heapq.merge(*per_conn, key=lambda x: x[0]))
-        return list(heapq.merge(*streams, key=lambda x: x[0]))
     except (AttributeError, KeyError, TypeError) as e:  # pragma: no cover - other rosbags internals
         raise NotReferencable(f"rosbags' ROS1 reader does not expose its index here ({e})") from e
-
-
-def _check_uncompressed(entries, source: str) -> None:
-    none, names = _none_decompressor()
-    for _, _, owner, _, e in entries:
-        chunk = owner.chunks[e.chunk_pos]
-        if chunk.decompressor is not none:
-            kind = names.get(id(chunk.decompressor), "compressed")
-            raise NotReferencable(
-                f"{source}: the bag's chunks are {kind}-compressed (chunk at byte "
-                f"{e.chunk_pos} of {owner.path}); the messages are not in the file as they are"
-            )
+    return heapq.merge(*streams, key=lambda x: x[0])
 
 
 def ros1_raw_messages(bag, conns, source: str):
@@ -107,9 +114,7 @@ def ros1_raw_messages(bag, conns, source: str):
             chunks (read it through rosbags then).
         InputError: a record is not where the index says (truncated or corrupt bag).
     """
-    entries = _entries(bag, conns)
-    _check_uncompressed(entries, source)
-    return _raw(entries, source)
+    return _raw(_entries(bag, conns, source), source)
 
 
 def _raw(entries, source: str):
@@ -222,8 +227,7 @@ def pointcloud2_refs(bag, conns, source: str) -> list[CloudRef]:
         NotReferencable: the messages cannot be read in place (the reason).
         InputError: the bag's index points at something that is not a message (corrupt bag).
     """
-    entries = _entries(bag, conns)
-    _check_uncompressed(entries, source)
+    entries = _entries(bag, conns, source)
     files: dict[int, _File] = {}
     out = []
     try:
