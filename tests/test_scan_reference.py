@@ -366,3 +366,14 @@ def test_positioned_reads_yield_what_rosbags_yields(tmp_path):
                 fast = key(bag.raw_messages(subset))
                 slow = key(bag.reader.messages(connections=list(subset)))
                 assert fast == slow and len(fast) > 0
+
+
+def test_stages_reading_scans_depend_on_the_bag():
+    """clouds, labels and score read the points from the bag: DVC must re-run them when it changes."""
+    import yaml
+    from simtiny import ROOT
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    for name in ("extract", "poses", "clouds", "labels"):
+        assert "${item.path}" in stages[name]["do"]["deps"], name  # foreach over dataset.bags
+    assert "data/raw/${key}.bag" in stages["score"]["do"]["deps"]  # foreach over dataset.truth
