@@ -631,6 +631,7 @@ extract:
   workers: 2
   png_compression: 1
   scan_fields: []
+  scans: reference
 poses:
   source:
     kind: odometry
