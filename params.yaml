@@ -516,7 +516,7 @@ model:
     - 16
     decoder_upsample: nearest
     norm: batch
-    photometric: none
+    photometric: scale
     weights: ''
     features:
     - a_centred
@@ -549,7 +549,7 @@ train:
   split_blocks: 10
   min_mask_share: 0.01
   select: best
-  ema_decay: 0.0
+  ema_decay: 0.99
   augment_flip: 0.5
   augment_shift: 0.3
   shuffle: true

@@ -213,7 +213,8 @@ def test_a_planted_checkpoint_is_not_executed(tmp_path: Path, caplog) -> None:
 def test_moving_average_of_the_weights_is_kept_and_resumed(tmp_path: Path) -> None:
     train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)
     cfg = tiny_cfg(epochs=3, ema_decay=0.9, select="last")
-    raw = fit(TINY_MODEL, tiny_cfg(epochs=3, select="last"), train, val, tmp_path / "raw")
+    raw = fit(TINY_MODEL, tiny_cfg(epochs=3, select="last", ema_decay=0.0), train, val,
+              tmp_path / "raw")  # fmt: skip
     full = fit(TINY_MODEL, cfg, train, val, tmp_path / "a")
     # the same steps (same seed), but the kept weights are the average, not the last step's
     ck = torch.load(tmp_path / "a/epoch_0003.pt", weights_only=True)

@@ -87,10 +87,10 @@ class TrainConfig:
     """Frames whose mask covers less than this share of the image are left out (and counted)."""
     select: str = "best"
     """Which weights are kept: ``best`` (lowest validation loss) or ``last``."""
-    ema_decay: float = 0.0
+    ema_decay: float = 0.99
     """Exponential moving average of the weights (and BatchNorm statistics), updated after every
     optimizer step with this decay; validation, ``select`` and the kept model then use the
-    averaged weights. 0 = off (the paper)."""
+    averaged weights. 0 = off (the paper; `conf/train/paper.yaml`)."""
     augment_flip: float = 0.5
     """Probability of a left-right mirror of a training frame and its mask (0 = off, the paper)."""
     augment_shift: float = 0.3
@@ -454,6 +454,12 @@ def fit(
     live = _open_live(live_dir, run.history) if run.rank == 0 and live_dir is not None else None
 
     end = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
+    steps = cfg.epochs * len(loader)
+    if run.ema is not None and run.rank == 0 and steps * (1.0 - cfg.ema_decay) < 3.0:
+        log.warning("train.ema_decay %g averages over ~%.0f optimizer steps, more than a third of "
+                    "this run's %d: the kept weights stay close to the first ones; lower it "
+                    "(e.g. %.2f) or set 0", cfg.ema_decay, 1.0 / (1.0 - cfg.ema_decay), steps,
+                    max(0.0, 1.0 - 3.0 / max(steps, 1)))  # fmt: skip
     n_images = 0
     train_time = wait_time = 0.0
     try:
