@@ -222,10 +222,10 @@ def test_s3_remote_roundtrip_and_failed_push(tiny_repo, tmp_path):
 def test_model_ablation_reruns_only_train_evaluate_report(tiny_repo):
     import torch
 
+    # one seed (model.vae50.seeds): what is tested is what re-runs, and resnet50 is slow to train
+    ablation = ["model=resnet50", "model.vae50.bottleneck=512", "model.vae50.seeds=1"]
     res = run(
-        [*DVC, "exp", "run", "-S", "model=resnet50", "-S", "model.vae50.bottleneck=512"],
-        tiny_repo,
-        timeout=900,
+        [*DVC, "exp", "run", *[a for s in ablation for a in ("-S", s)]], tiny_repo, timeout=900
     )
     ran = {
         line.split("'")[1] for line in res.stdout.splitlines() if line.startswith("Running stage")
