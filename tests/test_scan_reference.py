@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,19 +107,11 @@ def test_bag_moved_deleted_or_changed_is_an_error(drive, tmp_path):
     meta = json.loads((folder / "scans/front/reference.json").read_text())
     assert meta["bag"]["files"][0]["path"] == str(bag)
     # the bag gone from where extract found it
-    for lid in ("front",):
-        m = dict(meta)
-        m["bag"] = {
-            **meta["bag"],
-            "files": [{**meta["bag"]["files"][0], "path": str(tmp_path / "gone.bag")}],
-        }
-        (folder / f"scans/{lid}/reference.json").write_text(json.dumps(m))
+    _point_reference_at(folder / "scans/front", tmp_path / "gone.bag")
     with pytest.raises(InputError, match=r"gone\.bag.*not found.*re-run the extract stage"):
         ScanStore.open(folder / "scans/front")
     # another file at the bag's path: a different size, then the same size with other contents
-    m = dict(meta)
-    m["bag"] = {**meta["bag"], "files": [{**meta["bag"]["files"][0], "path": str(moved)}]}
-    (folder / "scans/front/reference.json").write_text(json.dumps(m))
+    _point_reference_at(folder / "scans/front", moved)
     ScanStore.open(folder / "scans/front")  # an identical copy is fine
     with open(moved, "ab") as fh:
         fh.write(b"\0")
@@ -135,11 +128,9 @@ def test_points_changed_after_open_is_an_error(drive, tmp_path):
     _, bag, ref, _ = drive
     moved = tmp_path / "d.bag"
     shutil.copyfile(bag, moved)
-    meta = json.loads((ref / "scans/front/reference.json").read_text())
     folder = tmp_path / "front"
     shutil.copytree(ref / "scans/front", folder)
-    meta["bag"]["files"][0]["path"] = str(moved)
-    (folder / "reference.json").write_text(json.dumps(meta))
+    _point_reference_at(folder, moved)
     store = ScanStore.open(folder)
     pos = int(np.load(folder / "bag_pos.npy")[4])
     data = bytearray(moved.read_bytes())
@@ -189,6 +180,14 @@ def test_bad_scans_setting_is_a_config_error(tmp_path):
 
 
 # --- clouds as drivers write them: byte order, float64, organised, extra fields, empty scans -----
+
+
+def _point_reference_at(scan_folder: Path, bag: Path) -> None:
+    """Rewrite a referenced scan folder's reference.json so that its (one) bag file is ``bag``."""
+    meta_file = scan_folder / "reference.json"
+    meta = json.loads(meta_file.read_text())
+    meta["bag"]["files"][0]["path"] = str(bag)
+    meta_file.write_text(json.dumps(meta))
 
 
 def _cloud(store, stamp_ns, fields: dict[str, np.ndarray], height=1, bigendian=False, pad=0):
