@@ -10,11 +10,16 @@ setup:                ## create/refresh .venv from uv.lock (idempotent)
 repro: setup          ## run the whole DVC pipeline on the embedded synthetic default
 	dvc repro
 
+# The suite runs on every core (pytest-xdist): one worker per usable core, each test file on one
+# worker, so that a file's module fixtures (the tiny `dvc repro`) are built once. `-n 0` runs it in
+# one process (e.g. `python -m pytest -n 0 tests/test_x.py`).
+PYTEST := python -m pytest -n auto --dist loadfile
+
 test: setup           ## run the whole test suite (real-fixture tests need TERRAINRISK_REAL_FIXTURES)
-	python -m pytest
+	$(PYTEST)
 
 test-fast: setup      ## skip the slow end-to-end and remote tests
-	python -m pytest -m "not slow"
+	$(PYTEST) -m "not slow"
 
 params:               ## regenerate params.yaml from conf/ (as `dvc exp run` does)
 	python tools/compose_params.py $(if $(FORCE),--force)

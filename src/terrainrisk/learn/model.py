@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torchvision
 from torch import nn
 
 from terrainrisk.core.errors import ConfigError, InputError
@@ -247,6 +246,10 @@ class TerrainVAE(nn.Module):
         self.input_size = check_input_size(cfg, input_size)
         self.photometric = cfg.photometric
         self.latent = cfg.bottleneck
+        # imported here, not at the top: torchvision's import takes ~5 s on a 2-core vm (it loads
+        # every model and torch's compiler), which the density stages and evaluations don't need
+        import torchvision
+
         make = getattr(torchvision.models, cfg.backbone)
         encoder = make(weights=None, norm_layer=_norm_layer(cfg.norm))
         if cfg.weights:
