@@ -245,6 +245,7 @@ def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
     scans, out = _job_scans(), np.zeros(len(keys), np.int64)
     dust_cfg = job.cfg.dust
     trees: dict = {}  # the dust test's reference trees, built once per scan of this chunk
+    loaded: dict = {}  # and their spilled points and keep flags, read once
     for row, (lid, i) in enumerate(keys):
         xyz = np.load(_spill(job, "t", lid, i), mmap_mode="r")
         pre_dust = np.load(_spill(job, "k", lid, i))
@@ -254,17 +255,18 @@ def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
             if uses_neighbours(dust_cfg)
             else []
         )
-        nbs = [k for k in nbs if _spill(job, "t", *k).is_file()]  # those with a pose
-        refs = [(np.load(_spill(job, "t", *k), mmap_mode="r"), np.load(_spill(job, "k", *k)))
-                for k in nbs]  # fmt: skip
-        for k, ref in zip(nbs, refs, strict=True):
-            if k not in trees:
-                trees[k] = reference_tree(*ref)
+        nbs = [k for k in nbs if k in loaded or _spill(job, "t", *k).is_file()]  # with a pose
+        for k in nbs:
+            if k not in loaded:
+                loaded[k] = (np.load(_spill(job, "t", *k), mmap_mode="r"),
+                             np.load(_spill(job, "k", *k)))  # fmt: skip
+                trees[k] = reference_tree(*loaded[k])
+        refs = [loaded[k] for k in nbs]
         keep, counts = dust_filter(xyz, pre_dust, {}, origin, refs, dust_cfg,
                                    [trees[k] for k in nbs])  # fmt: skip
         for k in [k for k in trees if k not in nbs]:  # the chunk walks the scans in order:
             if k[0] == lid and k[1] < i - 2 * dust_cfg.temporal_scans:  # older ones are done
-                del trees[k]
+                del trees[k], loaded[k]
         ps = processed_scan(scans[lid], i, xyz, keep, counts)
         np.save(_spill(job, "x", lid, i), ps.xyz)
         np.save(_spill(job, "s", lid, i), ps.src)
@@ -281,15 +283,27 @@ class SpilledScans:
     def __init__(self, job: ScanJob, stamps: dict[str, np.ndarray]):
         self.job, self.p = job, job.cfg
         self.scans = {lid: _Stamps(st) for lid, st in stamps.items()}
+        # a worker's frames are consecutive and their windows overlap: each scan is read from the
+        # spill once while it stays in the window (~6x fewer reads on the default), not per frame
+        self._read: dict[tuple[str, int], ProcessedScan | None] = {}
 
     def get(self, lidar: str, i: int) -> ProcessedScan | None:
-        x = _spill(self.job, "x", lidar, i)
-        if not x.is_file():
-            return None
-        return ProcessedScan(np.load(x), np.load(_spill(self.job, "s", lidar, i)), {}, None)
+        key = (lidar, i)
+        if key not in self._read:
+            x = _spill(self.job, "x", lidar, i)
+            self._read[key] = (
+                ProcessedScan(np.load(x), np.load(_spill(self.job, "s", lidar, i)), {}, None)
+                if x.is_file()
+                else None
+            )
+        return self._read[key]
 
     def evict_before(self, t_ns: int) -> None:
-        pass
+        """Forget the scans stamped before ``t_ns`` (``camera_frame_cloud`` calls it with its
+        window's start: frames come in time order, so no later frame reads them)."""
+        self._read = {
+            k: v for k, v in self._read.items() if self.scans[k[0]].stamp_ns[k[1]] >= t_ns
+        }
 
 
 @dataclass

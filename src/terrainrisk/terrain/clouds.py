@@ -248,13 +248,17 @@ def local_plane(z: np.ndarray, weight: np.ndarray, sigma_cells: float,
     # (correlate1d flips nothing: the offset u is neighbour minus centre)
     k1, k2 = u * k0, u * u * k0
 
-    def sep(a: np.ndarray, ka: np.ndarray, kb: np.ndarray) -> np.ndarray:
-        t = ndimage.correlate1d(a, ka, axis=0, mode="constant")
+    def rows(a: np.ndarray, ka: np.ndarray) -> np.ndarray:
+        return ndimage.correlate1d(a, ka, axis=0, mode="constant")
+
+    def cols(t: np.ndarray, kb: np.ndarray) -> np.ndarray:
         return ndimage.correlate1d(t, kb, axis=1, mode="constant")
 
-    sw, dx, dy = sep(w, k0, k0), sep(w, k1, k0), sep(w, k0, k1)
-    dxx, dyy, dxy = sep(w, k2, k0), sep(w, k0, k2), sep(w, k1, k1)
-    sz, dxz, dyz = sep(wz, k0, k0), sep(wz, k1, k0), sep(wz, k0, k1)
+    # the nine separable filters share their first (axis 0) passes: five, not nine
+    w0, w1, w2, z0, z1 = rows(w, k0), rows(w, k1), rows(w, k2), rows(wz, k0), rows(wz, k1)
+    sw, dx, dy = cols(w0, k0), cols(w1, k0), cols(w0, k1)
+    dxx, dyy, dxy = cols(w2, k0), cols(w0, k2), cols(w1, k1)
+    sz, dxz, dyz = cols(z0, k0), cols(z1, k0), cols(z0, k1)
     ok = sw >= min_weight
     ridge = np.float32(1e-3) * sw  # keeps a collinear neighbourhood solvable (as a flat slope)
     dxx, dyy = dxx + ridge, dyy + ridge
