@@ -98,6 +98,37 @@ def test_scan_passes_match_the_sequential_scan_cache(drive, runs):
     assert (~got["pose_ok"]).any()  # the tiny drive has scans without a pose: order tested
 
 
+def test_spilled_scans_are_read_once_while_in_the_window(tmp_path, monkeypatch):
+    """A worker's frames overlap: a scan is read from the spill once until the window leaves it
+    (evict_before), then read again if asked; a scan without a pose (no spill file) is None."""
+    from terrainrisk.terrain.clouds import CloudParams
+
+    job = cloud_build.ScanJob(tmp_path, ["a", "b"], None, {}, None, CloudParams(), None, tmp_path)
+    for i in range(3):
+        np.save(tmp_path / f"x1_{i}.npy", np.full((2, 3), i, np.float32))
+        np.save(tmp_path / f"s1_{i}.npy", np.zeros(2, np.uint8))
+    loads = []
+    real_load = np.load
+    monkeypatch.setattr(
+        cloud_build.np, "load", lambda f, *a, **k: loads.append(f) or real_load(f, *a, **k)
+    )
+    spilled = cloud_build.SpilledScans(
+        job, {"a": np.zeros(0, np.int64), "b": np.array([0, 10, 20, 30])}
+    )
+    first = spilled.get("b", 1)
+    assert spilled.get("b", 1) is first and len(loads) == 2  # points and sources, once
+    np.testing.assert_array_equal(first.xyz, np.full((2, 3), 1, np.float32))
+    assert spilled.get("b", 3) is None and spilled.get("b", 3) is None
+    spilled.get("b", 2)
+    assert len(loads) == 4
+    spilled.evict_before(15)  # scan 1 (stamp 10) left the window, scan 2 (20) did not
+    spilled.get("b", 2)
+    assert len(loads) == 4
+    again = spilled.get("b", 1)
+    assert again is not first and len(loads) == 6
+    np.testing.assert_array_equal(again.xyz, first.xyz)
+
+
 def test_a_worker_error_reads_as_with_jobs_1_and_leaves_no_output(drive, runs, tmp_path, capsys):
     extracted = tmp_path / "extracted"
     shutil.copytree(drive["extracted"], extracted)
