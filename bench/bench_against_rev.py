@@ -105,18 +105,20 @@ def main() -> None:
             for tree in (ref, ROOT):
                 subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "src"),
                                 str(tree / "stages")], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
-            print(f"stage {a.stage}, bag {a.bag}, reference {a.rev} "
-                  f"({subprocess.run(['git', 'rev-parse', '--short', a.rev], cwd=ROOT, capture_output=True, text=True).stdout.strip()})")  # fmt: skip
+            short = subprocess.run(["git", "rev-parse", "--short", a.rev], cwd=ROOT,
+                                   capture_output=True, text=True).stdout.strip()  # fmt: skip
+            print(f"stage {a.stage}, bag {a.bag}, reference {a.rev} ({short})")
             print(
                 "| jobs | reference (s) | this tree (s) | ratio | outputs |\n|---|---|---|---|---|"
             )
             for jobs in [int(j) for j in a.jobs.split(",")]:
-                best = {"ref": float("inf"), "new": float("inf")}
-                outs = {k: tmp / f"out_{k}" for k in best}
+                trees = {"ref": ref, "new": ROOT}
+                best = {k: float("inf") for k in trees}
+                outs = {k: tmp / f"out_{k}" for k in trees}
+                args = {k: stage_args(a.stage, data, a.bag, outs[k]) for k in trees}
                 for _ in range(a.repeats):
-                    for key, tree in (("ref", ref), ("new", ROOT)):
-                        args = stage_args(a.stage, data, a.bag, outs[key])
-                        dt = run_once(tree, a.stage, args, jobs, outs[key], data)
+                    for key, tree in trees.items():
+                        dt = run_once(tree, a.stage, args[key], jobs, outs[key], data)
                         best[key] = min(best[key], dt)
                 same = digest(outs["ref"]) == digest(outs["new"])
                 print(f"| {jobs} | {best['ref']:.2f} | {best['new']:.2f} | "

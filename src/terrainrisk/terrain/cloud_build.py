@@ -244,8 +244,9 @@ def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
     job: ScanJob = pool.STATE["scans"]
     scans, out = _job_scans(), np.zeros(len(keys), np.int64)
     dust_cfg = job.cfg.dust
-    trees: dict = {}  # the dust test's reference trees, built once per scan of this chunk
-    loaded: dict = {}  # and their spilled points and keep flags, read once
+    # per neighbour scan of this chunk: its spilled (points, keep flags), read once, and the dust
+    # test's reference tree over them, built once
+    refs_of: dict = {}
     for row, (lid, i) in enumerate(keys):
         xyz = np.load(_spill(job, "t", lid, i), mmap_mode="r")
         pre_dust = np.load(_spill(job, "k", lid, i))
@@ -255,18 +256,16 @@ def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
             if uses_neighbours(dust_cfg)
             else []
         )
-        nbs = [k for k in nbs if k in loaded or _spill(job, "t", *k).is_file()]  # with a pose
+        nbs = [k for k in nbs if k in refs_of or _spill(job, "t", *k).is_file()]  # with a pose
         for k in nbs:
-            if k not in loaded:
-                loaded[k] = (np.load(_spill(job, "t", *k), mmap_mode="r"),
-                             np.load(_spill(job, "k", *k)))  # fmt: skip
-                trees[k] = reference_tree(*loaded[k])
-        refs = [loaded[k] for k in nbs]
-        keep, counts = dust_filter(xyz, pre_dust, {}, origin, refs, dust_cfg,
-                                   [trees[k] for k in nbs])  # fmt: skip
-        for k in [k for k in trees if k not in nbs]:  # the chunk walks the scans in order:
+            if k not in refs_of:
+                ref = (np.load(_spill(job, "t", *k), mmap_mode="r"), np.load(_spill(job, "k", *k)))
+                refs_of[k] = (ref, reference_tree(*ref))
+        keep, counts = dust_filter(xyz, pre_dust, {}, origin, [refs_of[k][0] for k in nbs],
+                                   dust_cfg, [refs_of[k][1] for k in nbs])  # fmt: skip
+        for k in [k for k in refs_of if k not in nbs]:  # the chunk walks the scans in order:
             if k[0] == lid and k[1] < i - 2 * dust_cfg.temporal_scans:  # older ones are done
-                del trees[k], loaded[k]
+                del refs_of[k]
         ps = processed_scan(scans[lid], i, xyz, keep, counts)
         np.save(_spill(job, "x", lid, i), ps.xyz)
         np.save(_spill(job, "s", lid, i), ps.src)
