@@ -14,6 +14,7 @@ from terrainrisk.terrain.clouds import (
     LidarScans,
     ScanCache,
     build_frame_cloud,
+    camera_view_crop,
     dust_filter,
     outlier_mask,
     reference_tree,
@@ -285,3 +286,38 @@ def test_dust_test_with_shared_trees_equals_a_tree_per_test(radius):
     ref_alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d)
     np.testing.assert_array_equal(alone, ref_alone)
     assert alone.sum() == keep.sum()
+
+
+class _Camera:
+    def __init__(self, half_h_deg: float, half_v_deg: float) -> None:
+        self.half = (np.radians(half_h_deg), np.radians(half_v_deg))
+
+    def half_fov(self):
+        return self.half
+
+
+@pytest.mark.parametrize("half_h,margin", [(40.0, 30.0), (40.0, 5.0), (95.0, 5.0)])
+def test_camera_crop_is_the_whole_window_test_axis_by_axis(half_h, margin):
+    """The staged crop (depth, then horizontal, then vertical and range, each on the survivors
+    of the one before) keeps exactly the points the test on the whole transformed window keeps:
+    in front of the camera, inside its widened field of view (no horizontal limit from 90 deg on)
+    and within range; NaN points are dropped."""
+    rng = np.random.default_rng(5)
+    T_odom_cam = from_xyz_rpy([312.4, -87.1, 2.1], [-1.6, 0.05, 0.7])  # a camera far from odom's 0
+    xyz = (rng.uniform(-90, 90, (200_000, 3)) * [1, 1, 0.2] + [312.4, -87.1, 0.0]).astype(
+        np.float32
+    )
+    xyz[:50] = np.nan
+    cam = _Camera(half_h, 27.4)
+    got = camera_view_crop(T_odom_cam, cam, 80.0, margin)(xyz)
+    pc = xyz.astype(np.float64) @ invert(T_odom_cam)[:3, :3].T + invert(T_odom_cam)[:3, 3]
+    h, v = (np.radians(a + margin) for a in (half_h, 27.4))
+    want = (
+        (pc[:, 2] > 0.05)
+        & ((np.abs(np.arctan2(pc[:, 0], pc[:, 2])) < h) | (h >= np.pi / 2))
+        & (np.abs(np.arctan2(pc[:, 1], pc[:, 2])) < v)
+        & (np.linalg.norm(pc, axis=1) < 80.0)
+    )
+    assert 0.05 < want.mean() < 0.6
+    np.testing.assert_array_equal(got, want)
+    assert camera_view_crop(T_odom_cam, cam, 80.0, margin)(np.zeros((0, 3), np.float32)).shape == (0,)
