@@ -320,4 +320,5 @@ def test_camera_crop_is_the_whole_window_test_axis_by_axis(half_h, margin):
     )
     assert 0.05 < want.mean() < 0.6
     np.testing.assert_array_equal(got, want)
-    assert camera_view_crop(T_odom_cam, cam, 80.0, margin)(np.zeros((0, 3), np.float32)).shape == (0,)
+    empty = np.zeros((0, 3), np.float32)
+    assert camera_view_crop(T_odom_cam, cam, 80.0, margin)(empty).shape == (0,)
