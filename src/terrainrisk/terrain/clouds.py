@@ -533,7 +533,7 @@ def transform_scan(sc: LidarScans, i: int, T_bl: np.ndarray, poses, p: CloudPara
     xyz = np.where(keep[:, None], xyz, 0.0)
     keep &= range_mask(xyz, p.min_range, p.max_range)
     counts["range"] = int(keep.sum())
-    xyz_base = _to_frame(T_bl, xyz)
+    xyz_base = xyz @ T_bl[:3, :3].T + T_bl[:3, 3]
     if p.remove_body:
         keep &= outside_box_mask(xyz_base, body_box.min, body_box.max)
     counts["body"] = int(keep.sum())
@@ -557,17 +557,6 @@ def transform_scan(sc: LidarScans, i: int, T_bl: np.ndarray, poses, p: CloudPara
     xyz_odom = np.einsum("nij,nj->ni", T[which, :3, :3], xyz_base) + T[which, :3, 3]
     origin = (T[0] @ T_bl)[:3, 3]
     return (xyz_odom, keep, counts, origin), counts
-
-
-def _to_frame(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    """``xyz @ T[:3, :3].T + T[:3, 3]`` for float64 (N, 3), one output column at a time: numpy's
-    matmul with the rotation as a strided view of the 4x4 runs its own loop (24 ms for a 71k-point
-    scan), a matrix-vector product per column 0.3 ms, with the same values (checked on every scan
-    of a 64-beam drive)."""
-    out = np.empty_like(xyz)
-    for k in range(3):
-        np.add(xyz @ T[k, :3], T[k, 3], out=out[:, k])
-    return out
 
 
 def no_pose_row(lidar: str, i: int, stamp: int, counts: dict[str, int]) -> dict:
@@ -651,9 +640,10 @@ def reference_tree(xyz_odom: np.ndarray, keep: np.ndarray) -> cKDTree:
     """A scan's kept points as the dust test of its neighbours reads them (``dust_filter``).
 
     Built by the sliding-midpoint rule without shrinking the nodes (``balanced_tree`` and
-    ``compact_nodes`` off): 1.8x faster to build than scipy's default median splits on a 71k-point
-    64-beam scan, with queries as fast; a nearest-neighbour distance does not depend on how the
-    tree splits, so the dust test's answer is the same."""
+    ``compact_nodes`` off): 1.9x faster to build than scipy's default median splits on a
+    71k-point 64-beam scan (11.5 against 22.2 ms, idle machine), with queries as fast; a
+    nearest-neighbour distance does not depend on how the tree splits, so the dust test's answer
+    is the same."""
     return cKDTree(xyz_odom[keep], balanced_tree=False, compact_nodes=False)
 
 
@@ -749,28 +739,15 @@ def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_de
     # per point (a crop of 820k points: 56 ms against 75-94 ms; the transform is the rest)
     tan_h, tan_v = (np.tan(a) if a < np.pi / 2 else np.inf for a in (half_h, half_v))
 
-    rot, t = T_cam_odom[:3, :3], T_cam_odom[:3, 3]
-
     def crop(xyz: np.ndarray) -> np.ndarray:
-        # One camera axis at a time, each test on the survivors of the one before (depth first:
-        # it drops what lies behind, about half a 360-degree window), as contiguous matrix-vector
-        # products: 2.8x faster than transforming the window whole (856k points: 26 ms against
-        # 73 ms) with the same float64 values, so the same mask
-        x = xyz.astype(np.float64)
-        z = x @ rot[2]
-        z += t[2]
-        idx = np.flatnonzero(z > 0.05)
-        x, z = x[idx], z[idx]
-        cx = x @ rot[0]
-        cx += t[0]
-        inside = np.abs(cx) < z * tan_h
-        idx, x, z, cx = idx[inside], x[inside], z[inside], cx[inside]
-        cy = x @ rot[1]
-        cy += t[1]
-        inside = (np.abs(cy) < z * tan_v) & (np.sqrt(cx * cx + cy * cy + z * z) < max_range)
-        keep = np.zeros(len(xyz), bool)
-        keep[idx[inside]] = True
-        return keep
+        pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
+        z = pc[:, 2]
+        return (
+            (z > 0.05)
+            & (np.abs(pc[:, 0]) < z * tan_h)
+            & (np.abs(pc[:, 1]) < z * tan_v)
+            & (np.linalg.norm(pc, axis=1) < max_range)
+        )
 
     return crop
 
