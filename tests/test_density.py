@@ -144,10 +144,30 @@ def test_relative_and_positive_contrast() -> None:
     assert a[1, 4, 4] == 0 and a[2, 4, 4] < -10 and a[1, 3, 3] == a[2, 3, 3] > 0
 
 
+def test_smoothed_chromaticity_averages_the_noise_of_a_dark_patch() -> None:
+    """``lc_inv_mean<k>`` is the k x k mean of ``lc_inv_centred`` (the pixels inside the image):
+    on a flat sky-lit (dark) patch with 8-bit camera noise its spread is a fraction of the
+    per-pixel chromaticity's, which is nearly twice the sunlit patch's."""
+    rng = np.random.default_rng(2)
+    albedo = np.array([0.6, 0.45, 0.3])
+    sky = np.array([0.232, 0.273, 0.316])
+    lin = np.broadcast_to(albedo * sky, (48, 64, 3)).copy()
+    lin[:, :32] = albedo * (sky + 1.0)  # the left half in the sun
+    srgb = _srgb(torch.from_numpy(lin).permute(2, 0, 1)[None].float().clamp(max=1))
+    noisy = (srgb + torch.from_numpy(rng.normal(0, 2 / 255, srgb.shape)).float()).clamp(0, 1)
+    f = PixelFeatures(["lc_inv_centred", "lc_inv_mean5"])(noisy)[0]
+    want = torch.nn.functional.avg_pool2d(f[None, :1], 5, 1, 2, count_include_pad=False)[0, 0]
+    torch.testing.assert_close(f[1], want)
+    inner = (slice(4, -4), slice(40, -4))  # the dark half, away from the edges
+    sun = (slice(4, -4), slice(4, 24))
+    assert float(f[0][inner].std()) > 1.5 * float(f[0][sun].std())
+    assert float(f[1][inner].std()) < 0.35 * float(f[0][inner].std())
+
+
 @pytest.mark.parametrize(
     "bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"], ["L_contrast4"],
             ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"], ["L_minstd4"],
-            ["a_minstd5"]],
+            ["a_minstd5"], ["lc_inv_mean4"], ["lc_rg_mean3"]],
 )  # fmt: skip
 def test_unknown_features_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError, match="model.features"):
@@ -328,7 +348,7 @@ def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
 
 
 def test_exports_match_eager(tmp_path) -> None:
-    features = [*FEATURES, "L_minstd5", "lc_inv_centred"]
+    features = [*FEATURES, "L_minstd5", "lc_inv_centred", "lc_inv_mean3"]
     model = DensityModel(features, 2, (16, 32))
     x = torch.rand(3, 3, 16, 32)
     # flat windows far from the image's median (sky, deep shadow): where float32 box sums lost

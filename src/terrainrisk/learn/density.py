@@ -30,7 +30,10 @@ Features (``model.<variant>.features``), computed per image, at the model input 
   unchanged across a sky-lit cast shadow of the same surface (``_log_chromaticity``);
 - ``logY_contrast<k>``, ``logY_mean<k>``: as ``L_contrast<k>`` on log luminance (a ratio to the
   surroundings, unchanged by exposure); ``<c>_contrastpos<k>``: the contrast's positive part
-  (only brighter than the surroundings counts).
+  (only brighter than the surroundings counts);
+- ``lc_inv_mean<k>`` (and ``_contrast``): the k x k mean of ``lc_inv_centred``. A chromaticity
+  is a ratio of channels, so its camera noise grows as the pixel darkens (about 1.8x in a shadow
+  5x darker than sunlit sand, at the simulated camera's noise); the mean averages it down.
 
 Translation-equivariant by construction (every feature is local or per image), so which image
 columns the wheels happened to cover does not matter.
@@ -62,7 +65,7 @@ BASE_FEATURES = (
     "lc_rg_centred", "lc_bg_centred", "lc_inv_centred",
 )  # fmt: skip
 _STD_RE = re.compile(r"^(L|logY)_(std|minstd)(\d+)$")
-_WINDOW_RE = re.compile(r"^(L|a|b|logY)_(mean|contrast|contrastpos)(\d+)$")
+_WINDOW_RE = re.compile(r"^(L|a|b|logY|lc_inv)_(mean|contrast|contrastpos)(\d+)$")
 # the 8-bit black level: floors linear RGB / luminance before a log
 _BLACK = 1.0 / 255.0
 # local std floors (_local_std), below what an 8-bit camera resolves: one sRGB step is ~0.4 of
@@ -85,7 +88,7 @@ def check_features(features: list[str], key: str = "model.features") -> None:
             continue
         raise ConfigError(
             f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
-            "or <L|logY>_<std|minstd><k> / <L|a|b|logY>_<mean|contrast|contrastpos><k> with k "
+            "or <L|logY>_<std|minstd><k> / <L|a|b|logY|lc_inv>_<mean|contrast|contrastpos><k> with k "
             "odd and >= 3 (e.g. L_std5, L_minstd5, L_contrast5, logY_contrast21)"
         )
 
@@ -213,7 +216,7 @@ class PixelFeatures(nn.Module):
                 if chroma is None:
                     chroma = _chromaticity(lin)
                 out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
-            elif name.startswith("lc_"):
+            elif name in ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred"):
                 if log_chroma is None:
                     log_chroma = _log_chromaticity(lin)
                 j = ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred").index(name)
@@ -224,6 +227,10 @@ class PixelFeatures(nn.Module):
                 if w.group(1) == "logY":
                     c = log_lum()
                     c = c - image_median(c)
+                elif w.group(1) == "lc_inv":
+                    if log_chroma is None:
+                        log_chroma = _log_chromaticity(lin)
+                    c = log_chroma[:, 2:3]
                 else:
                     c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))
