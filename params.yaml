@@ -448,7 +448,7 @@ model:
     - 192
     - 320
     features:
-    - lc_inv_centred
+    - lc_inv_mean3
     - L_std5
     - L_minstd11
     components: 6

@@ -1,8 +1,8 @@
 # @package model.density
 # The default risk model (terrainrisk.learn.density): a Gaussian mixture over a shadow-invariant
-# chromaticity (lc_inv_centred: log(R/G) + log(B/G) of linear RGB, minus the image's median; the
-# direction orthogonal to the sun-to-sky-only shift, so about unchanged across a sky-lit cast
-# shadow) and texture at two scales (L_std5: the local std of L in a 5x5 window; L_minstd11: the
+# chromaticity (lc_inv_mean3: log(R/G) + log(B/G) of linear RGB, minus the image's median, averaged
+# over 3x3 against the camera noise that grows in dark pixels; the direction orthogonal to the
+# sun-to-sky-only shift, so about unchanged across a sky-lit cast shadow) and texture at two scales (L_std5: the local std of L in a 5x5 window; L_minstd11: the
 # least textured 11x11 window holding the pixel, so ground beside a shrub or in its shadow is not
 # textured by the shrub's edge), fitted on the driven pixels; the features were chosen on the
 # redclay, meadow and saltpan sites (best worst held-out AUROC over 3 seeds). Translation-equivariant
@@ -11,7 +11,7 @@
 kind: density
 seeds: 0                        # 0 = train.seeds
 input_size: [192, 320]          # [H, W]: twice train.input_size; better in all 8 held-out cells (README "Risk models")
-features: [lc_inv_centred, L_std5, L_minstd11]   # names: terrainrisk.learn.density
+features: [lc_inv_mean3, L_std5, L_minstd11]   # names: terrainrisk.learn.density
 components: 6                   # mixture components
 covariance: full                # full | diag
 reg_covar: 1.0e-3               # added to the covariance diagonal (standardised units)
