@@ -297,11 +297,10 @@ class _Camera:
 
 
 @pytest.mark.parametrize("half_h,margin", [(40.0, 30.0), (40.0, 5.0), (95.0, 5.0)])
-def test_camera_crop_is_the_whole_window_test_axis_by_axis(half_h, margin):
-    """The staged crop (depth, then horizontal, then vertical and range, each on the survivors
-    of the one before) keeps exactly the points the test on the whole transformed window keeps:
-    in front of the camera, inside its widened field of view (no horizontal limit from 90 deg on)
-    and within range; NaN points are dropped."""
+def test_camera_crop_keeps_the_points_inside_the_widened_view(half_h, margin):
+    """The crop (tangents, no arctan per point) keeps exactly the points that the angles of the
+    transformed window keep: in front of the camera, inside its field of view widened by the
+    margin (no horizontal limit from 90 deg on) and within range; NaN points are dropped."""
     rng = np.random.default_rng(5)
     T_odom_cam = from_xyz_rpy([312.4, -87.1, 2.1], [-1.6, 0.05, 0.7])  # a camera far from odom's 0
     xyz = (rng.uniform(-90, 90, (200_000, 3)) * [1, 1, 0.2] + [312.4, -87.1, 0.0]).astype(

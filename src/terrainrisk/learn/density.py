@@ -60,9 +60,10 @@ from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
+LOG_CHROMA_FEATURES = ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred")  # _log_chromaticity's
 BASE_FEATURES = (
     "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
-    "lc_rg_centred", "lc_bg_centred", "lc_inv_centred",
+    *LOG_CHROMA_FEATURES,
 )  # fmt: skip
 _STD_RE = re.compile(r"^(L|logY)_(std|minstd)(\d+)$")
 _WINDOW_RE = re.compile(r"^(L|a|b|logY|lc_inv)_(mean|contrast|contrastpos)(\d+)$")
@@ -200,6 +201,12 @@ class PixelFeatures(nn.Module):
         centred = lab - image_median(lab)
         chroma = log_y = log_chroma = None
 
+        def log_chromaticity() -> torch.Tensor:
+            nonlocal log_chroma
+            if log_chroma is None:
+                log_chroma = _log_chromaticity(lin)
+            return log_chroma
+
         def log_lum() -> torch.Tensor:
             nonlocal log_y
             if log_y is None:
@@ -216,11 +223,9 @@ class PixelFeatures(nn.Module):
                 if chroma is None:
                     chroma = _chromaticity(lin)
                 out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
-            elif name in ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred"):
-                if log_chroma is None:
-                    log_chroma = _log_chromaticity(lin)
-                j = ("lc_rg_centred", "lc_bg_centred", "lc_inv_centred").index(name)
-                out.append(log_chroma[:, j : j + 1])
+            elif name in LOG_CHROMA_FEATURES:
+                j = LOG_CHROMA_FEATURES.index(name)
+                out.append(log_chromaticity()[:, j : j + 1])
             elif name.endswith("_centred"):
                 out.append(centred[:, "Lab".index(name[0])].unsqueeze(1))
             elif (w := _WINDOW_RE.match(name)) is not None:
@@ -228,9 +233,7 @@ class PixelFeatures(nn.Module):
                     c = log_lum()
                     c = c - image_median(c)
                 elif w.group(1) == "lc_inv":
-                    if log_chroma is None:
-                        log_chroma = _log_chromaticity(lin)
-                    c = log_chroma[:, 2:3]
+                    c = log_chromaticity()[:, 2:3]
                 else:
                     c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))
