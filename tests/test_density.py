@@ -132,6 +132,26 @@ def test_log_chromaticity_invariant_across_a_sky_lit_shadow() -> None:
     assert (g[6, 30] - g[6, 3]).abs() > 10 * step[0]
 
 
+def test_chromaticity_texture_ignores_a_shadow_edge_but_not_leaves() -> None:
+    """``lc_inv_std<k>`` is the local std of ``lc_inv_centred``: across the edge of a sky-lit cast
+    shadow on one surface it stays near its floor, where ``L_std<k>`` sees a step of tens of L;
+    leaves against soil (a shrub's texture) raise both."""
+    albedo = torch.tensor([0.6, 0.45, 0.3]).view(1, 3, 1, 1)
+    sky = torch.tensor([0.232, 0.273, 0.316]).view(1, 3, 1, 1)
+    sun = (torch.arange(32) < 16).float().view(1, 1, 1, 32)
+    img = albedo * (sky + sun * torch.ones(1, 1, 16, 32))
+    leaves = torch.tensor([0.1, 0.25, 0.08]).view(1, 3, 1, 1)
+    chequer = ((torch.arange(16).view(-1, 1) + torch.arange(16).view(1, -1)) % 2 == 0).float()
+    shrub = torch.where(chequer.bool(), leaves.expand(1, 3, 16, 16), albedo * (sky + 1))
+    scene = torch.cat([img, shrub], 3).clamp(max=1)
+    f = PixelFeatures(["lc_inv_std5", "L_std5", "lc_inv_minstd5"])(_srgb(scene))[0]
+    edge = (8, 15)  # the last sunlit column, its 5 x 5 window half in the shadow
+    assert float(f[1][edge]) > 10  # L sees the shadow's edge as texture
+    assert float(f[0][edge]) < 0.03  # the invariant chromaticity does not
+    assert float(f[0][8, 40]) > 10 * float(f[0][edge])  # the chequered leaves and soil
+    torch.testing.assert_close(f[2], -torch.nn.functional.max_pool2d(-f[0][None], 5, 1, 2)[0])
+
+
 def test_relative_and_positive_contrast() -> None:
     """``logY_contrast<k>`` is log luminance minus its k x k mean (the same for a dark spot at any
     exposure); ``L_contrastpos<k>`` keeps only the brighter-than-surroundings part of L's."""
@@ -167,7 +187,7 @@ def test_smoothed_chromaticity_averages_the_noise_of_a_dark_patch() -> None:
 @pytest.mark.parametrize(
     "bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"], ["L_contrast4"],
             ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"], ["L_minstd4"],
-            ["a_minstd5"], ["lc_inv_mean4"], ["lc_rg_mean3"]],
+            ["a_minstd5"], ["lc_inv_mean4"], ["lc_rg_mean3"], ["lc_inv_std4"], ["lc_rg_std5"]],
 )  # fmt: skip
 def test_unknown_features_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError, match="model.features"):
@@ -348,7 +368,7 @@ def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
 
 
 def test_exports_match_eager(tmp_path) -> None:
-    features = [*FEATURES, "L_minstd5", "lc_inv_centred", "lc_inv_mean3"]
+    features = [*FEATURES, "L_minstd5", "lc_inv_centred", "lc_inv_mean3", "lc_inv_std5"]
     model = DensityModel(features, 2, (16, 32))
     x = torch.rand(3, 3, 16, 32)
     # flat windows far from the image's median (sky, deep shadow): where float32 box sums lost

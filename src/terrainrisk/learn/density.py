@@ -31,6 +31,9 @@ Features (``model.<variant>.features``), computed per image, at the model input 
 - ``logY_contrast<k>``, ``logY_mean<k>``: as ``L_contrast<k>`` on log luminance (a ratio to the
   surroundings, unchanged by exposure); ``<c>_contrastpos<k>``: the contrast's positive part
   (only brighter than the surroundings counts);
+- ``lc_inv_std<k>``, ``lc_inv_minstd<k>``: the local std (and least textured window) of
+  ``lc_inv_centred``: leaves against soil are textured in it, a cast shadow's edge is not (both
+  tried against L's texture and left out of the default: README "Risk models");
 - ``lc_inv_mean<k>`` (and ``_contrast``): the k x k mean of ``lc_inv_centred``. A chromaticity
   is a ratio of channels, so its camera noise grows as the pixel darkens (about 1.8x in a shadow
   5x darker than sunlit sand, at the simulated camera's noise); the mean averages it down.
@@ -65,7 +68,7 @@ BASE_FEATURES = (
     "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
     *LOG_CHROMA_FEATURES,
 )  # fmt: skip
-_STD_RE = re.compile(r"^(L|logY)_(std|minstd)(\d+)$")
+_STD_RE = re.compile(r"^(L|logY|lc_inv)_(std|minstd)(\d+)$")
 _WINDOW_RE = re.compile(r"^(L|a|b|logY|lc_inv)_(mean|contrast|contrastpos)(\d+)$")
 # the 8-bit black level: floors linear RGB / luminance before a log
 _BLACK = 1.0 / 255.0
@@ -89,7 +92,7 @@ def check_features(features: list[str], key: str = "model.features") -> None:
             continue
         raise ConfigError(
             f"params '{key}': unknown feature '{name}'; expected one of {list(BASE_FEATURES)} "
-            "or <L|logY>_<std|minstd><k> / <L|a|b|logY|lc_inv>_<mean|contrast|contrastpos><k> with k "
+            "or <L|logY|lc_inv>_<std|minstd><k> / <L|a|b|logY|lc_inv>_<mean|contrast|contrastpos><k> with k "
             "odd and >= 3 (e.g. L_std5, L_minstd5, L_contrast5, logY_contrast21)"
         )
 
@@ -250,6 +253,8 @@ class PixelFeatures(nn.Module):
                 k = int(m.group(3))
                 if m.group(1) == "logY":
                     std = _local_std(log_lum(), k, _STD_FLOOR_LOG_Y)
+                elif m.group(1) == "lc_inv":  # a difference of logs too: log Y's floor
+                    std = _local_std(log_chromaticity()[:, 2:3], k, _STD_FLOOR_LOG_Y)
                 else:
                     std = _local_std(centred[:, :1], k, _STD_FLOOR_L)
                 if m.group(2) == "minstd":
