@@ -182,5 +182,3 @@ def evaluate_model_file(
     log.info("%s: AUROC over %d seeds %s +- %s", out, doc["seeds"]["n"],
              doc["seeds"]["auroc"]["mean"], doc["seeds"]["auroc"]["std"])  # fmt: skip
     return doc
-
-
