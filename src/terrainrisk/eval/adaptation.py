@@ -19,7 +19,7 @@ import pandas as pd
 
 from terrainrisk.core.atomic import atomic_dir
 from terrainrisk.core.errors import ConfigError
-from terrainrisk.eval.evaluation import ModelScorer, evaluate
+from terrainrisk.eval.evaluation import ModelScorer, evaluate, shadow_high_risk_pct
 from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
 from terrainrisk.eval.testsets import open_testset
 from terrainrisk.learn.dataset import load_site_frames
@@ -71,7 +71,9 @@ def _score(loaded: LoadedModel, testset, ev: EvaluateConfig, ts_cfg: TestsetConf
     opts = dataclasses.replace(ev.options(ts_cfg), n_samples=0, max_images=max_images)
     result = evaluate(testset, ModelScorer(loaded, batch_size=ev.batch_size), opts)
     s = result.summary
-    return {"auroc": s.auroc, "ground_pct": s.ground_pct, "vegetation_pct": s.vegetation_pct}
+    shadow = shadow_high_risk_pct(result)
+    return {"auroc": s.auroc, "ground_pct": s.ground_pct, "vegetation_pct": s.vegetation_pct,
+            "shadow_ground_high_pct": np.nan if shadow is None else shadow}  # fmt: skip
 
 
 def adaptation_curve(
@@ -84,7 +86,8 @@ def adaptation_curve(
     target: str,
     labels: Path,
 ) -> pd.DataFrame:
-    """One row per (seconds, seed): frames used, AUROC, Ground %, Vegetation % on the test set."""
+    """One row per (seconds, seed): frames used, AUROC, Ground %, Vegetation % and the share of
+    shadowed ground flagged at theta* (NaN where the test set has no shadow masks)."""
     cfg.validate()
     input_size = check_input_size(model_cfg, train_cfg.input_size)
     testset = open_testset(Path(ts_cfg.path), class_map=ts_cfg.class_map or ev.class_map)
@@ -116,12 +119,20 @@ def adaptation_curve(
 def summarise(curve: pd.DataFrame) -> pd.DataFrame:
     """Mean and sample std of the figures per seconds value."""
     g = curve.groupby("seconds")
-    out = g[["auroc", "ground_pct", "vegetation_pct"]].agg(["mean", "std"])
+    figures = ["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]
+    out = g[[c for c in figures if c in curve.columns]].agg(["mean", "std"])
     out.columns = [f"{a}_{b}" for a, b in out.columns]
     out.insert(0, "frames", g["frames"].max())
     out.insert(1, "seeds", g["auroc"].count())
-    return out.reset_index().fillna({"auroc_std": 0.0, "ground_pct_std": 0.0,
-                                     "vegetation_pct_std": 0.0})  # fmt: skip
+    # one seed (the source at 0 s) has no spread; a test set without shadow masks has no shadow
+    # figure, and its std stays NaN with its mean
+    stds = {f"{c}_std": 0.0 for c in figures[:3]}
+    if "shadow_ground_high_pct_mean" in out.columns:
+        has = out["shadow_ground_high_pct_mean"].notna()
+        out.loc[has, "shadow_ground_high_pct_std"] = out.loc[
+            has, "shadow_ground_high_pct_std"
+        ].fillna(0.0)
+    return out.reset_index().fillna(stds)
 
 
 def curve_figure(summary: pd.DataFrame, path: Path, title: str) -> None:

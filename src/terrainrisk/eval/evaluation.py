@@ -403,16 +403,21 @@ def _r(x: float | None, nd: int = 6) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
 
+def shadow_high_risk_pct(result: EvalResult) -> float | None:
+    """Share (%) of the shadowed ground pixels at or above theta*; None without shadow masks or
+    without a theta*."""
+    shadow_hist = result.hist.subsets.get(SHADOW)
+    if shadow_hist is None or result.summary.theta_edge is None:
+        return None
+    share = share_at_or_above(shadow_hist, result.summary.theta_edge)
+    return None if share is None else 100 * share
+
+
 def metrics(result: EvalResult, scorer: Scorer, model: dict, testset: dict) -> dict:
     """The metrics.json document: the paper's figures, label-free figures, shadows, provenance."""
     s, lf, px = result.summary, result.lf_counts, result.group_pixels
     theta_raw = s.theta
-    shadow_hist = result.hist.subsets.get(SHADOW)
-    shadow_high = (
-        share_at_or_above(shadow_hist, s.theta_edge)
-        if shadow_hist is not None and s.theta_edge is not None
-        else None
-    )
+    shadow_high = shadow_high_risk_pct(result)
     theta_cal = (
         None
         if theta_raw is None
@@ -440,9 +445,7 @@ def metrics(result: EvalResult, scorer: Scorer, model: dict, testset: dict) -> d
         },
         "shadow": {
             "shadow_ground_pixels": int(lf["shadow_ground"]),
-            "shadow_ground_high_risk_pct": _r(
-                None if shadow_high is None else 100 * shadow_high, 3
-            ),
+            "shadow_ground_high_risk_pct": _r(shadow_high, 3),
             "ground_pct": _r(s.ground_pct, 3),
         },
         "normalisation": {

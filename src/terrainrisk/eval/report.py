@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from terrainrisk.core.atomic import atomic_dir, atomic_file
@@ -411,19 +412,21 @@ def load_adaptation(eval_dir: str | Path) -> pd.DataFrame | None:
     return df[["pair", *[c for c in df.columns if c != "pair"]]]
 
 
-def adaptation_markdown(df: pd.DataFrame) -> str:
-    """AUROC (mean +- std over seeds) against seconds of new-site driving, one row per pair."""
+def adaptation_markdown(df: pd.DataFrame, figure: str = "auroc", decimals: int = 3) -> str:
+    """``figure`` (mean +- std over seeds; AUROC by default) against seconds of new-site driving,
+    one row per pair; n/a where a pair has no such point or figure."""
     secs = sorted(df["seconds"].unique())
     rows = []
     for pair, g in df.groupby("pair", sort=True):
         by = g.set_index("seconds")
         cells = []
         for sec in secs:
-            if sec not in by.index:
+            mean = by[f"{figure}_mean"].get(sec, np.nan) if f"{figure}_mean" in by else np.nan
+            if pd.isna(mean):
                 cells.append("n/a")
                 continue
-            r = by.loc[sec]
-            cells.append(f"{r['auroc_mean']:.3f} ± {r['auroc_std']:.3f}")
+            std = by[f"{figure}_std"].get(sec, 0.0)
+            cells.append(f"{mean:.{decimals}f} ± {0.0 if pd.isna(std) else std:.{decimals}f}")
         rows.append([pair.replace("_to_", " → ")] + cells)
     head = ["Source → new site"] + [f"{s:g} s" for s in secs]
     return _md_table(head, rows)
@@ -486,6 +489,13 @@ def write_report(cfg: ReportConfig, eval_dir: Path, out: Path) -> None:
             + adaptation_markdown(adapt)
             + "\n"
         )
+        if adapt.get("shadow_ground_high_pct_mean", pd.Series(dtype=float)).notna().any():
+            md += (
+                "\nShadowed ground flagged high-risk at theta* (%, mean ± std over seeds), from "
+                "the same points:\n\n"
+                + adaptation_markdown(adapt, "shadow_ground_high_pct", cfg.decimals)
+                + "\n"
+            )
     out.mkdir(parents=True, exist_ok=True)
     with atomic_dir(out / "figures") as tmp:
         figs = roc_figures(evals, tmp, dpi=cfg.figure_dpi)
