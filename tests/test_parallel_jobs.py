@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -169,6 +170,20 @@ def test_pool_returns_in_task_order_and_raises_the_first_failure():
 
 def _square_chunk(chunk: range) -> list[int]:
     return [k * k for k in chunk]
+
+
+def _pid_chunk(chunk: range) -> list[tuple[int, int]]:
+    time.sleep(0.01)
+    return [(k, os.getpid()) for k in chunk]
+
+
+def test_pool_works_here_while_the_workers_start():
+    """Until a worker answers, the calling process takes the last tasks itself (the submission
+    that starts the first worker waits for the fork server, ~1 s on 2 cores); order is kept."""
+    with pool.Pool(2, {}, [__name__]) as px:
+        out = pool.flatten(px.map(_pid_chunk, pool.chunks(40, 2), None))
+    assert [k for k, _ in out] == list(range(40))
+    assert dict(out)[39] == os.getpid()  # the last chunk: taken before any worker could answer
 
 
 def test_jobs_default_is_the_usable_cores():

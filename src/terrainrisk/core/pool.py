@@ -14,10 +14,10 @@ workers use N cores and do not oversubscribe them. What every task needs (the dr
 handed to each worker once, as ``state``, and read by the task functions from ``STATE``; a task
 itself is a small picklable value (usually a ``range`` of frame indices).
 
-A task that raises stops the run: the tasks not yet started are cancelled, the running ones are
-awaited, and the exception of the lowest task index among those that failed is raised as it is
-(an ``InputError`` keeps its one-line message), so the caller's ``atomic_dir`` removes the
-half-written output as with ``jobs=1``.
+A task that raises stops the run: the tasks after it that have not started are cancelled, those
+before it run to their end, and the exception of the lowest failing task index is raised as it
+is, the one ``jobs=1`` would stop at (an ``InputError`` keeps its one-line message), so the
+caller's ``atomic_dir`` removes the half-written output as with ``jobs=1``.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import concurrent.futures as cf
 import multiprocessing as mp
 import os
 import sys
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
@@ -200,50 +201,84 @@ class Pool:
                     out.append(fn(t))
                     bar.update(size(t))
                 return out
-            futures = {self._ex.submit(fn, t): k for k, t in enumerate(tasks)}
-            results: list[Any] = [None] * len(tasks)
-            failed: dict[int, BaseException] = {}
-            try:
-                # until the first worker answers (its start takes a second or more), this process
-                # takes the last tasks not yet started, one at a time, and runs them itself
-                pending = list(futures)
-                while pending and not any(f.done() for f in futures if not f.cancelled()):
-                    fut = pending.pop()
-                    if not fut.cancel():
-                        break
-                    k = futures[fut]
-                    try:
-                        with _one_thread():
-                            results[k] = fn(tasks[k])
-                    except Exception as exc:  # noqa: BLE001 - raised below, by task order
+            return self._map_parallel(fn, tasks, bar, size)
+
+    def _map_parallel(
+        self, fn: Callable[[Any], Any], tasks: Sequence[Any], bar: tqdm, size: Callable[[Any], int]
+    ) -> list[Any]:
+        # Tasks are handed out from both ends: a thread submits them to the workers from the
+        # first, and until a worker has answered, this process takes the last ones not yet
+        # submitted, one at a time, and runs them itself. The first submission waits for the
+        # fork server to finish its imports and start a worker (a second or more on 2 cores);
+        # submitting in a thread lets this process work through that wait instead of idling.
+        assert self._ex is not None
+        results: list[Any] = [None] * len(tasks)
+        failed: dict[int, BaseException] = {}
+        submitted: list[tuple[int, cf.Future]] = []
+        ends = [0, len(tasks)]  # next task to submit; one past the last task left unsubmitted
+        claim = threading.Lock()
+
+        def submit_all() -> None:
+            while True:
+                with claim:
+                    if ends[0] >= ends[1]:
+                        return
+                    k = ends[0]
+                    ends[0] += 1
+                try:
+                    submitted.append((k, self._ex.submit(fn, tasks[k])))
+                except Exception as exc:  # noqa: BLE001 - a broken pool: raised below
+                    with claim:
                         failed[k] = exc
+                        ends[1] = ends[0]
+                    return
+
+        submitter = threading.Thread(target=submit_all, name="pool-submit", daemon=True)
+        submitter.start()
+        try:
+            while not failed and not any(f.done() for _, f in list(submitted)):
+                with claim:
+                    if ends[0] >= ends[1]:
                         break
-                    bar.update(size(tasks[k]))
-                for fut in cf.as_completed(futures):
-                    if failed:
-                        break
-                    if fut.cancelled():
-                        continue
-                    k = futures[fut]
-                    exc = fut.exception()
-                    if exc is not None:
-                        failed[k] = exc
-                        break
+                    ends[1] -= 1
+                    k = ends[1]
+                try:
+                    with _one_thread():
+                        results[k] = fn(tasks[k])
+                except Exception as exc:  # noqa: BLE001 - raised below, by task order
+                    failed[k] = exc
+                    break
+                bar.update(size(tasks[k]))
+            # every task below those this process took is (being) submitted: a failure there
+            # may come before one here, as it would with jobs=1
+            submitter.join()
+            index = {f: k for k, f in submitted}
+            for fut in cf.as_completed(index):
+                k = index[fut]
+                if fut.cancelled():
+                    continue
+                exc = fut.exception()
+                if exc is None:
                     results[k] = fut.result()
                     bar.update(size(tasks[k]))
-            finally:
-                if failed or sys.exc_info()[0] is not None:
-                    for fut in futures:
-                        fut.cancel()
-                    done, _ = cf.wait(futures)
-                    for fut in done:
-                        if fut.cancelled() or futures[fut] in failed:
-                            continue
-                        if fut.exception() is not None:
-                            failed.setdefault(futures[fut], fut.exception())
-            if failed:
-                raise failed[min(failed)]
-            return results
+                    continue
+                failed[k] = exc
+                # the tasks after the first failure are not needed; those before it are, so that
+                # the error raised is the one jobs=1 would meet first (running tasks finish)
+                for f, j in index.items():
+                    if j > min(failed):
+                        f.cancel()
+        except BaseException:
+            with claim:  # interrupted: submit nothing more, start nothing queued
+                ends[1] = ends[0]
+            submitter.join()
+            for _, fut in submitted:
+                fut.cancel()
+            cf.wait([f for _, f in submitted])
+            raise
+        if failed:
+            raise failed[min(failed)]
+        return results
 
 
 def run_chunks(

@@ -167,9 +167,12 @@ REFINE_COLUMNS = ["stamp_ns", "anchor_s", "scan_s", "accepted", "reason", "fitne
 """``refine.parquet`` (written with ``refine_poses`` on): one row per frame and ICP anchor; the
 correction (m, deg; base_link at the frame) is the accepted one, or the one in force on rejection."""
 RUN_KEYS = ("jobs",)
-AUTO_FRAMES_PER_JOB = 300
-"""With ``jobs`` 0/null, one worker per this many frames at most (labelling a frame takes ~10 ms
-on the default camera, starting a worker ~2 s); an explicit ``jobs`` is used as given."""
+AUTO_FRAMES_PER_JOB = 60
+"""With ``jobs`` 0/null, one worker per this many frames at most; an explicit ``jobs`` is used as
+given. Labelling a frame takes ~10-20 ms on the default camera, and while the workers start
+(~1 s on 2 cores) this process labels frames itself (``pool.Pool.map``): on the default 159-frame
+drive two workers took 5.6 s against 7.0 s for one (bench/README.md), below ~120 frames one is
+kept (not measured there)."""
 """Keys that change how a run is carried out, never its outputs: not recorded, not tracked by DVC."""
 
 
@@ -446,7 +449,7 @@ def label_drive(
     ``time_fields``: each LiDAR's per-point time field (``lidar_time_fields``; auto where not
     given), read by the pose refinement's deskew."""
     jobs = pool.resolve_jobs(cfg.jobs, "labels.jobs")
-    if not cfg.jobs:  # auto: a worker's start (~2 s) pays only over a few hundred frames
+    if not cfg.jobs:  # auto: a worker's start pays only over some hundred frames
         n = len(pd.read_parquet(extracted / "frames.parquet", columns=["stamp_ns"])) if (
             extracted / "frames.parquet").is_file() else 0  # fmt: skip
         jobs = max(1, min(jobs, n // AUTO_FRAMES_PER_JOB))
