@@ -57,8 +57,9 @@ speed_window_s: 1.0
 min_mask_share: 0.002
 max_pose_gap_s: 0.5
 overlays: true
-jobs: 0                   # worker processes over frames (0 or null: one per usable core); outputs are
-                          #   byte-identical for any value, and dvc.yaml leaves the key untracked
+jobs: 0                   # worker processes over frames (0 or null: one per usable core, at most one
+                          #   per 60 frames); outputs are byte-identical for any value, and dvc.yaml
+                          #   leaves the key untracked
 # refine_poses: the relative poses over the horizon. none: the odometry's as they are. icp: each
 # corrected by scan-to-map ICP (open3d point-to-plane) of the LiDAR scans along the horizon
 # against those at the frame, initialised by the odometry; a registration that fails a test below
