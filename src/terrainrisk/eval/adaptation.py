@@ -119,20 +119,20 @@ def adaptation_curve(
 def summarise(curve: pd.DataFrame) -> pd.DataFrame:
     """Mean and sample std of the figures per seconds value."""
     g = curve.groupby("seconds")
-    figures = ["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]
-    out = g[[c for c in figures if c in curve.columns]].agg(["mean", "std"])
+    out = g[["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]].agg(
+        ["mean", "std"]
+    )
     out.columns = [f"{a}_{b}" for a, b in out.columns]
     out.insert(0, "frames", g["frames"].max())
     out.insert(1, "seeds", g["auroc"].count())
     # one seed (the source at 0 s) has no spread; a test set without shadow masks has no shadow
     # figure, and its std stays NaN with its mean
-    stds = {f"{c}_std": 0.0 for c in figures[:3]}
-    if "shadow_ground_high_pct_mean" in out.columns:
-        has = out["shadow_ground_high_pct_mean"].notna()
-        out.loc[has, "shadow_ground_high_pct_std"] = out.loc[
-            has, "shadow_ground_high_pct_std"
-        ].fillna(0.0)
-    return out.reset_index().fillna(stds)
+    has_shadow = out["shadow_ground_high_pct_mean"].notna()
+    out.loc[has_shadow, "shadow_ground_high_pct_std"] = out.loc[
+        has_shadow, "shadow_ground_high_pct_std"
+    ].fillna(0.0)
+    return out.reset_index().fillna({"auroc_std": 0.0, "ground_pct_std": 0.0,
+                                     "vegetation_pct_std": 0.0})  # fmt: skip
 
 
 def curve_figure(summary: pd.DataFrame, path: Path, title: str) -> None:

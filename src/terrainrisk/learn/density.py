@@ -210,6 +210,10 @@ class PixelFeatures(nn.Module):
                 log_chroma = _log_chromaticity(lin)
             return log_chroma
 
+        def lc_inv() -> torch.Tensor:  # the shadow-invariant channel, (N, 1, H, W)
+            j = LOG_CHROMA_FEATURES.index("lc_inv_centred")
+            return log_chromaticity()[:, j : j + 1]
+
         def log_lum() -> torch.Tensor:
             nonlocal log_y
             if log_y is None:
@@ -236,7 +240,7 @@ class PixelFeatures(nn.Module):
                     c = log_lum()
                     c = c - image_median(c)
                 elif w.group(1) == "lc_inv":
-                    c = log_chromaticity()[:, 2:3]
+                    c = lc_inv()
                 else:
                     c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))
@@ -254,7 +258,7 @@ class PixelFeatures(nn.Module):
                 if m.group(1) == "logY":
                     std = _local_std(log_lum(), k, _STD_FLOOR_LOG_Y)
                 elif m.group(1) == "lc_inv":  # a difference of logs too: log Y's floor
-                    std = _local_std(log_chromaticity()[:, 2:3], k, _STD_FLOOR_LOG_Y)
+                    std = _local_std(lc_inv(), k, _STD_FLOOR_LOG_Y)
                 else:
                     std = _local_std(centred[:, :1], k, _STD_FLOOR_L)
                 if m.group(2) == "minstd":

@@ -167,13 +167,13 @@ REFINE_COLUMNS = ["stamp_ns", "anchor_s", "scan_s", "accepted", "reason", "fitne
 """``refine.parquet`` (written with ``refine_poses`` on): one row per frame and ICP anchor; the
 correction (m, deg; base_link at the frame) is the accepted one, or the one in force on rejection."""
 RUN_KEYS = ("jobs",)
+"""Keys that change how a run is carried out, never its outputs: not recorded, not tracked by DVC."""
 AUTO_FRAMES_PER_JOB = 60
 """With ``jobs`` 0/null, one worker per this many frames at most; an explicit ``jobs`` is used as
 given. Labelling a frame takes ~10-20 ms on the default camera, and while the workers start
 (~1 s on 2 cores) this process labels frames itself (``pool.Pool.map``): on the default 159-frame
 drive two workers took 5.6 s against 7.0 s for one (bench/README.md), below ~120 frames one is
 kept (not measured there)."""
-"""Keys that change how a run is carried out, never its outputs: not recorded, not tracked by DVC."""
 
 
 @dataclass
