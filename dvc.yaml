@@ -129,6 +129,7 @@ stages:
         - clouds.surface_sigma
         - clouds.surface_band
         - clouds.surface_iterations
+        - clouds.surface_exclude
         - clouds.crop_to_camera
         - clouds.crop_margin_deg
         - clouds.segment_margin_deg
@@ -248,6 +249,7 @@ stages:
         - clouds.surface_sigma
         - clouds.surface_band
         - clouds.surface_iterations
+        - clouds.surface_exclude
         - clouds.crop_to_camera
         - clouds.crop_margin_deg
         - clouds.segment_margin_deg

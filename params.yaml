@@ -670,7 +670,8 @@ clouds:
   surface_sigma: 1.0
   surface_band: 0.15
   surface_iterations: 2
-  obstacle_height: 0.18
+  surface_exclude: 0.25
+  obstacle_height: 0.165
   obstacle_low_height: 0.02
   obstacle_grow: 0.25
   crop_to_camera: true

@@ -1,5 +1,6 @@
 """Obstacle classification (clouds.obstacle_method): a hand-built cloud with sloped ground, a ditch,
-a crest, tall grass, a bush and a rock, which the fitted ground surface gets right; bad input."""
+a crest, tall grass, a bush and a rock, which the fitted ground surface gets right; a patch of
+grass tufts whose ground the LiDAR does not see; bad input."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import pytest
 
 from terrainrisk.terrain.clouds import GROUND, OBSTACLE, local_plane, segment_ground
 
-SURFACE = dict(method="surface", surface_sigma=1.0, surface_band=0.15, surface_iterations=2)
-THRESHOLDS = dict(cell=0.25, window=4.0, height_threshold=0.18, low_height=0.02, grow=0.25)
+SURFACE = dict(method="surface", surface_sigma=1.0, surface_band=0.15, surface_iterations=2,
+               surface_exclude=0.25)  # fmt: skip
+THRESHOLDS = dict(cell=0.25, window=4.0, height_threshold=0.165, low_height=0.02, grow=0.25)
 
 
 def terrain(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -91,6 +93,53 @@ def test_opening_cuts_the_crest_the_surface_keeps():
         assert old[part] < new[part], (part, old, new)
 
 
+def tuft_patch(seed: int = 0):
+    """(xyz, truth obstacle, true height above the ground): a 10 % slope sampled every 0.1 m, and
+    on it a 4 x 4 m patch of grass tufts (cones 0.3 m tall, 0.22 m wide at the foot, every
+    0.45 m, 60 points each) with the ground under each tuft unseen, as a LiDAR sees it."""
+    rng = np.random.default_rng(seed)
+    g = np.arange(-8, 8, 0.1)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    x, y = X.ravel(), Y.ravel()
+    centres = [(cx + rng.uniform(-0.1, 0.1), cy + rng.uniform(-0.1, 0.1))
+               for cx in np.arange(-2, 2, 0.45) for cy in np.arange(-2, 2, 0.45)]  # fmt: skip
+    under = np.zeros(len(x), bool)
+    for cx, cy in centres:
+        under |= (x - cx) ** 2 + (y - cy) ** 2 < 0.22**2
+    parts = [np.stack([x[~under], y[~under], 0.1 * x[~under]], 1)]
+    for cx, cy in centres:
+        t = rng.uniform(0, 1, 60) ** 0.7
+        a = rng.uniform(0, 2 * np.pi, 60)
+        r = 0.22 * (1 - t)
+        parts.append(
+            np.stack([cx + r * np.cos(a), cy + r * np.sin(a), 0.1 * cx + 0.3 * t + 0.02], 1)
+        )
+    xyz = np.concatenate(parts)
+    truth = np.arange(len(xyz)) >= len(parts[0])
+    height = xyz[:, 2] - 0.1 * xyz[:, 0]
+    xyz[:, 2] += 0.01 * rng.standard_normal(len(xyz))
+    return xyz, truth, height
+
+
+def test_surface_leaves_out_the_cells_under_tufts():
+    """Within a patch of tufts the lowest point of many cells is a tuft's foot, which lifted the
+    plane there (surface_exclude null) and hid the feet below low_height; leaving out the cells
+    that hold a tall point, and their neighbours, fits the plane to the open ground instead."""
+    xyz, truth, height = tuft_patch()
+    feet = truth & (height < 0.1)
+    got = {}
+    for exclude in (None, 0.25):
+        pred = (
+            segment_ground(xyz, **THRESHOLDS, **{**SURFACE, "surface_exclude": exclude}) == OBSTACLE
+        )
+        got[exclude] = (pred[feet].mean(), (pred & truth).sum() / pred.sum(), pred[truth].mean())
+    assert got[None][0] < 0.93 and got[0.25][0] > 0.96, got  # the feet found
+    assert got[0.25][1] >= 0.93 and got[0.25][2] >= 0.99, got  # precision / recall overall
+    # nothing changes far from the patch: the open slope stays ground
+    far = segment_ground(xyz, **THRESHOLDS, **SURFACE)[(np.abs(xyz[:, 0]) > 4) & ~truth]
+    assert (far == GROUND).all()
+
+
 def test_local_plane_recovers_a_plane_and_reports_no_ground():
     X, Y = np.meshgrid(np.arange(30.0), np.arange(40.0), indexing="ij")
     z = 2.0 + 0.3 * X - 0.1 * Y
@@ -122,3 +171,15 @@ def test_bad_input(method):
     assert one.tolist() == [GROUND]
     with pytest.raises(ValueError, match="unknown obstacle method"):
         segment_ground(xyz, **{**kw, "method": "nope"})
+
+
+def test_surface_exclude_must_be_a_reach_or_null():
+    from terrainrisk.core.errors import ConfigError
+    from terrainrisk.terrain.cloud_build import CloudsConfig
+
+    CloudsConfig(surface_exclude=None).validate()
+    CloudsConfig(surface_exclude=0.0).validate()
+    with pytest.raises(ConfigError, match="clouds.surface_exclude"):
+        CloudsConfig(surface_exclude=-0.25).validate()
+    with pytest.raises(ConfigError, match="clouds.surface_exclude"):
+        CloudsConfig(surface_exclude=float("nan")).validate()

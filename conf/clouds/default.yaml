@@ -30,11 +30,15 @@ obstacle_method: surface  # ground estimate the obstacle heights are measured fr
 surface_sigma: 1.0        # local plane fit: Gaussian radius (m)
 surface_band: 0.15        # cells whose lowest point is at most this high above the estimate are ground (m)
 surface_iterations: 2
-obstacle_height: 0.18     # points higher above the ground estimate are obstacles (m)
+surface_exclude: 0.25     # each fit leaves out the cells holding a point higher than obstacle_height
+                          #   above the estimate before it, and those within this reach (m): the
+                          #   lowest point under a bush or tuft is its skirt, not ground; null: off
+obstacle_height: 0.165    # points higher above the ground estimate are obstacles (m)
 obstacle_low_height: 0.02 # hysteresis: within obstacle_grow of an obstacle point, points higher than
 obstacle_grow: 0.25       #   this are obstacles too (a bush's low flanks, grass stems). Chosen on
-                          #   mojave, the worst site (bench/obstacles.md): obstacle P/R 0.887/0.837
-                          #   (opening) -> see there
+                          #   the worst of five sites, min(P, R) (bench/obstacles.md): 0.878
+                          #   (mojave recall) with surface_exclude null and obstacle_height 0.18
+                          #   -> 0.902
 crop_to_camera: true      # keep what the camera can see (plus margins)
 crop_margin_deg: 5.0
 segment_margin_deg: 30.0

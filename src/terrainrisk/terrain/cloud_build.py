@@ -94,6 +94,10 @@ class CloudsConfig(CloudParams):
             raise ConfigError(
                 "params 'clouds.surface_sigma/surface_band/surface_iterations' must be > 0, > 0, >= 1"
             )
+        if self.surface_exclude is not None and not self.surface_exclude >= 0:
+            raise ConfigError(
+                f"params 'clouds.surface_exclude' must be >= 0 (m) or null, got {self.surface_exclude}"
+            )
 
 
 RUN_KEYS = ("jobs",)

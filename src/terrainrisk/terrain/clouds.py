@@ -200,7 +200,7 @@ def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
 
 def _cell_grid(xyz: np.ndarray, cell: float):
     """Cell index per point, the grid shape, the lowest z per cell (empty cells filled from the
-    nearest occupied one) and which cells are occupied; None when no point is finite."""
+    nearest occupied one) and which cells are occupied."""
     ij = np.floor(xyz[:, :2] / cell).astype(np.int64)
     ij -= ij.min(0)
     shape = tuple(ij.max(0) + 1)
@@ -271,16 +271,30 @@ def local_plane(z: np.ndarray, weight: np.ndarray, sigma_cells: float,
 
 
 def ground_surface(zmin: np.ndarray, occupied: np.ndarray, cell: float, window: float,
-                   sigma: float, band: float, iterations: int) -> np.ndarray:  # fmt: skip
+                   sigma: float, band: float, iterations: int, zmax: np.ndarray | None = None,
+                   exclude_height: float = np.inf, exclude: float | None = None) -> np.ndarray:  # fmt: skip
     """A fitted local ground surface: the opening picks the cells whose lowest point is ground
     (within ``band`` above it), a local plane (Gaussian ``sigma`` m) is fitted to those cells'
     lowest points, and the cells within ``band`` above that surface (or below it) are refitted,
     ``iterations`` times. Crests, terrace edges and bumps that the opening cuts come back as
-    ground; where no ground cell is within reach the opening stays."""
+    ground; where no ground cell is within reach the opening stays.
+
+    With ``exclude`` (metres, not None) each fit also leaves out the cells whose highest point
+    (``zmax``) stands more than ``exclude_height`` above the estimate before it, and the cells
+    within ``exclude`` of them: under a bush or a grass tuft the LiDAR does not see the ground,
+    and the lowest point of such a cell is the skirt a few cm above it, which would lift the
+    plane there and hide that skirt below the low threshold. The ground under them is then the
+    plane of the open ground around."""
     opened = _opening(zmin, cell, window)
     surface = opened
+    steps = None if exclude is None else int(round(exclude / cell))
     for _ in range(max(1, iterations)):
         cand = occupied & (zmin - surface < band)
+        if steps is not None and zmax is not None:
+            tall = occupied & (zmax - surface > exclude_height)
+            if steps and tall.any():
+                tall = ndimage.binary_dilation(tall, iterations=steps)
+            cand &= ~tall
         fit, ok = local_plane(zmin, cand, sigma / cell)
         surface = np.where(ok, fit, opened)
     return surface
@@ -317,6 +331,7 @@ def segment_ground(
     surface_sigma: float = 1.0,
     surface_band: float = 0.15,
     surface_iterations: int = 2,
+    surface_exclude: float | None = None,
 ) -> np.ndarray:
     """Ground (0) / obstacle (1) by height above a ground estimate on a grid.
 
@@ -325,7 +340,9 @@ def segment_ground(
     vanish from the estimate while planar slopes survive, so bushes, rocks and logs stand out; but
     it cuts every convex shape narrower than the window too (crests, terrace edges, bumps), whose
     ground then reads as obstacle. "surface": ``ground_surface``, a local plane fitted to the
-    lowest points of the cells the opening calls ground, refitted to the cells near it.
+    lowest points of the cells the opening calls ground, refitted to the cells near it; with
+    ``surface_exclude`` not None, every fit leaves out the cells that hold a point higher than
+    ``height_threshold`` above the estimate before it, and those within ``surface_exclude`` m.
     Points higher than ``height_threshold`` above the estimate are obstacles; with hysteresis
     (``low_height``, ``grow`` metres) so are the points higher than ``low_height`` in cells
     within ``grow`` of such a point: the low flanks of a bush, which a single threshold would call
@@ -344,8 +361,14 @@ def segment_ground(
     if method == "opening":
         ground = _opening(zmin, cell, window)
     else:
+        zmax = None
+        if surface_exclude is not None:
+            zmax = np.full(shape[0] * shape[1], -np.inf)
+            np.maximum.at(zmax, flat, pts[:, 2])
+            zmax = zmax.reshape(shape)
         ground = ground_surface(zmin, occupied, cell, window, surface_sigma, surface_band,
-                                surface_iterations)  # fmt: skip
+                                surface_iterations, zmax, height_threshold,
+                                surface_exclude)  # fmt: skip
     height = pts[:, 2] - ground.ravel()[flat]
     cls[finite] = _classify_heights(height, flat, shape, cell, height_threshold, low_height, grow)
     return cls
@@ -402,7 +425,7 @@ class CloudParams:
     """segmentation grid cell (m)"""
     ground_window: float = 4.0
     """width (m) of the opening that removes objects from the ground estimate"""
-    obstacle_height: float = 0.18
+    obstacle_height: float = 0.165
     """points higher than this above the ground estimate are obstacles (m)"""
     obstacle_low_height: float = 0.02
     """hysteresis: near an obstacle point, points higher than this are obstacles too (m)"""
@@ -417,6 +440,10 @@ class CloudParams:
     """surface: cells whose lowest point is at most this high above the estimate are ground (m)"""
     surface_iterations: int = 2
     """surface: fits, each to the ground cells of the previous estimate (the first: the opening)"""
+    surface_exclude: float | None = 0.25
+    """surface: each fit leaves out the cells holding a point higher than obstacle_height above
+    the previous estimate, and the cells within this reach of them (m); null: no such cells left
+    out (before issue 17's second pass)"""
 
 
 # --------------------------------------------------------------------------------------------
@@ -720,6 +747,7 @@ def build_frame_cloud(
         p.surface_sigma,
         p.surface_band,
         p.surface_iterations,
+        p.surface_exclude,
     )
     if crop is not None and len(xyz):
         m = crop(xyz)
