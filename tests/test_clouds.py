@@ -321,3 +321,14 @@ def test_camera_crop_keeps_the_points_inside_the_widened_view(half_h, margin):
     np.testing.assert_array_equal(got, want)
     empty = np.zeros((0, 3), np.float32)
     assert camera_view_crop(T_odom_cam, cam, 80.0, margin)(empty).shape == (0,)
+
+
+def test_voxel_keeps_the_first_point_of_each_voxel():
+    rng = np.random.default_rng(3)
+    xyz = (rng.normal(size=(20_000, 3)) * [5, 5, 0.5]).astype(np.float32)
+    xyz = np.concatenate([xyz, xyz[::3] + 0.01])
+    keys = np.floor(xyz / 0.15).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    np.testing.assert_array_equal(voxel_keep_first(xyz, 0.15), np.sort(first))
+    assert voxel_keep_first(xyz[:0], 0.15).shape == (0,)
+    np.testing.assert_array_equal(voxel_keep_first(xyz, 0.0), np.arange(len(xyz)))

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -194,8 +195,9 @@ def voxel_keep_first(xyz: np.ndarray, voxel: float) -> np.ndarray:
     keys -= keys.min(0)
     span = keys.max(0) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one int64 per voxel
-    _, first = np.unique(flat, return_index=True)
-    return np.sort(first)
+    # the first point of each voxel in input order: np.unique's first indices, sorted, from a
+    # hash table instead of a sort
+    return np.flatnonzero(~pd.Series(flat).duplicated(keep="first").to_numpy())
 
 
 def _cell_grid(xyz: np.ndarray, cell: float):
