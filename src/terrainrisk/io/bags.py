@@ -13,6 +13,7 @@ Message types are named as rosbags normalises them for both ROS versions, e.g.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -29,30 +30,27 @@ from terrainrisk.io.bag_index import NotReferencable, ros1_raw_messages
 
 log = logging.getLogger(__name__)
 
-# exceptions rosbags raises for unreadable files (reader errors, AnyReaderError, serde errors)
-_READ_ERRORS: tuple[type[BaseException], ...]
-try:  # rosbags keeps these in a few places; import what exists
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
 
-    _READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError)
-except ImportError:  # pragma: no cover - older rosbags
-    from rosbags.highlevel import AnyReaderError
+@functools.cache
+def _corrupt_errors() -> tuple[type[BaseException], ...]:
+    """What a read or decode of a truncated or corrupt bag raises: rosbags' reader, AnyReader and
+    serde errors, and what a decode of a bad record raises besides them. Imported on first use:
+    the stages that only read ``bag_config`` (clouds, labels, score) need no rosbags (~0.17 s of
+    their start)."""
+    try:  # rosbags keeps these in a few places; import what exists
+        from rosbags.highlevel import AnyReaderError
+        from rosbags.rosbag1 import ReaderError as Reader1Error
+        from rosbags.rosbag2 import ReaderError as Reader2Error
+        from rosbags.serde import SerdeError
 
-    _READ_ERRORS = (AnyReaderError,)
+        read_errors: tuple[type[BaseException], ...] = (
+            AnyReaderError, Reader1Error, Reader2Error, SerdeError
+        )  # fmt: skip
+    except ImportError:  # pragma: no cover - older rosbags
+        from rosbags.highlevel import AnyReaderError
 
-# what a decode of a truncated or corrupt record raises besides rosbags' own errors
-_CORRUPT_ERRORS = (
-    *_READ_ERRORS,
-    EOFError,
-    ValueError,
-    IndexError,
-    KeyError,
-    OSError,
-    AssertionError,
-)
+        read_errors = (AnyReaderError,)
+    return (*read_errors, EOFError, ValueError, IndexError, KeyError, OSError, AssertionError)
 
 
 def bag_paths(path: str | Path | Sequence[str | Path], source: str = "bag") -> list[Path]:
@@ -189,7 +187,7 @@ class Bag:
         for conn, t, raw in self.raw_messages(connections):
             try:
                 msg = self.reader.deserialize(raw, conn.msgtype)
-            except _CORRUPT_ERRORS as exc:
+            except _corrupt_errors() as exc:
                 raise InputError(
                     f"bag {self.name}: cannot decode a {conn.msgtype} message on '{conn.topic}' at "
                     f"t={t} ns ({exc}); the bag may be truncated or corrupt"
@@ -219,7 +217,7 @@ class Bag:
                 item = next(it)
             except StopIteration:
                 return
-            except _CORRUPT_ERRORS as exc:
+            except _corrupt_errors() as exc:
                 raise InputError(
                     f"bag {self.name}: reading messages failed ({type(exc).__name__}: {exc}); "
                     "the bag may be truncated or corrupt"
@@ -252,7 +250,7 @@ def open_bag(
     try:
         reader = AnyReader(paths, default_typestore=store)
         reader.open()
-    except _CORRUPT_ERRORS as exc:
+    except _corrupt_errors() as exc:
         names = ", ".join(map(str, paths))
         if "no type definitions" in str(exc):
             raise InputError(
