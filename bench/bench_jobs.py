@@ -12,6 +12,7 @@ the two runs are compared byte for byte. Pool start-up (forkserver) is inside th
 On a machine shared with other work the ratio is contaminated: the machine line says the load.
 
     .venv/bin/python bench/bench_jobs.py [--seconds 8] [--jobs 2] [--repeats 2]
+        [--stages simulate,clouds,labels]
 """
 
 from __future__ import annotations
@@ -58,7 +59,11 @@ def main() -> None:
         action="store_true",
         help="render 160x99 (bench_clouds.py's) instead of sensors.camera.model",
     )
+    ap.add_argument("--stages", default="simulate,clouds,labels",
+                    help="which to time (a long drive: clouds,labels; the drive is simulated once "
+                         "either way)")  # fmt: skip
     args = ap.parse_args()
+    stages = args.stages.split(",")
     print(describe())
     print(f"load average before: {os.getloadavg()[0]:.2f} (a shared machine inflates jobs=N)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,7 +80,7 @@ def main() -> None:
         from terrainrisk.sim.drive import simulate_site
 
         times = {}
-        for jobs in (1, args.jobs):
+        for jobs in (1, args.jobs) if "simulate" in stages else ():
             sim_params = apply_overrides(params, [f"simulate.jobs={jobs}"])
             out = Path(tmp) / f"simulate{jobs}"
 
@@ -85,12 +90,15 @@ def main() -> None:
                               out / "testset")  # fmt: skip
 
             times[jobs] = _best(run, args.repeats)
-        same = _files(Path(tmp) / "simulate1") == _files(Path(tmp) / f"simulate{args.jobs}")
-        print(f"simulate: jobs=1 {times[1]:6.2f} s, jobs={args.jobs} {times[args.jobs]:6.2f} s"
-              f"  ratio {times[1] / times[args.jobs]:.2f}x  outputs identical: {same}"
-              f"  ({args.seconds:g} s drive)")  # fmt: skip
+        if "simulate" in stages:
+            same = _files(Path(tmp) / "simulate1") == _files(Path(tmp) / f"simulate{args.jobs}")
+            print(f"simulate: jobs=1 {times[1]:6.2f} s, jobs={args.jobs} {times[args.jobs]:6.2f} s"
+                  f"  ratio {times[1] / times[args.jobs]:.2f}x  outputs identical: {same}"
+                  f"  ({args.seconds:g} s drive)")  # fmt: skip
         outs = {}
-        for stage in ("clouds", "labels"):
+        for stage in ("clouds", "labels"):  # labels reads the clouds: both run when it is asked for
+            if stage not in stages and not (stage == "clouds" and "labels" in stages):
+                continue
             times = {}
             for jobs in (1, args.jobs):
                 out = Path(tmp) / f"{stage}{jobs}"
