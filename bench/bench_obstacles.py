@@ -5,8 +5,10 @@ the ``clouds`` section in one run.
 Each site's frame windows are captured once (``--cache``): the scan passes of the clouds stage
 (deskew, range and body filters, dust removal) run as the stage runs them, and for every
 ``--every``-th camera frame the merged window around the camera, pre-cropped to the segmented
-region, is saved with each point's LiDAR and source index and the final camera crop. Each
-setting then downsamples, segments and crops those windows as ``build_frame_cloud`` does and
+region (``merge_window``), is saved with each point's LiDAR and source index and the final
+camera crop. The capture is kept by bag and frames only: delete ``--cache`` after changing what
+the scan passes read (the dust or range keys, the poses). Each setting then downsamples and
+segments (``segment_window``) and crops those windows as ``build_frame_cloud`` does and
 counts its points against the truth as the score stage's ``clouds`` group does
 (``obstacle_scores``). The table gives per site P / R and the worst of all of them, the figure a
 default is chosen on.
@@ -42,12 +44,9 @@ from terrainrisk.core import pool  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
 from terrainrisk.core.config import load_section, read_params  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
+from terrainrisk.io.tf import load_transforms  # noqa: E402
 from terrainrisk.terrain import cloud_build  # noqa: E402
-from terrainrisk.terrain.clouds import (  # noqa: E402
-    camera_view_crop,
-    segment_ground,
-    voxel_keep_first,
-)
+from terrainrisk.terrain.clouds import camera_view_crop, merge_window, segment_window  # noqa: E402
 from terrainrisk.terrain.scoring import load_lidar_truth, obstacle_scores  # noqa: E402
 
 
@@ -88,32 +87,14 @@ def _capture(workspace: Path, bag: str, every: int, offset: int, out: Path, jobs
             if not good:
                 continue
             T_odom_cam = T @ tfs["camera"]["T_base_frame"]
-            parts = []
-            for lid, i in cloud_build.window_scans(int(stamp), cfg, scan_stamps, lidar_ids):
-                ps = spilled.get(lid, i)
-                if ps is not None:
-                    li = lidar_ids.index(lid)
-                    parts.append((ps.xyz, np.full(len(ps.xyz), li, np.uint8), ps.src))
-            if not parts:
-                continue
-            xyz, lidar, src = (np.concatenate([p[j] for p in parts]) for j in range(3))
+            spilled.evict_before(int(stamp) - int(cfg.window_before_s * 1e9))
             pre = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.segment_margin_deg)
-            m = pre(xyz)
-            xyz, lidar, src = xyz[m], lidar[m], src[m]
+            xyz, lidar, src, _ = merge_window(spilled, int(stamp), lidar_ids, pre)
+            if not len(xyz):
+                continue
             crop = camera_view_crop(T_odom_cam, camera, cfg.max_range, cfg.crop_margin_deg)(xyz)
             np.savez(out / f"{stamp}.npz", xyz=xyz, lidar=lidar, src=src, crop=crop,
                      lidar_ids=np.array(lidar_ids))  # fmt: skip
-
-
-def classify(xyz: np.ndarray, p) -> tuple[np.ndarray, np.ndarray]:
-    """``build_frame_cloud``'s downsampling and segmentation: (kept indices, class per kept)."""
-    keep = voxel_keep_first(xyz, p.voxel)
-    x = xyz[keep].astype(np.float64)
-    cls = segment_ground(x, p.ground_cell, p.ground_window, p.obstacle_height,
-                         p.obstacle_low_height, p.obstacle_grow, p.obstacle_method,
-                         p.surface_sigma, p.surface_band, p.surface_iterations,
-                         p.surface_exclude)  # fmt: skip
-    return keep, cls
 
 
 def score_site(windows: Path, truth: dict[str, np.ndarray], p) -> tuple[dict, float]:
@@ -121,7 +102,7 @@ def score_site(windows: Path, truth: dict[str, np.ndarray], p) -> tuple[dict, fl
     for f in sorted(windows.glob("*.npz")):
         with np.load(f) as z:
             w = {k: z[k] for k in z.files}
-        keep, cls = classify(w["xyz"], p)
+        keep, cls = segment_window(w["xyz"], p)
         crop = w["crop"][keep]
         lid, src = w["lidar"][keep][crop], w["src"][keep][crop]
         pred.append(cls[crop] == 1)
@@ -195,8 +176,6 @@ def main() -> None:
 
 
 def base_lidars(ws: Path, bag: str) -> list[str]:
-    from terrainrisk.io.tf import load_transforms
-
     return list(load_transforms(ws / "data/extracted" / bag / "transforms.yaml")["lidars"])
 
 

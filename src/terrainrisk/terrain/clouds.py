@@ -706,6 +706,23 @@ def build_frame_cloud(
         crop: optional callable applied after segmentation (the camera's view itself), so a
             frame keeps only what its image can see.
     """
+    xyz, lid, src, summary = merge_window(cache, stamp_ns, lidar_ids, pre_crop)
+    keep, cls = segment_window(xyz, cache.p)
+    xyz, lid, src = xyz[keep], lid[keep], src[keep]
+    summary["voxel"] = len(xyz)
+    if crop is not None and len(xyz):
+        m = crop(xyz)
+        xyz, lid, src, cls = xyz[m], lid[m], src[m], cls[m]
+    summary["kept"] = len(xyz)
+    summary["ground"] = int((cls == GROUND).sum())
+    summary["obstacle"] = int((cls == OBSTACLE).sum())
+    summary["flags"] = "empty" if len(xyz) == 0 else ""
+    return FrameCloud(xyz.astype(np.float32), cls, lid, src.astype(np.int32), summary)
+
+
+def merge_window(cache: ScanCache, stamp_ns: int, lidar_ids: list[str], pre_crop=None):
+    """The processed scans of every LiDAR in the window around ``stamp_ns``, merged in LiDAR then
+    scan order and ``pre_crop``-ped: (xyz, lidar index, source index, summary counts)."""
     p = cache.p
     lo = stamp_ns - int(p.window_before_s * 1e9)
     hi = stamp_ns + int(p.window_after_s * 1e9)
@@ -735,11 +752,15 @@ def build_frame_cloud(
         m = pre_crop(xyz)
         xyz, lid, src = xyz[m], lid[m], src[m]
     summary["pre_crop"] = len(xyz)
+    return xyz, lid, src, summary
+
+
+def segment_window(xyz: np.ndarray, p: CloudParams) -> tuple[np.ndarray, np.ndarray]:
+    """A merged window downsampled (``voxel_keep_first``) and segmented (``segment_ground``) with
+    the clouds params: the indices of the points kept and their classes."""
     keep = voxel_keep_first(xyz, p.voxel)
-    xyz, lid, src = xyz[keep], lid[keep], src[keep]
-    summary["voxel"] = len(xyz)
     cls = segment_ground(
-        xyz.astype(np.float64),
+        xyz[keep].astype(np.float64),
         p.ground_cell,
         p.ground_window,
         p.obstacle_height,
@@ -751,14 +772,7 @@ def build_frame_cloud(
         p.surface_iterations,
         p.surface_exclude,
     )
-    if crop is not None and len(xyz):
-        m = crop(xyz)
-        xyz, lid, src, cls = xyz[m], lid[m], src[m], cls[m]
-    summary["kept"] = len(xyz)
-    summary["ground"] = int((cls == GROUND).sum())
-    summary["obstacle"] = int((cls == OBSTACLE).sum())
-    summary["flags"] = "empty" if len(xyz) == 0 else ""
-    return FrameCloud(xyz.astype(np.float32), cls, lid, src.astype(np.int32), summary)
+    return keep, cls
 
 
 def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_deg: float = 5.0):
