@@ -4,6 +4,7 @@ truth from exact ray marching through the same solids."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -300,10 +301,12 @@ def test_lidar_views_handle_empty_and_nan_input(images):
     T = np.eye(4)
     img = range_image(bad, None, 0, lambda t: (np.broadcast_to(T, (len(t), 4, 4)), np.ones(len(t), bool)), lay)  # fmt: skip
     assert np.isfinite(img.ranges).sum() == len(xyz)
-    # a query point that is NaN gets no verdict and is not free
-    hidden, clear = lidar_verdicts(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)
-    assert hidden[0] == 0 and clear[0] == 0
-    assert not free_space(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)[0]
+    # a query point that is NaN gets no verdict and is not free (and no cast of NaN to int)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        hidden, clear = lidar_verdicts(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)
+        assert hidden[0] == 0 and clear[0] == 0
+        assert not free_space(images, np.array([[np.nan, 0.0, 0.0]]), 0.15)[0]
     # the odometry not covering the scan: no image
     assert range_image(xyz, None, 0, lambda t: (np.full((len(t), 4, 4), np.nan), np.zeros(len(t), bool)), lay) is None  # fmt: skip
     with pytest.raises(InputError, match="too few to find the beams"):

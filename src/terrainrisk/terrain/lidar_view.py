@@ -251,7 +251,8 @@ def _bracket(images: list[RangeImage], pts: np.ndarray, nearest: bool = False):
         for k, img in enumerate(images):
             pose[rows[k]] = img.pose[c[k]]
         p = np.einsum("mij,mj->mi", pose[:, :9].reshape(-1, 3, 3), at - pose[:, 9:])
-        fc = np.arctan2(p[:, 1], p[:, 0]) / lay.az_step
+        # a NaN point reads column 0 (its beam is NaN, so it stays outside the beams below)
+        fc = np.nan_to_num(np.arctan2(p[:, 1], p[:, 0]) / lay.az_step, nan=0.0)
         column = np.round(fc).astype(np.int64) % n_col
         c = [column[s] for s in rows]
     c0 = np.floor(fc).astype(np.int64) % n_col
