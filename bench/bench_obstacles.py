@@ -14,7 +14,7 @@ counts its points against the truth as the score stage's ``clouds`` group does
 default is chosen on.
 
 A setting is a name and clouds keys: ``--setting low0=obstacle_low_height=0.0`` (keys of
-``CloudParams``; several separated by ``,``). ``default`` (the params as they are) always runs
+``CloudParams``, several separated by ``,``; values read as YAML, ``null`` for None). ``default`` (the params as they are) always runs
 first.
 
     .venv/bin/python bench/bench_obstacles.py --site /work/fresh:arroyo_train
@@ -25,7 +25,6 @@ first.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import tempfile
@@ -42,7 +41,7 @@ from _machine import describe  # noqa: E402
 
 from terrainrisk.core import pool  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
-from terrainrisk.core.config import load_section, read_params  # noqa: E402
+from terrainrisk.core.config import apply_overrides, load_section, read_params  # noqa: E402
 from terrainrisk.io.poses import PoseInterpolator  # noqa: E402
 from terrainrisk.io.tf import load_transforms  # noqa: E402
 from terrainrisk.terrain import cloud_build  # noqa: E402
@@ -114,16 +113,10 @@ def score_site(windows: Path, truth: dict[str, np.ndarray], p) -> tuple[dict, fl
     return obstacle_scores(np.concatenate(pred), np.concatenate(tcls)), time.perf_counter() - t0
 
 
-def parse_setting(spec: str) -> tuple[str, dict]:
+def parse_setting(spec: str) -> tuple[str, list[str]]:
+    """``NAME=KEY=VALUE[,KEY=VALUE...]`` -> (NAME, ``clouds.KEY=VALUE`` overrides, YAML values)."""
     name, _, keys = spec.partition("=")
-    out = {}
-    for kv in filter(None, keys.split(",")):
-        k, _, v = kv.partition("=")
-        if v.lower() in ("null", "none"):
-            out[k] = None
-            continue
-        out[k] = type(getattr(cloud_build.CloudsConfig(), k))(v) if k != "obstacle_method" else v
-    return name, out
+    return name, [f"clouds.{kv}" for kv in keys.split(",") if kv]
 
 
 def main() -> None:
@@ -139,8 +132,13 @@ def main() -> None:
                          "use each workspace's own params.yaml)")  # fmt: skip
     args = ap.parse_args()
     print(describe())
-    settings = [("default", {})] + [parse_setting(s) for s in args.setting]
-    base = load_section(cloud_build.CloudsConfig, "clouds", read_params(args.params))
+    settings = [("default", [])] + [parse_setting(s) for s in args.setting]
+    params = read_params(args.params)
+    # each setting validated as the stage validates its section (a bad key or value: its message)
+    configs = {
+        name: load_section(cloud_build.CloudsConfig, "clouds", apply_overrides(params, over))
+        for name, over in settings
+    }
     rows = []
     for spec in args.site:
         ws, bag = spec.rsplit(":", 1)
@@ -159,9 +157,8 @@ def main() -> None:
         truth = {}
         for lid in base_lidars(ws, bag):
             truth[lid] = load_lidar_truth(ws / "data/truth" / bag, lid)["cls"]
-        for name, keys in settings:
-            p = dataclasses.replace(base, **keys)
-            s, secs = score_site(windows, truth, p)
+        for name, _ in settings:
+            s, secs = score_site(windows, truth, configs[name])
             rows.append({"setting": name, "site": bag.removesuffix("_train"),
                          "P": s["obstacle_precision"], "R": s["obstacle_recall"], "s": secs})  # fmt: skip
     df = pd.DataFrame(rows)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from terrainrisk.core.errors import ConfigError
+from terrainrisk.terrain.cloud_build import CloudsConfig
 from terrainrisk.terrain.clouds import GROUND, OBSTACLE, local_plane, segment_ground
 
 SURFACE = dict(method="surface", surface_sigma=1.0, surface_band=0.15, surface_iterations=2,
@@ -174,9 +176,6 @@ def test_bad_input(method):
 
 
 def test_surface_exclude_must_be_a_reach_or_null():
-    from terrainrisk.core.errors import ConfigError
-    from terrainrisk.terrain.cloud_build import CloudsConfig
-
     CloudsConfig(surface_exclude=None).validate()
     CloudsConfig(surface_exclude=0.0).validate()
     with pytest.raises(ConfigError, match="clouds.surface_exclude"):
