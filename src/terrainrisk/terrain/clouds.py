@@ -289,17 +289,20 @@ def ground_surface(zmin: np.ndarray, occupied: np.ndarray, cell: float, window: 
     plane of the open ground around."""
     opened = _opening(zmin, cell, window)
     surface = opened
-    steps = None if exclude is None else int(round(exclude / cell))
     for _ in range(max(1, iterations)):
         cand = occupied & (zmin - surface < band)
-        if steps is not None and zmax is not None:
-            tall = occupied & (zmax - surface > exclude_height)
-            if steps and tall.any():
-                tall = ndimage.binary_dilation(tall, iterations=steps)
-            cand &= ~tall
+        if exclude is not None and zmax is not None:
+            cand &= ~_within_reach(occupied & (zmax - surface > exclude_height), exclude, cell)
         fit, ok = local_plane(zmin, cand, sigma / cell)
         surface = np.where(ok, fit, opened)
     return surface
+
+
+def _within_reach(cells: np.ndarray, reach: float, cell: float) -> np.ndarray:
+    """The grid's ``cells`` and those within ``reach`` m of them (``round(reach / cell)`` steps of
+    4-neighbour dilation), as obstacle_grow and surface_exclude measure their reach."""
+    steps = int(round(reach / cell))
+    return ndimage.binary_dilation(cells, iterations=steps) if steps and cells.any() else cells
 
 
 def _classify_heights(height: np.ndarray, flat: np.ndarray, shape: tuple, cell: float,
@@ -312,9 +315,7 @@ def _classify_heights(height: np.ndarray, flat: np.ndarray, shape: tuple, cell: 
     if low_height is not None and low_height < height_threshold and seed.any():
         near = np.zeros(shape[0] * shape[1], bool)
         near[flat[seed]] = True
-        steps = int(round(grow / cell))
-        if steps:
-            near = ndimage.binary_dilation(near.reshape(shape), iterations=steps).ravel()
+        near = _within_reach(near.reshape(shape), grow, cell).ravel()
         cls[near[flat] & (height > low_height)] = OBSTACLE
     return cls
 
