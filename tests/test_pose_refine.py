@@ -1,4 +1,4 @@
-"""``labels.refine_poses: icp`` (terrainrisk.terrain.pose_refine): scan-to-map ICP recovers a known
+"""``labels.refine_poses`` icp and chain (terrainrisk.terrain.pose_refine): ICP recovers a known
 error of a relative pose on a hand-built scene (ground, a crest, a wall) and falls back to the
 odometry where the scene cannot tell (a flat plane) or has too few points."""
 
@@ -17,9 +17,11 @@ from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.terrain.clouds import LidarScans
 from terrainrisk.terrain.labelling import LabelsConfig
 from terrainrisk.terrain.pose_refine import (
+    PoseChain,
     ScanSets,
     downsample_with_normals,
     interpolate_corrections,
+    refine_chain,
     refine_trajectory,
     register,
 )
@@ -166,7 +168,73 @@ def test_refine_trajectory_keeps_odometry_on_a_flat_plane():
     np.testing.assert_array_equal(refined, T_fut)
 
 
+def _errors(refined, rel_e, rel_g):
+    rel_r = np.einsum("ij,kjl->kil", invert(refined[0]), refined)
+    return np.abs(rel_e[:, :3, 3] - rel_g[:, :3, 3]).max(), np.abs(
+        rel_r[:, :3, 3] - rel_g[:, :3, 3]
+    ).max()
+
+
+def test_refine_chain_recovers_odometry_drift_at_any_frame_time():
+    sets, truth, odom = _drive(np.array([0.0, 0.03, 0.01]))
+    chain = PoseChain(sets, odom)
+    K = 41
+    for stamp in (int(0.5e9), int(0.73e9), int(1.25e9)):  # on a node, between nodes
+        T_fut, rel_e = _rel(odom, stamp, K)
+        _, rel_g = _rel(truth, stamp, K)
+        refined, records = refine_chain(chain, stamp, T_fut, 0.1)
+        assert [r["anchor_s"] for r in records] == pytest.approx([1.0, 2.0, 3.0, 4.0])
+        assert [r["accepted"] for r in records] == [True] * 4
+        before, after = _errors(refined, rel_e, rel_g)
+        assert before > 0.1
+        assert after < 0.01
+        np.testing.assert_allclose(refined[0], T_fut[0])
+        # a record's correction is the left factor that takes the odometry's relative pose
+        # to the refined one at its anchor
+        rec = records[-1]
+        C = np.eye(4)
+        C[:3, :3] = Rotation.from_euler(
+            "xyz", [rec["droll_deg"], rec["dpitch_deg"], rec["dyaw_deg"]], degrees=True
+        ).as_matrix()
+        C[:3, 3] = [rec["dx"], rec["dy"], rec["dz"]]
+        rel_r = invert(refined[0]) @ refined[40]
+        np.testing.assert_allclose((C @ rel_e[40])[:3, 3], rel_r[:3, 3], atol=2e-6)
+
+
+def test_refine_chain_links_are_each_frames_own_whatever_was_computed_before():
+    """A link depends on its two scan sets only: a chain that computed other frames' links first
+    (a worker with a different chunk of frames) gives the same poses, so jobs=N writes jobs=1's
+    bytes."""
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.01]))
+    stamp, K = int(1.25e9), 41
+    T_fut, _ = _rel(odom, stamp, K)
+    warm = PoseChain(sets, odom)
+    for other in (int(0.2e9), int(0.9e9)):
+        refine_chain(warm, other, _rel(odom, other, K)[0], 0.1)
+    a, rec_a = refine_chain(warm, stamp, T_fut, 0.1)
+    b, rec_b = refine_chain(PoseChain(sets, odom), stamp, T_fut, 0.1)
+    np.testing.assert_array_equal(a, b)
+    assert rec_a == rec_b
+
+
+def test_refine_chain_keeps_odometry_on_a_flat_plane_and_past_the_scans():
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.0]), flat=True)
+    chain = PoseChain(sets, odom)
+    stamp, K = int(0.5e9), 41
+    T_fut, _ = _rel(odom, stamp, K)
+    refined, records = refine_chain(chain, stamp, T_fut, 0.1)
+    assert records and not any(r["accepted"] for r in records)
+    assert all(r["reason"] == "degenerate" for r in records)
+    np.testing.assert_allclose(refined, T_fut, atol=1e-9)
+    # a frame whose horizon runs past the last scan (5.4 s): the chain stops there, no loop
+    stamp = int(4.0e9)
+    T_fut, _ = _rel(odom, stamp, 15)
+    refined, records = refine_chain(chain, stamp, T_fut, 0.1)
+    assert len(records) == 2 and np.isfinite(refined).all()
+
+
 def test_refine_poses_is_validated():
     with pytest.raises(ConfigError, match="refine_poses"):
         LabelsConfig(refine_poses="gicp").validate()
     LabelsConfig(refine_poses="icp").validate()
+    LabelsConfig(refine_poses="chain").validate()

@@ -49,7 +49,14 @@ from terrainrisk.terrain.labels import (
 )
 from terrainrisk.terrain.lidar_view import LidarImages
 from terrainrisk.terrain.occlusion import LIDAR_TESTS
-from terrainrisk.terrain.pose_refine import REFINE_METHODS, IcpParams, ScanSets, refine_trajectory
+from terrainrisk.terrain.pose_refine import (
+    REFINE_METHODS,
+    IcpParams,
+    PoseChain,
+    ScanSets,
+    refine_chain,
+    refine_trajectory,
+)
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +85,10 @@ class LabelsConfig(LabelOptions):
     dvc.yaml does not track it"""
     refine_poses: str = "none"
     """none: the odometry's relative poses over the horizon as they are; icp: corrected by
-    scan-to-map ICP of the LiDAR scans along the horizon (``pose_refine``; keys icp_*)"""
+    scan-to-map ICP of the LiDAR scans along the horizon against those at the frame, ~4
+    registrations a frame; chain: by the drive's chain of scan-to-scan registrations every
+    ``icp_anchor_s``, each serving every frame whose horizon spans it (``pose_refine``; keys
+    icp_*)"""
     icp_anchor_s: float = 1.0
     """icp: a registration every this far along the horizon (s), and one at its end"""
     icp_voxel: float = 0.2
@@ -189,7 +199,9 @@ class _Drive:
     hood: np.ndarray
     wheel_names: np.ndarray
     scan_sets: ScanSets | None = None
-    """the LiDAR scans the poses are refined with (``refine_poses: icp``), else None"""
+    """the LiDAR scans the poses are refined with (``refine_poses`` icp or chain), else None"""
+    chain: PoseChain | None = None
+    """``refine_poses: chain``: the drive's chain of links, made in each process on first use"""
     lidar_images: LidarImages | None = None
     """the LiDAR scans as range images (``occlusion`` lidar_range or combined), else None"""
 
@@ -218,10 +230,10 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         polygon_mask(hood_polygon, camera.width, camera.height),
         np.array(vehicle.projected_wheels),
     )
-    if cfg.refine_poses == "icp" or cfg.occlusion in LIDAR_TESTS:
+    if cfg.refine_poses != "none" or cfg.occlusion in LIDAR_TESTS:
         lidars = load_transforms(extracted / "transforms.yaml")["lidars"]
         if not lidars or not (extracted / "scans").is_dir():
-            key = "refine_poses" if cfg.refine_poses == "icp" else "occlusion"
+            key = "refine_poses" if cfg.refine_poses != "none" else "occlusion"
             raise InputError(
                 f"params 'labels.{key}' is {getattr(cfg, key)}, but {extracted} holds no LiDAR "
                 f"scans (expected {extracted / 'scans'}/<lidar>/)"
@@ -229,7 +241,7 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
         T_base_lidar = {lid: np.asarray(v["T_base_frame"], float) for lid, v in lidars.items()}
         if cfg.occlusion in LIDAR_TESTS:
             drive.lidar_images = LidarImages(extracted / "scans", T_base_lidar, time_fields or {})
-        if cfg.refine_poses == "icp":
+        if cfg.refine_poses != "none":
             drive.scan_sets = ScanSets(
                 extracted / "scans",
                 T_base_lidar,
@@ -309,7 +321,13 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
         flags.append("horizon_short")
     refine = None
     if drive.scan_sets is not None:
-        T_fut, records = refine_trajectory(drive.scan_sets, drive.poses, stamp, T_fut, cfg.step_s)
+        if cfg.refine_poses == "chain":
+            if drive.chain is None:  # per process: its links are computed as its frames need them
+                drive.chain = PoseChain(drive.scan_sets, drive.poses)
+            T_fut, records = refine_chain(drive.chain, stamp, T_fut, cfg.step_s)
+        else:
+            T_fut, records = refine_trajectory(drive.scan_sets, drive.poses, stamp, T_fut,
+                                               cfg.step_s)  # fmt: skip
         refine = pd.DataFrame(records, columns=REFINE_COLUMNS[1:]).assign(stamp_ns=stamp)
     cloud, cloud_cls, row["cloud_points"] = _occluders(cfg, drive, stamp)
     if cloud is None or row["cloud_points"] == 0:

@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from terrainrisk.core.geometry import invert
 from terrainrisk.terrain.clouds import CloudParams, LazyLidarScans, transform_scan
 
-REFINE_METHODS = ("none", "icp")
+REFINE_METHODS = ("none", "icp", "chain")
 DESKEW_SLICES = 16
 CACHE_SCANS = 48  # scan sets kept per process (a frame's anchors are the next frames' too)
 
@@ -283,3 +283,136 @@ def refine_trajectory(
     Cs = interpolate_corrections(np.array(acc_t), acc_T, np.arange(K) * step_s)
     rel = np.einsum("ij,kjl->kil", T_inv, T_fut)
     return np.einsum("ij,kjl->kil", T_t, np.einsum("kij,kjl->kil", Cs, rel)), records
+
+
+class PoseChain:
+    """The odometry corrected along the whole drive by a chain of scan-to-scan registrations
+    (``labels.refine_poses: chain``): the scan sets nearest the times ``t0 + j * anchor_s`` are the
+    chain's nodes, and each link registers node j + 1's set to node j's in base_link at node j
+    (point-to-plane ICP from the odometry's relative pose, with ``register``'s tests; a rejected
+    link keeps the odometry's). A frame's relative poses are the product of the links over its
+    horizon, interpolated between the nodes (``refine_chain``).
+
+    Where ``refine_trajectory`` registers ~4 anchors per frame against a map at the frame (each
+    camera frame its own registrations), a link serves every frame whose horizon spans it: one
+    registration per ``anchor_s`` of driving, computed when a frame first needs it and cached.
+    A link depends on its two scan sets only, so the workers of the labels stage compute the links
+    of their own frames, and the result does not depend on ``jobs``."""
+
+    def __init__(self, sets: ScanSets, poses) -> None:
+        self.sets, self.poses = sets, poses
+        self.t0 = int(poses.stamps[0])
+        self._nodes: dict[int, tuple[tuple[int, ...], float, np.ndarray | None]] = {}
+        self._links: dict[int, tuple[np.ndarray, Registration]] = {}
+
+    @property
+    def step_ns(self) -> int:
+        return int(round(self.sets.p.anchor_s * 1e9))
+
+    def node(self, j: int) -> tuple[tuple[int, ...], float, np.ndarray | None]:
+        """Node j: its scan set's key, the set's mean stamp (ns) and the odometry's pose there
+        (None where it has none)."""
+        if j not in self._nodes:
+            key = self.sets.nearest(self.t0 + j * self.step_ns)
+            t = self.sets.scan_time(key)
+            T = None
+            if np.isfinite(t):
+                Ts, ok = self.poses.interpolate(np.array([int(round(t))], np.int64),
+                                                return_valid=True)  # fmt: skip
+                T = Ts[0] if ok[0] else None
+            self._nodes[j] = (key, t, T)
+        return self._nodes[j]
+
+    def link(self, j: int) -> tuple[np.ndarray, Registration]:
+        """Node j + 1's pose in base_link at node j, corrected (4, 4), and the registration."""
+        if j in self._links:
+            return self._links[j]
+        (key0, t0, T0), (key1, t1, T1) = self.node(j), self.node(j + 1)
+        if T0 is None or T1 is None:
+            out = (None, Registration(np.eye(4), False, "no_pose"))
+        else:
+            odom_rel = invert(T0) @ T1
+            ref = self.sets.get(key0, self.poses)
+            src = self.sets.get(key1, self.poses)
+            if ref is None or src is None:
+                r = Registration(np.eye(4), False, "no_scan")
+            elif not t1 > t0:
+                r = Registration(np.eye(4), False, "same_scan")
+            else:
+                inv0 = invert(T0)
+                r = register(_to(inv0, src[0]), _to(inv0, ref[0]), ref[1] @ inv0[:3, :3].T,
+                             np.eye(4), self.sets.p)  # fmt: skip
+            out = (r.T @ odom_rel, r)
+        self._links[j] = out
+        return out
+
+
+def refine_chain(
+    chain: PoseChain, stamp_ns: int, T_fut: np.ndarray, step_s: float
+) -> tuple[np.ndarray, list[dict]]:
+    """``refine_trajectory`` by the drive's chain of links: the future poses ``T_fut`` (K, 4, 4;
+    ``T_fut[0]`` at ``stamp_ns``, then every ``step_s``) with their relative poses to t corrected,
+    and one record per ``anchor_s`` along the horizon (the correction in force there, as a left
+    factor in base_link at t, like ``refine_trajectory``'s)."""
+    p = chain.sets.p
+    K = len(T_fut)
+    horizon = (K - 1) * step_s
+    if K < 2 or horizon <= 0:
+        return T_fut, []
+    # the last node at or before the frame, then every node up to one past the horizon's end
+    j = (stamp_ns - chain.t0) // chain.step_ns
+    while j > 0 and not chain.node(j)[1] <= stamp_ns:
+        j -= 1
+    _, s0, T0 = chain.node(j)
+    n_anchor = max(1, int(np.ceil(horizon / p.anchor_s - 1e-9)))
+    anchors = np.minimum(np.arange(1, n_anchor + 1) * p.anchor_s, horizon)
+    if T0 is None:
+        return T_fut, [_record(a, Registration(np.eye(4), False, "no_pose")) for a in anchors]
+    inv0 = invert(T0)
+    end_ns = stamp_ns + horizon * 1e9
+    node_t, node_E, links = [0.0], [np.eye(4)], []  # links: (start time ns, registration)
+    P = np.eye(4)  # node m's corrected pose in base_link at node j
+    m = j
+    while chain.node(m)[1] < end_ns:
+        R, r = chain.link(m)
+        t_start = chain.node(m)[1]
+        _, t1, T1 = chain.node(m + 1)
+        links.append((t_start, r))
+        if R is None or T1 is None or not t1 > t_start:  # a pose gap, or past the last scans
+            break
+        P = P @ R
+        node_t.append((t1 - s0) / 1e9)
+        node_E.append(_round(P @ invert(inv0 @ T1)))  # the correction at node m + 1
+        m += 1
+    X = np.einsum("ij,kjl->kil", inv0, T_fut)  # the frame's poses in base_link at node j
+    tau = (stamp_ns - s0) / 1e9 + np.arange(K) * step_s
+    E = interpolate_corrections(np.array(node_t[1:]), node_E[1:], tau)
+    Xc = np.einsum("kij,kjl->kil", E, X)
+    rel = np.einsum("ij,kjl->kil", invert(Xc[0]), Xc)
+    rel[0] = np.eye(4)  # (the frame's own pose stays the odometry's, to the bit)
+    refined = np.einsum("ij,kjl->kil", T_fut[0], rel)
+    records = []
+    odom_rel = np.einsum("ij,kjl->kil", invert(T_fut[0]), T_fut)
+    for a in anchors:
+        k = min(K - 1, int(round(a / step_s)))
+        C = _round(rel[k] @ invert(odom_rel[k]))
+        # the links the correction at the anchor rests on: every one that starts before it
+        used = [r for t_start, r in links if t_start < stamp_ns + a * 1e9]
+        bad = [r for r in used if not r.accepted]
+        last = used[-1] if used else Registration(np.eye(4), False, "no_scan")
+        rec = _record(k * step_s, last, C)
+        rec["accepted"], rec["reason"] = bool(used) and not bad, (bad or [last])[0].reason
+        records.append(rec)
+    return refined, records
+
+
+def _record(a: float, r: Registration, C: np.ndarray | None = None) -> dict:
+    """A row of refine.parquet (``labelling.REFINE_COLUMNS`` less the stamp): the correction
+    ``C`` in force at ``a`` s after the frame (default: the registration's own)."""
+    C = r.T if C is None else C
+    dt = C[:3, 3]
+    rpy = Rotation.from_matrix(C[:3, :3]).as_euler("xyz", degrees=True)
+    return {"anchor_s": float(a), "scan_s": float(a), "accepted": r.accepted, "reason": r.reason,
+            "fitness": r.fitness, "rmse": r.rmse, "constraint": r.constraint, "dx": dt[0],
+            "dy": dt[1], "dz": dt[2], "droll_deg": rpy[0], "dpitch_deg": rpy[1],
+            "dyaw_deg": rpy[2]}  # fmt: skip
