@@ -200,6 +200,8 @@ stages:
         - labels.icp_min_constraint
         - labels.icp_max_correction_m
         - labels.icp_max_correction_deg
+        - labels.chain_link_s
+        - labels.chain_max_dist
       outs:
         - data/labels/${item.site}/${key}
 
@@ -296,6 +298,8 @@ stages:
         - labels.icp_min_constraint
         - labels.icp_max_correction_m
         - labels.icp_max_correction_deg
+        - labels.chain_link_s
+        - labels.chain_max_dist
         # every key of 'score' but score.jobs (how many workers; the outputs do not depend on it):
         # tests/test_parallel_jobs.py checks that this list covers the section
         - score.true_pose_every

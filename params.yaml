@@ -721,6 +721,8 @@ labels:
   icp_min_constraint: 0.01
   icp_max_correction_m: 0.5
   icp_max_correction_deg: 2.0
+  chain_link_s: 0.5
+  chain_max_dist: 0.35
 evaluate:
   device: cpu
   batch_size: 8

@@ -65,6 +65,23 @@ def test_jobs_2_writes_the_bytes_of_jobs_1(runs, stage):
     assert not [n for n in one if ".scans" in n or ".tmp-" in n]  # no spill left behind
 
 
+def test_chain_refinement_with_jobs_2_writes_the_bytes_of_jobs_1(drive, runs, tmp_path):
+    """``refine_poses: chain``: each worker computes the links of its own frames; the poses, and
+    so every file, are those of one process computing them all."""
+    p = ("--params", drive["params"], "--bag-id", BAG)
+    ex = ("--extracted", drive["extracted"], "--poses", drive["poses"])
+    outs = {}
+    for jobs in (1, 2):
+        outs[jobs] = tmp_path / f"labels{jobs}"
+        run_stage(labels.main, *p, *ex, "--clouds", runs[1] / "clouds", "--out", outs[jobs],
+                  f"labels.jobs={jobs}", "labels.refine_poses=chain")  # fmt: skip
+    one, two = _files(outs[1]), _files(outs[2])
+    assert "refine.parquet" in one and sorted(one) == sorted(two)
+    assert not [name for name in one if one[name] != two[name]]
+    refine = pd.read_parquet(outs[1] / "refine.parquet")
+    assert len(refine) and refine["accepted"].any()
+
+
 def test_jobs_is_not_recorded_in_the_outputs(runs):
     for rel in ("clouds/meta.json", "labels/meta.json", "score/metrics.json"):
         assert '"jobs"' not in (runs[2] / rel).read_text(), rel

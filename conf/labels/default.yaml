@@ -63,7 +63,9 @@ jobs: 0                   # worker processes over frames (0 or null: one per usa
 # refine_poses: the relative poses over the horizon. none: the odometry's as they are. icp: each
 # corrected by scan-to-map ICP (open3d point-to-plane) of the LiDAR scans along the horizon
 # against those at the frame, initialised by the odometry; a registration that fails a test below
-# leaves the odometry in place (terrainrisk.terrain.pose_refine; bench/pose_refine.md).
+# leaves the odometry in place (terrainrisk.terrain.pose_refine; bench/pose_refine.md). chain: the
+# same registrations once per chain_link_s of the drive, each set of scans to the previous one,
+# shared by every frame whose horizon spans them (about the masks of icp at a tenth of its cost).
 refine_poses: none
 icp_anchor_s: 1.0         # icp: a registration every this far along the horizon (s), and at its end
 icp_voxel: 0.2            # icp: scans downsampled to this voxel (m); normals from 3 voxels around
@@ -77,3 +79,5 @@ icp_max_rmse: 0.3         # icp: inlier RMSE at most (m)
 icp_min_constraint: 0.01  # icp: smallest eigenvalue of the matched normals' mean n nT (0..1/3): below, the scene does not pin every translation (a plane: ~0; mojave, open desert: 0.00-0.035, median 0.022; 0.02 rejected 28 % of its anchors)
 icp_max_correction_m: 0.5 # icp: larger corrections of the odometry are rejected
 icp_max_correction_deg: 2.0
+chain_link_s: 0.5         # chain: a link every this far along the drive (s); in place of icp_anchor_s
+chain_max_dist: 0.35      # chain: correspondence distance at most (m); in place of icp_max_dist

@@ -115,10 +115,19 @@ class LabelsConfig(LabelOptions):
     icp_max_correction_deg: float = 2.0
     """icp: a correction larger than this (deg) is rejected"""
 
+    chain_link_s: float = 0.5
+    """chain: a link every this far along the drive (s); in place of icp_anchor_s"""
+    chain_max_dist: float = 0.35
+    """chain: correspondence distance at most (m); in place of icp_max_dist"""
+
     def icp(self) -> IcpParams:
-        return IcpParams(
+        """The registrations' settings: the icp_* keys, with chain_* in place for ``chain``."""
+        p = IcpParams(
             **{f.name: getattr(self, "icp_" + f.name) for f in dataclasses.fields(IcpParams)}
         )
+        if self.refine_poses == "chain":
+            p = dataclasses.replace(p, anchor_s=self.chain_link_s, max_dist=self.chain_max_dist)
+        return p
 
     def validate(self) -> None:
         super().validate()
@@ -141,6 +150,8 @@ class LabelsConfig(LabelOptions):
         check_range("labels.icp_min_constraint", self.icp_min_constraint, 0, 1 / 3)
         check_range("labels.icp_max_correction_m", self.icp_max_correction_m, 0, 100)
         check_range("labels.icp_max_correction_deg", self.icp_max_correction_deg, 0, 180)
+        check_range("labels.chain_link_s", self.chain_link_s, 0, 60, lo_open=True)
+        check_range("labels.chain_max_dist", self.chain_max_dist, 0, 10, lo_open=True)
         pool.check_jobs(self.jobs, "labels.jobs")
         check_range("labels.min_horizon_s", self.min_horizon_s, 0)
         check_range("labels.min_mask_share", self.min_mask_share, 0, 1)
@@ -448,7 +459,7 @@ def _recorded_params(cfg: LabelsConfig) -> dict:
         for key in [k for k in out if k.startswith("lidar_")]:
             del out[key]
     if cfg.refine_poses == "none":  # off: the labels' meta.json as before the refinement existed
-        for key in [k for k in out if k == "refine_poses" or k.startswith("icp_")]:
+        for key in [k for k in out if k == "refine_poses" or k.startswith(("icp_", "chain_"))]:
             del out[key]
     return out
 
