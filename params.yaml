@@ -687,7 +687,7 @@ labels:
   rho: 0.25
   gate_deg: 0.25
   gate_below_deg: 0.0
-  occlusion_lift: 0.1
+  occlusion_lift: 0.06
   method: range_image
   cell_deg: 0.25
   ray_voxel: 0.15
@@ -708,7 +708,7 @@ labels:
   max_pose_gap_s: 0.5
   overlays: true
   jobs: 0
-  refine_poses: none
+  refine_poses: chain
   icp_anchor_s: 1.0
   icp_voxel: 0.2
   icp_max_dist: 0.5

@@ -26,7 +26,8 @@ from terrainrisk.terrain.pose_refine import (
     register,
 )
 
-P = LabelsConfig().icp()
+P = LabelsConfig(refine_poses="icp").icp()
+P_CHAIN = LabelsConfig(refine_poses="chain").icp()
 
 
 def _T(xyz, rpy_deg) -> np.ndarray:
@@ -112,7 +113,7 @@ def test_corrections_interpolate_from_identity_and_hold():
     assert yaw == pytest.approx(0.5)
 
 
-def _drive(drift_per_s: np.ndarray, flat: bool = False):
+def _drive(drift_per_s: np.ndarray, flat: bool = False, p=P):
     """A drive along x at 5 m/s over the scene; one LiDAR (at base_link) scanning at 10 Hz what
     lies within 40 m of it (sampled anew each scan); odometry = truth + a drift growing with time
     (``drift_per_s`` m/s, in odom)."""
@@ -134,7 +135,7 @@ def _drive(drift_per_s: np.ndarray, flat: bool = False):
     xyz = np.concatenate(parts)
     scans = LidarScans.from_arrays("front", scan_t, offsets,
                                    {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]})  # fmt: skip
-    sets = ScanSets(None, {"front": np.eye(4)}, {}, BodyBox([-1, -1, -1], [1, 1, 1]), P)
+    sets = ScanSets(None, {"front": np.eye(4)}, {}, BodyBox([-1, -1, -1], [1, 1, 1]), p)
     sets._scans = {"front": scans}
     return sets, truth, odom
 
@@ -176,15 +177,15 @@ def _errors(refined, rel_e, rel_g):
 
 
 def test_refine_chain_recovers_odometry_drift_at_any_frame_time():
-    sets, truth, odom = _drive(np.array([0.0, 0.03, 0.01]))
+    sets, truth, odom = _drive(np.array([0.0, 0.03, 0.01]), p=P_CHAIN)
     chain = PoseChain(sets, odom)
     K = 41
     for stamp in (int(0.5e9), int(0.73e9), int(1.25e9)):  # on a node, between nodes
         T_fut, rel_e = _rel(odom, stamp, K)
         _, rel_g = _rel(truth, stamp, K)
         refined, records = refine_chain(chain, stamp, T_fut, 0.1)
-        assert [r["anchor_s"] for r in records] == pytest.approx([1.0, 2.0, 3.0, 4.0])
-        assert [r["accepted"] for r in records] == [True] * 4
+        assert [r["anchor_s"] for r in records] == pytest.approx(np.arange(1, 9) * 0.5)
+        assert [r["accepted"] for r in records] == [True] * 8
         before, after = _errors(refined, rel_e, rel_g)
         assert before > 0.1
         assert after < 0.01
@@ -205,7 +206,7 @@ def test_refine_chain_links_are_each_frames_own_whatever_was_computed_before():
     """A link depends on its two scan sets only: a chain that computed other frames' links first
     (a worker with a different chunk of frames) gives the same poses, so jobs=N writes jobs=1's
     bytes."""
-    sets, _, odom = _drive(np.array([0.0, 0.03, 0.01]))
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.01]), p=P_CHAIN)
     stamp, K = int(1.25e9), 41
     T_fut, _ = _rel(odom, stamp, K)
     warm = PoseChain(sets, odom)
@@ -218,7 +219,7 @@ def test_refine_chain_links_are_each_frames_own_whatever_was_computed_before():
 
 
 def test_refine_chain_keeps_odometry_on_a_flat_plane_and_past_the_scans():
-    sets, _, odom = _drive(np.array([0.0, 0.03, 0.0]), flat=True)
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.0]), flat=True, p=P_CHAIN)
     chain = PoseChain(sets, odom)
     stamp, K = int(0.5e9), 41
     T_fut, _ = _rel(odom, stamp, K)
@@ -230,7 +231,7 @@ def test_refine_chain_keeps_odometry_on_a_flat_plane_and_past_the_scans():
     stamp = int(4.0e9)
     T_fut, _ = _rel(odom, stamp, 15)
     refined, records = refine_chain(chain, stamp, T_fut, 0.1)
-    assert len(records) == 2 and np.isfinite(refined).all()
+    assert len(records) == 3 and np.isfinite(refined).all()
 
 
 def test_refine_poses_is_validated():

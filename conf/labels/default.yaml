@@ -31,7 +31,10 @@ occlusion: combined
 rho: 0.25                 # occluded when (p_r - o_r) / p_r > rho  (DESIGN.md §1 on the sign)
 gate_deg: 0.25            # angular gate around each contact point's ray
 gate_below_deg: 0.0       # cloud points below a contact point's ray do not hide it (null: round gate)
-occlusion_lift: 0.1        # the occlusion test looks at each contact point raised this much (m), as the truth does
+# occlusion_lift: the test looks at each contact point raised this much (m). The truth raises it
+# 0.1 m (simulate.visibility_lift_m); with refine_poses: chain, 0.06 gave the best worst site of
+# five (meadow: 0.05 / 0.06 / 0.075 / 0.1 -> min(P, R) 0.905 / 0.910 / 0.892 / 0.862; README).
+occlusion_lift: 0.06
 method: range_image       # range_image (fast) or kdtree (exact)
 cell_deg: 0.25
 ray_voxel: 0.15           # voxel: obstacle voxel edge (m; the clouds' voxel); rays sampled every half of it
@@ -65,8 +68,9 @@ jobs: 0                   # worker processes over frames (0 or null: one per usa
 # against those at the frame, initialised by the odometry; a registration that fails a test below
 # leaves the odometry in place (terrainrisk.terrain.pose_refine; bench/pose_refine.md). chain: the
 # same registrations once per chain_link_s of the drive, each set of scans to the previous one,
-# shared by every frame whose horizon spans them (about the masks of icp at a tenth of its cost).
-refine_poses: none
+# shared by every frame whose horizon spans them: the default, masks within 0.006 of icp's at a
+# third to a quarter of its time (bench/pose_refine.md).
+refine_poses: chain
 icp_anchor_s: 1.0         # icp: a registration every this far along the horizon (s), and at its end
 icp_voxel: 0.2            # icp: scans downsampled to this voxel (m); normals from 3 voxels around
 icp_max_dist: 0.5         # icp: correspondence distance at most (m)

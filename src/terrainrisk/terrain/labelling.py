@@ -83,7 +83,7 @@ class LabelsConfig(LabelOptions):
     jobs: int | None = 0
     """worker processes (0 or null: one per usable core); the outputs do not depend on it, and
     dvc.yaml does not track it"""
-    refine_poses: str = "none"
+    refine_poses: str = "chain"
     """none: the odometry's relative poses over the horizon as they are; icp: corrected by
     scan-to-map ICP of the LiDAR scans along the horizon against those at the frame, ~4
     registrations a frame; chain: by the drive's chain of scan-to-scan registrations every

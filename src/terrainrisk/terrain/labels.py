@@ -65,7 +65,7 @@ class LabelOptions:
     gate_below_deg: float | None = 0.0
     """cut of the gate below the ray (deg): points lower than this under a contact point's ray do
     not hide it (the ray passes over them, e.g. a crest's near face); null = a round gate"""
-    occlusion_lift: float = 0.1
+    occlusion_lift: float = 0.06
     """the occlusion test looks at each contact point raised by this much (m): visible when the
     tyre just above it is, so a rut or a stone a few cm high does not cut the trajectory"""
     method: str = "range_image"
