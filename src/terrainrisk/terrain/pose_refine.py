@@ -323,6 +323,14 @@ class PoseChain:
             self._nodes[j] = (key, t, T)
         return self._nodes[j]
 
+    def forget_before(self, j: int) -> None:
+        """Drop the nodes and links before node j: a process labels its frames in time order, so
+        the chain's memory stays flat in drive length (a frame that goes back recomputes them,
+        to the same result)."""
+        for table in (self._nodes, self._links):
+            for old in [i for i in table if i < j]:
+                del table[old]
+
     def link(self, j: int) -> tuple[np.ndarray, Registration]:
         """Node j + 1's pose in base_link at node j, corrected (4, 4), and the registration."""
         if j in self._links:
@@ -359,10 +367,12 @@ def refine_chain(
     horizon = (K - 1) * step_s
     if K < 2 or horizon <= 0:
         return T_fut, []
-    # the last node at or before the frame, then every node up to one past the horizon's end
-    j = (stamp_ns - chain.t0) // chain.step_ns
-    while j > 0 and not chain.node(j)[1] <= stamp_ns:
+    # the last node at or before the frame (a node's scans lie within half a scan period of its
+    # grid time, so one step back suffices), then every node up to one past the horizon's end
+    j = max(0, (stamp_ns - chain.t0) // chain.step_ns)
+    if j > 0 and not chain.node(j)[1] <= stamp_ns:
         j -= 1
+    chain.forget_before(j)
     _, s0, T0 = chain.node(j)
     n_anchor = max(1, int(np.ceil(horizon / p.anchor_s - 1e-9)))
     anchors = np.minimum(np.arange(1, n_anchor + 1) * p.anchor_s, horizon)
