@@ -96,8 +96,10 @@ def test_labels_stage_writes_masks_and_tables(drive, labels_out):
     for key in ("horizon_m", "min_speed_mps", "speed_window_s"):
         conf.pop(key)
     conf.pop("jobs")  # how many workers: never recorded, the outputs do not depend on it
-    for key in [k for k in conf if k == "refine_poses" or k.startswith(("icp_", "chain_"))]:
-        conf.pop(key)  # the pose refinement's keys: recorded only when it is on
+    if conf["refine_poses"] == "none":  # the pose refinement's keys: recorded only when it is on
+        for key in [k for k in conf if k == "refine_poses" or k.startswith(("icp_", "chain_"))]:
+            conf.pop(key)
+    assert ("refine" in meta) == (conf.get("refine_poses", "none") != "none")
     assert meta["params"] == conf and meta["frames"] == len(table)
     assert "slow" not in meta["flags"]
 
