@@ -239,3 +239,22 @@ def test_refine_poses_is_validated():
         LabelsConfig(refine_poses="gicp").validate()
     LabelsConfig(refine_poses="icp").validate()
     LabelsConfig(refine_poses="chain").validate()
+
+
+def test_refine_chain_stops_at_a_pose_gap():
+    """Odometry missing from 2.0 to 2.8 s: the horizon ends before the gap (as the labels'
+    ``trajectory_ahead`` cuts it), the links up to the gap correct the poses, the anchor whose link
+    runs into the gap says no_pose, and nothing is NaN."""
+    sets, truth, odom = _drive(np.array([0.0, 0.03, 0.01]), p=P_CHAIN)
+    keep = (odom.stamps < 2.0e9) | (odom.stamps > 2.8e9)
+    gappy = PoseInterpolator(odom.stamps[keep], odom.pos[keep], odom.rot[keep].as_quat(),
+                             max_gap_ns=int(0.5e9))  # fmt: skip
+    stamp, K = int(0.5e9), 15  # to 1.9 s
+    T_fut, _ = _rel(gappy, stamp, K)
+    _, rel_g = _rel(truth, stamp, K)
+    refined, records = refine_chain(PoseChain(sets, gappy), stamp, T_fut, 0.1)
+    assert np.isfinite(refined).all()
+    assert [(r["accepted"], r["reason"]) for r in records] == [
+        (True, "ok"), (True, "ok"), (False, "no_pose")]  # fmt: skip
+    rel_r = np.einsum("ij,kjl->kil", invert(refined[0]), refined)
+    assert np.abs(rel_r[:11, :3, 3] - rel_g[:11, :3, 3]).max() < 0.01  # up to 1 s: corrected
