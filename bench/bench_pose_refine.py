@@ -15,7 +15,7 @@ printed as Markdown.
 
     .venv/bin/python bench/bench_pose_refine.py [--data /work/exp] [--extracted DIR]
         [--out /tmp/refine] [--bags arroyo_train,mojave_train,redclay_train,meadow_train]
-        [--set labels.key=value ...]
+        [--set labels.key=value ...] [--table-only] [--plot docs/images/pose_refine.png]
 """
 
 from __future__ import annotations
@@ -72,6 +72,68 @@ def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterp
             "accepted": float(refine["accepted"].mean()) if len(refine) else float("nan")}  # fmt: skip
 
 
+def error_by_anchor(
+    refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator
+) -> pd.DataFrame:
+    """Per anchor time (s ahead of the frame): the RMS over frames (cm) of the translation error of
+    the relative pose t -> t + a, odometry and refined (all three axes together)."""
+    rows = []
+    for r in refine.itertuples():
+        t = np.array([r.stamp_ns, r.stamp_ns + int(round(r.scan_s * 1e9))], np.int64)
+        Te, ok_e = poses.interpolate(t, return_valid=True)
+        Tg, ok_g = truth.interpolate(t, return_valid=True)
+        if not (ok_e.all() and ok_g.all()):
+            continue
+        rel_e, rel_g = invert(Te[0]) @ Te[1], invert(Tg[0]) @ Tg[1]
+        C = np.eye(4)
+        C[:3, :3] = Rotation.from_euler(
+            "xyz", [r.droll_deg, r.dpitch_deg, r.dyaw_deg], degrees=True
+        ).as_matrix()
+        C[:3, 3] = [r.dx, r.dy, r.dz]  # fmt: skip
+        # binned to 0.5 s: the last anchor of a short horizon falls between the regular ones
+        rows.append((round(r.anchor_s * 2) / 2, np.linalg.norm(rel_e[:3, 3] - rel_g[:3, 3]),
+                     np.linalg.norm((C @ rel_e)[:3, 3] - rel_g[:3, 3])))  # fmt: skip
+    df = pd.DataFrame(rows, columns=["anchor_s", "odometry", "refined"])
+    g = df.groupby("anchor_s")
+    out = g.agg(lambda v: float(np.sqrt((v**2).mean()) * 100)).reset_index()
+    return out[g.size().to_numpy() >= 10]  # bins of a few frames only are noise
+
+
+def plot_errors(curves: dict[tuple[str, str], pd.DataFrame], path: Path) -> None:
+    """One panel per bag: the relative pose error against the time ahead, the odometry's and each
+    refinement's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bags = sorted({b for b, _ in curves})
+    fig, axes = plt.subplots(1, len(bags), figsize=(3.2 * len(bags), 3.0), sharey=True,
+                             squeeze=False)  # fmt: skip
+    for ax, bag in zip(axes[0], bags, strict=True):
+        drawn_odometry = False
+        for (b, refine), df in sorted(curves.items()):
+            if b != bag:
+                continue
+            if not drawn_odometry:
+                ax.plot(df["anchor_s"], df["odometry"], "k--", label="odometry (LIO-SAM)")
+                drawn_odometry = True
+            ax.plot(df["anchor_s"], df["refined"], marker="o", ms=3, label=refine)
+        ax.set_title(bag.removesuffix("_train"))
+        ax.set_xlabel("time ahead of the frame (s)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("relative pose error, RMS (cm)")
+    handles = {}
+    for ax in axes[0]:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, h)
+    axes[0][0].legend(handles.values(), handles.keys(), fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
+
+
 def run_one(params, extracted: Path, data: Path, bag: str, out: Path) -> tuple[dict, float]:
     """Label one bag; returns (meta, seconds per frame)."""
     cfg, vehicle, hood = labelling.load_config(params, bag)
@@ -95,18 +157,22 @@ def main() -> None:
     ap.add_argument("--refine", default="none,icp")
     ap.add_argument("--set", nargs="*", default=[], help="labels.key=value overrides for all")
     ap.add_argument("--table-only", action="store_true", help="score the outputs already in --out")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="also draw the relative pose error against the time ahead (PNG)")  # fmt: skip
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print(describe())
     extracted = args.extracted or args.data / "data/extracted"
     base = apply_overrides(read_params(args.params or args.data / "params.yaml"), args.set)
-    rows = []
+    rows, curves = [], {}
     for bag in args.bags.split(","):
         truth_dir = args.data / "data/truth" / bag
         for refine in args.refine.split(","):
             params = apply_overrides(base, [f"labels.refine_poses={refine}"])
             out = args.out / "labels" / refine / bag
             if args.table_only:
+                if not out.is_dir():  # (a refinement not run for this bag)
+                    continue
                 spf = float("nan")
             else:
                 meta, spf = run_one(params, extracted, args.data, bag, out)
@@ -122,8 +188,11 @@ def main() -> None:
                     args.data / "data/poses" / bag / "poses.parquet",
                     max_gap_ns=int(cfg.max_pose_gap_s * 1e9),
                 )
-                row.update(pose_errors(pd.read_parquet(out / "refine.parquet"), poses,
-                                       _true_poses(truth_dir, cfg.max_pose_gap_s)))  # fmt: skip
+                truth = _true_poses(truth_dir, cfg.max_pose_gap_s)
+                refine_table = pd.read_parquet(out / "refine.parquet")
+                row.update(pose_errors(refine_table, poses, truth))
+                if args.plot:
+                    curves[(bag, refine)] = error_by_anchor(refine_table, poses, truth)
             rows.append(row)
             print(f"{bag} {refine}: mask IoU/P {row['mask_iou']:.3f} / {row['mask_precision']:.3f}"
                   f", {spf * 1e3:.0f} ms/frame", flush=True)  # fmt: skip
@@ -149,6 +218,8 @@ def main() -> None:
         worst[r["refine"]] = min(worst.get(r["refine"], 1.0), score)
     print()
     print("worst site, min(IoU, precision): " + ", ".join(f"{k} {v:.3f}" for k, v in worst.items()))
+    if args.plot and curves:
+        plot_errors(curves, args.plot)
 
 
 if __name__ == "__main__":
