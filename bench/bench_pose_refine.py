@@ -48,36 +48,10 @@ from terrainrisk.terrain.truth_score import _true_poses  # noqa: E402
 BAGS = "arroyo_train,mojave_train,redclay_train,meadow_train"
 
 
-def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator) -> dict:
-    """RMS (cm) of the relative pose error t -> t + a at the last anchor of each frame, odometry
-    and corrected, forward / lateral / vertical; and the share of anchors accepted."""
-    last = refine.sort_values("anchor_s").groupby("stamp_ns").tail(1)
-    before, after = [], []
-    for r in last.itertuples():
-        t = np.array([r.stamp_ns, r.stamp_ns + int(round(r.scan_s * 1e9))], np.int64)
-        Te, ok_e = poses.interpolate(t, return_valid=True)
-        Tg, ok_g = truth.interpolate(t, return_valid=True)
-        if not (ok_e.all() and ok_g.all()):
-            continue
-        rel_e, rel_g = invert(Te[0]) @ Te[1], invert(Tg[0]) @ Tg[1]
-        C = np.eye(4)
-        C[:3, :3] = Rotation.from_euler(
-            "xyz", [r.droll_deg, r.dpitch_deg, r.dyaw_deg], degrees=True
-        ).as_matrix()
-        C[:3, 3] = [r.dx, r.dy, r.dz]  # fmt: skip
-        before.append(rel_e[:3, 3] - rel_g[:3, 3])
-        after.append((C @ rel_e)[:3, 3] - rel_g[:3, 3])
-    rms = lambda v: np.sqrt((np.asarray(v) ** 2).mean(0)) * 100 if v else np.full(3, np.nan)  # noqa: E731
-    return {"err_odometry_cm": rms(before), "err_refined_cm": rms(after),
-            "accepted": float(refine["accepted"].mean()) if len(refine) else float("nan")}  # fmt: skip
-
-
-def error_by_anchor(
-    refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator
-) -> pd.DataFrame:
-    """Per anchor time (s ahead of the frame): the RMS over frames (cm) of the translation error of
-    the relative pose t -> t + a, odometry and refined (all three axes together)."""
-    rows = []
+def _anchor_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator):
+    """Per row of refine.parquet whose times both pose sources cover: (row, error of the
+    odometry's relative pose t -> t + scan_s, error of the corrected one), translations (m) in
+    base_link at t."""
     for r in refine.itertuples():
         t = np.array([r.stamp_ns, r.stamp_ns + int(round(r.scan_s * 1e9))], np.int64)
         Te, ok_e = poses.interpolate(t, return_valid=True)
@@ -90,9 +64,28 @@ def error_by_anchor(
             "xyz", [r.droll_deg, r.dpitch_deg, r.dyaw_deg], degrees=True
         ).as_matrix()
         C[:3, 3] = [r.dx, r.dy, r.dz]  # fmt: skip
-        # binned to 0.5 s: the last anchor of a short horizon falls between the regular ones
-        rows.append((round(r.anchor_s * 2) / 2, np.linalg.norm(rel_e[:3, 3] - rel_g[:3, 3]),
-                     np.linalg.norm((C @ rel_e)[:3, 3] - rel_g[:3, 3])))  # fmt: skip
+        yield r, rel_e[:3, 3] - rel_g[:3, 3], (C @ rel_e)[:3, 3] - rel_g[:3, 3]
+
+
+def pose_errors(refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator) -> dict:
+    """RMS (cm) of the relative pose error t -> t + a at the last anchor of each frame, odometry
+    and corrected, forward / lateral / vertical; and the share of anchors accepted."""
+    last = refine.sort_values("anchor_s").groupby("stamp_ns").tail(1)
+    errors = [(before, after) for _, before, after in _anchor_errors(last, poses, truth)]
+    before, after = [b for b, _ in errors], [a for _, a in errors]
+    rms = lambda v: np.sqrt((np.asarray(v) ** 2).mean(0)) * 100 if v else np.full(3, np.nan)  # noqa: E731
+    return {"err_odometry_cm": rms(before), "err_refined_cm": rms(after),
+            "accepted": float(refine["accepted"].mean()) if len(refine) else float("nan")}  # fmt: skip
+
+
+def error_by_anchor(
+    refine: pd.DataFrame, poses: PoseInterpolator, truth: PoseInterpolator
+) -> pd.DataFrame:
+    """Per anchor time (s ahead of the frame): the RMS over frames (cm) of the translation error of
+    the relative pose t -> t + a, odometry and refined (all three axes together)."""
+    # binned to 0.5 s: the last anchor of a short horizon falls between the regular ones
+    rows = [(round(r.anchor_s * 2) / 2, np.linalg.norm(before), np.linalg.norm(after))
+            for r, before, after in _anchor_errors(refine, poses, truth)]  # fmt: skip
     df = pd.DataFrame(rows, columns=["anchor_s", "odometry", "refined"])
     g = df.groupby("anchor_s")
     out = g.agg(lambda v: float(np.sqrt((v**2).mean()) * 100)).reset_index()

@@ -87,8 +87,8 @@ class LabelsConfig(LabelOptions):
     """none: the odometry's relative poses over the horizon as they are; icp: corrected by
     scan-to-map ICP of the LiDAR scans along the horizon against those at the frame, ~4
     registrations a frame; chain: by the drive's chain of scan-to-scan registrations every
-    ``icp_anchor_s``, each serving every frame whose horizon spans it (``pose_refine``; keys
-    icp_*)"""
+    ``chain_link_s``, each serving every frame whose horizon spans it (``pose_refine``; keys
+    icp_* and chain_*)"""
     icp_anchor_s: float = 1.0
     """icp: a registration every this far along the horizon (s), and one at its end"""
     icp_voxel: float = 0.2
@@ -212,7 +212,8 @@ class _Drive:
     scan_sets: ScanSets | None = None
     """the LiDAR scans the poses are refined with (``refine_poses`` icp or chain), else None"""
     chain: PoseChain | None = None
-    """``refine_poses: chain``: the drive's chain of links, made in each process on first use"""
+    """``refine_poses: chain``: the drive's chain of links (empty when handed to the workers:
+    each process computes the links its frames need)"""
     lidar_images: LidarImages | None = None
     """the LiDAR scans as range images (``occlusion`` lidar_range or combined), else None"""
 
@@ -260,6 +261,8 @@ def _open_drive(cfg, vehicle, hood_polygon, extracted: Path, poses_dir: Path, cl
                 BodyBox(vehicle.body_box_min, vehicle.body_box_max),
                 cfg.icp(),
             )
+            if cfg.refine_poses == "chain":
+                drive.chain = PoseChain(drive.scan_sets, drive.poses)
     return frames, drive
 
 
@@ -332,9 +335,7 @@ def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
         flags.append("horizon_short")
     refine = None
     if drive.scan_sets is not None:
-        if cfg.refine_poses == "chain":
-            if drive.chain is None:  # per process: its links are computed as its frames need them
-                drive.chain = PoseChain(drive.scan_sets, drive.poses)
+        if drive.chain is not None:
             T_fut, records = refine_chain(drive.chain, stamp, T_fut, cfg.step_s)
         else:
             T_fut, records = refine_trajectory(drive.scan_sets, drive.poses, stamp, T_fut,

@@ -266,12 +266,7 @@ def refine_trajectory(
             r = Registration(C, False, "same_scan")
         else:
             r = register(_to(T_inv, src[0]), np.concatenate(map_xyz), np.concatenate(map_n), C, p)
-        dt = r.T[:3, 3]
-        rpy = Rotation.from_matrix(r.T[:3, :3]).as_euler("xyz", degrees=True)
-        records.append({"anchor_s": float(a), "scan_s": float(t_a), "accepted": r.accepted,
-                        "reason": r.reason, "fitness": r.fitness, "rmse": r.rmse,
-                        "constraint": r.constraint, "dx": dt[0], "dy": dt[1], "dz": dt[2],
-                        "droll_deg": rpy[0], "dpitch_deg": rpy[1], "dyaw_deg": rpy[2]})  # fmt: skip
+        records.append(_record(a, r, scan_s=t_a))
         if r.accepted and (not acc_t or t_a > acc_t[-1]):
             C = r.T
             acc_t.append(t_a)
@@ -416,13 +411,16 @@ def refine_chain(
     return refined, records
 
 
-def _record(a: float, r: Registration, C: np.ndarray | None = None) -> dict:
+def _record(a: float, r: Registration, C: np.ndarray | None = None,
+            scan_s: float | None = None) -> dict:  # fmt: skip
     """A row of refine.parquet (``labelling.REFINE_COLUMNS`` less the stamp): the correction
-    ``C`` in force at ``a`` s after the frame (default: the registration's own)."""
+    ``C`` in force at ``a`` s after the frame (default: the registration's own), measured at
+    ``scan_s`` s after it (default: ``a``; ``refine_trajectory``: its scans' mean time)."""
     C = r.T if C is None else C
     dt = C[:3, 3]
     rpy = Rotation.from_matrix(C[:3, :3]).as_euler("xyz", degrees=True)
-    return {"anchor_s": float(a), "scan_s": float(a), "accepted": r.accepted, "reason": r.reason,
+    return {"anchor_s": float(a), "scan_s": float(a if scan_s is None else scan_s),
+            "accepted": r.accepted, "reason": r.reason,
             "fitness": r.fitness, "rmse": r.rmse, "constraint": r.constraint, "dx": dt[0],
             "dy": dt[1], "dz": dt[2], "droll_deg": rpy[0], "dpitch_deg": rpy[1],
             "dyaw_deg": rpy[2]}  # fmt: skip
