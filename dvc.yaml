@@ -327,6 +327,7 @@ stages:
     params:
       - model.${item.variant}
       - train
+      - sensors.camera.hood_polygon   # a density model with exclude_hood leaves it out
     outs:
       - models/${item.site}/${item.variant}/model.pt
       - models/${item.site}/${item.variant}/model.ts

@@ -459,6 +459,7 @@ model:
     inits: 1
     trim: 0.05
     shadows: 0.0
+    exclude_hood: true
     threshold: all_p75
     backbone: resnet18
     bottleneck: 256
@@ -489,6 +490,7 @@ model:
     inits: 1
     trim: 0.0
     shadows: 0.0
+    exclude_hood: false
     threshold: driven_p95
     backbone: resnet18
     bottleneck: 256
@@ -531,6 +533,7 @@ model:
     inits: 1
     trim: 0.05
     shadows: 0.0
+    exclude_hood: false
     threshold: driven_p95
 train:
   seed: 0

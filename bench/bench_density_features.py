@@ -128,19 +128,30 @@ def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | 
     return float(s.auroc), None if share is None else 100.0 * share
 
 
-def fitted(data: Path, site: str, seed: int, feats: list[str], a) -> DensityModel:
+def hood_of(data: Path) -> list:
+    """``sensors.camera.hood_polygon`` of the clone's params.yaml."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(data / "params.yaml").sensors.camera.hood_polygon)
+
+
+def fitted(
+    data: Path, site: str, seed: int, feats: list[str], a, hood: bool = False
+) -> DensityModel:
     """The train stage's fit (``fit_density``): the mixture on the train split's driven pixels,
-    the error scale on the validation split's."""
+    the error scale on the validation split's; ``hood``: ``model.exclude_hood`` with the clone's
+    hood polygon."""
     frames = load_site_frames(data / "data/labels" / site, site, 0.01).frames
     train_idx, val_idx = split_frames(frames, 0.2, seed, "random", 10)
     model_cfg = ModelConfig(
         kind="density", features=feats, components=a.components, covariance="full",
         reg_covar=1e-3, pixels_per_frame=2000, max_iter=200, inits=1, trim=a.trim,
-        shadows=a.shadows,
+        shadows=a.shadows, exclude_hood=hood,
     )  # fmt: skip
     train_set = FramesDataset(frames, train_idx, a.size, cache=False)
     val_set = FramesDataset(frames, val_idx, a.size, cache=False)
-    return fit_density(model_cfg, seed, train_set, val_set)
+    return fit_density(model_cfg, seed, train_set, val_set,
+                       hood_polygon=hood_of(data) if hood else None)  # fmt: skip
 
 
 def adaptation(a, feats: list[str], seeds: list[int]) -> None:
@@ -170,7 +181,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT, help="clone with the four sites' data")
     ap.add_argument("--candidate", action="append", required=True,
-                    help="name=feature,feature,... (repeatable)")  # fmt: skip
+                    help="name=feature,feature,...[;hood] (repeatable; ';hood': model."
+                    "exclude_hood with the clone's sensors.camera.hood_polygon)")  # fmt: skip
     ap.add_argument("--sites", default=SITES, help="training sites and test sets")
     ap.add_argument("--select", default="redclay,meadow", help="held-out test sets that choose")
     ap.add_argument("--seeds", default="0,1,2")
@@ -194,20 +206,21 @@ def main() -> None:
     select = a.select.split(",")
     print(describe())
     if a.adapt:
-        adaptation(a, a.candidate[0].split("=", 1)[1].split(","), seeds)
+        adaptation(a, a.candidate[0].split("=", 1)[1].partition(";")[0].split(","), seeds)
         return
     tests = {t: test_items(a.data, t, size) for t in sites}
     summary = []
     for cand in a.candidate:
-        name, feats = cand.split("=", 1)
+        name, spec = cand.split("=", 1)
+        feats, _, opts = spec.partition(";")
         t0 = time.perf_counter()
         cells: dict[tuple[str, str], list[tuple[float, float | None]]] = {}
         for site in sites:
             for seed in seeds:
-                model = fitted(a.data, site, seed, feats.split(","), a)
+                model = fitted(a.data, site, seed, feats.split(","), a, hood=opts == "hood")
                 for t, items in tests.items():
                     cells.setdefault((site, t), []).append(scored(model, items))
-        print(f"\n{name}: {feats} ({len(seeds)} seeds, {time.perf_counter() - t0:.0f} s)")
+        print(f"\n{name}: {spec} ({len(seeds)} seeds, {time.perf_counter() - t0:.0f} s)")
         print("  cell: AUROC mean ± std; shadowed ground at or above theta* %, mean ± std")
         auc, shad = {}, {}
         for (site, t), v in cells.items():

@@ -29,8 +29,10 @@ log = logging.getLogger("stages.train")
 
 def load_configs(
     params: str | Path, overrides: list[str], variant: str
-) -> tuple[ModelConfig, TrainConfig]:
-    """The validated ``model.<variant>`` and ``train`` sections of the params file."""
+) -> tuple[ModelConfig, TrainConfig, list]:
+    """The validated ``model.<variant>`` and ``train`` sections of the params file, and the
+    camera's hood polygon (``sensors.camera.hood_polygon``) where the variant leaves it out
+    (``exclude_hood``; else [])."""
     cfg = read_params(params)
     if overrides:
         cfg = apply_overrides(cfg, overrides)
@@ -43,7 +45,10 @@ def load_configs(
     train_cfg = to_schema(select(cfg, "train"), TrainConfig, "train")
     model_cfg.validate()
     check_input_size(model_cfg, train_cfg.input_size)
-    return model_cfg, train_cfg
+    hood = []
+    if model_cfg.kind == "density" and model_cfg.exclude_hood:
+        hood = OmegaConf.to_container(select(cfg, "sensors.camera.hood_polygon"))
+    return model_cfg, train_cfg, hood
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,9 +58,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--labels", required=True, help="data/labels/<site>: one folder per bag")
     p.add_argument("--out", required=True, help="models/<site>/<variant>")
     args = p.parse_args(argv)
-    model_cfg, train_cfg = load_configs(args.params, args.overrides, args.variant)
+    model_cfg, train_cfg, hood = load_configs(args.params, args.overrides, args.variant)
     log.info("model %s", OmegaConf.to_yaml(OmegaConf.structured(model_cfg)).replace("\n", " "))
-    train_site(model_cfg, train_cfg, args.site, args.labels, args.out, variant=args.variant)
+    train_site(
+        model_cfg,
+        train_cfg,
+        args.site,
+        args.labels,
+        args.out,
+        variant=args.variant,
+        hood_polygon=hood,
+    )
 
 
 if __name__ == "__main__":

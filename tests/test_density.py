@@ -104,6 +104,65 @@ def test_minstd_is_the_least_textured_window_that_holds_the_pixel() -> None:
     assert minstd[12, 30] > 5  # inside the block
 
 
+HOOD = [[0.0, 1.0], [0.0, 0.75], [1.0, 0.75], [1.0, 1.0]]  # the bottom quarter of the image
+
+
+def test_hood_is_left_out_of_the_medians_and_every_window() -> None:
+    """With the hood excluded, every feature of a scene pixel is what the image without its hood
+    rows gives (medians over the scene, windows over its pixels only, the least textured window
+    among those mostly over the scene); with it in, the ground above the hood is textured."""
+    g = torch.Generator().manual_seed(3)
+    h, w = 32, 40
+    x = torch.rand(1, 3, h, w, generator=g) * 0.05 + 0.55  # ground: faint texture
+    x[..., 10:16, 5:12] = torch.rand(1, 3, 6, 7, generator=g) * 0.6 + 0.2  # a bush
+    x[..., 24:, :] = torch.tensor([0.15, 0.15, 0.18]).view(1, 3, 1, 1)  # the hood, dark grey
+    features = ["L_centred", "a_centred", "lc_inv_centred", "lc_inv_mean3", "L_std5",
+                "L_minstd11", "logY_contrast5", "r_chroma_centred"]  # fmt: skip
+    model = DensityModel(features, 2, (h, w), hood_polygon=HOOD)
+    assert model.featurize.terrain is not None and int(model.featurize.terrain.sum()) == 24 * w
+    with torch.no_grad():
+        masked = model.featurize(x)[0, :, :24]
+        cropped = PixelFeatures(features)(x[..., :24, :])[0]
+        plain = PixelFeatures(features)(x)[0, :, :24]
+    torch.testing.assert_close(masked, cropped, rtol=1e-5, atol=1e-5)
+    std = features.index("L_std5")
+    assert float(plain[std, 23].mean()) > 5.0 > float(masked[std, 23].max())  # the hood's edge
+    # the other sizes the model is called at (predict resizes): the mask follows, nearest
+    with torch.no_grad():
+        assert model.featurize(torch.rand(1, 3, 16, 20)).shape == (1, len(features), 16, 20)
+
+
+def test_hood_model_file_keeps_its_polygon(tmp_path) -> None:
+    model_cfg, cfg, labels = _cfgs(tmp_path, seeds=1)
+    model_cfg.exclude_hood = True
+    out = tmp_path / "models" / "s" / "density"
+    train_site(model_cfg, cfg, "s", labels, out, variant="density", hood_polygon=HOOD)
+    loaded = load_model(out / "model.pt")
+    assert loaded.arch["hood_polygon"] == HOOD and loaded.model.hood_polygon == HOOD
+    assert loaded.model.featurize.terrain is not None
+    x = torch.rand(2, 3, 32, 64)
+    with torch.no_grad():
+        want = DensityModel(FEATURES, 2, (32, 64), HOOD).featurize(x)
+        torch.testing.assert_close(loaded.model.featurize(x), want)
+    # without exclude_hood the polygon is not used (the colour floor's plain statistics)
+    model_cfg.exclude_hood = False
+    train_site(model_cfg, cfg, "s", labels, tmp_path / "plain", variant="density",
+               hood_polygon=HOOD)  # fmt: skip
+    plain = load_model(tmp_path / "plain" / "model.pt")
+    assert plain.arch["hood_polygon"] == [] and plain.model.featurize.terrain is None
+    # a model adapted from it keeps the source's hood, whatever this run is given
+    model_cfg.exclude_hood = True
+    adapt = TrainConfig(input_size=[32, 64], seeds=1, grid_images=1,
+                        init_from=str(out / "model.pt"))  # fmt: skip
+    train_site(model_cfg, adapt, "s", labels, tmp_path / "a", variant="density", hood_polygon=[])
+    assert load_model(tmp_path / "a" / "model.pt").arch["hood_polygon"] == HOOD
+
+
+def test_hood_covering_the_image_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="hood_polygon.*whole image"):
+        DensityModel(FEATURES, 2, (16, 32), [[0, 0], [1, 0], [1, 1], [0, 1]])
+
+
 def _srgb(lin: torch.Tensor) -> torch.Tensor:
     return torch.where(
         lin > 0.0031308, 1.055 * lin.clamp(min=1e-8) ** (1 / 2.4) - 0.055, 12.92 * lin
@@ -369,7 +428,12 @@ def test_image_median_is_the_sorted_element_with_ties_and_any_size() -> None:
 
 def test_exports_match_eager(tmp_path) -> None:
     features = [*FEATURES, "L_minstd5", "lc_inv_centred", "lc_inv_mean3", "lc_inv_std5"]
-    model = DensityModel(features, 2, (16, 32))
+    for hood in (None, HOOD):
+        _check_exports(tmp_path, features, hood)
+
+
+def _check_exports(tmp_path, features: list[str], hood) -> None:
+    model = DensityModel(features, 2, (16, 32), hood)
     x = torch.rand(3, 3, 16, 32)
     # flat windows far from the image's median (sky, deep shadow): where float32 box sums lost
     # the variance's digits and the eager and exported std differed by ~1e-2 of L

@@ -33,7 +33,8 @@ def _params(tmp: Path) -> Path:
     """The repository's model/train sections (as composed from conf/) in a params file."""
     cfg = OmegaConf.load(ROOT / "params.yaml")
     path = tmp / "params.yaml"
-    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train}), path)
+    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train,
+                                     "sensors": cfg.sensors}), path)  # fmt: skip
     return path
 
 
@@ -166,5 +167,5 @@ def test_presets_and_resnet50_512_compose(tmp_path: Path) -> None:
         compose_and_dump(
             out, str(ROOT / "conf"), None, "config", str(ROOT / ".dvc/hydra_plugins"), overrides
         )
-        m, t = load_configs(out, [], variant)
+        m, t, _ = load_configs(out, [], variant)
         assert check(m, t), overrides

@@ -14,6 +14,7 @@ max_iter: 200
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.0                       # the plain fit the issue defines (density: 0.05)
 shadows: 0.0                    # the plain fit the issue defines: no augmentation
+exclude_hood: false             # the plain fit the issue defines: every pixel counts
 threshold: driven_p95           # label-free threshold: p95 of the validation driven-pixel errors (all_p75 measured worse for this model, README)
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256

@@ -21,6 +21,7 @@ max_iter: 200                   # EM iterations at most
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
 shadows: 0.0                    # share of driven-pixel samples taken from copies with synthetic cast shadows (0 = off)
+exclude_hood: true              # image medians and window statistics over the scene only, not the hood (sensors.camera.hood_polygon)
 threshold: all_p75              # label-free threshold: p75 of the errors of ALL validation pixels (chosen on redclay/meadow, README "Risk models")
 backbone: resnet18              # (VAE keys: unused by a density model)
 bottleneck: 256

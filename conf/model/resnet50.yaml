@@ -20,4 +20,5 @@ max_iter: 200
 inits: 1                        # EM runs from different seeded starts; the most likely is kept
 trim: 0.05                      # share of least likely training pixels dropped, then refit
 shadows: 0.0                    # share of driven-pixel samples taken from copies with synthetic cast shadows (0 = off)
+exclude_hood: false             # (density key: unused by a VAE)
 threshold: driven_p95           # label-free threshold: p95 of the validation driven-pixel errors (all_p75 not better for the VAE, README)

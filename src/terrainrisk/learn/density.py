@@ -59,6 +59,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from terrainrisk.core.camera import polygon_mask
 from terrainrisk.core.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
@@ -120,21 +121,27 @@ def rgb_to_lab(x: torch.Tensor, lin: torch.Tensor | None = None) -> torch.Tensor
     return torch.cat([lum, a, b], 1)
 
 
-def image_median(c: torch.Tensor) -> torch.Tensor:
+def image_median(c: torch.Tensor, terrain: torch.Tensor | None = None) -> torch.Tensor:
     """Per-image, per-channel median of (N, C, H, W) -> (N, C, 1, 1): the ((n - 1) // 2)-th
-    smallest value. Eager by selection (kthvalue, O(n): a full sort was half the density fit's
-    feature time at 192 x 320); traced and exported by sort, which ONNX has: the same element,
-    so the same value."""
+    smallest value, over the pixels where ``terrain`` (1, 1, H, W; 0 or 1) is 1 if given (the
+    vehicle's own body is not the scene). Eager by selection (kthvalue, O(n): a full sort was half
+    the density fit's feature time at 192 x 320); traced and exported by sort, which ONNX has: the
+    same element, so the same value."""
     flat = c.flatten(2)
-    k = (flat.shape[-1] - 1) // 2
+    n = flat.shape[-1]
+    if terrain is not None:
+        n = int(terrain.sum())  # a constant of the model (a buffer), so traced as one
+        flat = torch.where(terrain.flatten(2) > 0, flat, torch.full_like(flat, float("inf")))
+    k = (n - 1) // 2
     if torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export():
         return flat.sort(dim=-1).values[..., k : k + 1].unsqueeze(-1)
     return flat.kthvalue(k + 1, dim=-1, keepdim=True).values.unsqueeze(-1)
 
 
-def _box_mean64(c: torch.Tensor, k: int) -> torch.Tensor:
+def _box_mean64(c: torch.Tensor, k: int, terrain: torch.Tensor | None = None) -> torch.Tensor:
     """The k x k mean of (N, C, H, W) over the window's pixels inside the image (``avg_pool2d``
-    with ``count_include_pad=False``), in float64 from an integral image: a float32 box filter's
+    with ``count_include_pad=False``) and, if given, where ``terrain`` is 1 (0 where a window
+    holds none), in float64 from an integral image: a float32 box filter's
     sums are rounded in an order each kernel picks, which made the eager and exported std differ by
     up to 1e-2 of L where a flat window lies far from the image's median (float64 average pooling
     is not in ONNX Runtime; cumulative sums, pads and slices are)."""
@@ -152,29 +159,33 @@ def _box_mean64(c: torch.Tensor, k: int) -> torch.Tensor:
             + s[..., :h, :w]
         )
 
-    ones = torch.ones((1, 1, h, w), dtype=torch.float64, device=c.device)
-    return box_sum(c.double()) / box_sum(ones)
+    if terrain is None:
+        ones = torch.ones((1, 1, h, w), dtype=torch.float64, device=c.device)
+        return box_sum(c.double()) / box_sum(ones)
+    t = terrain.double()
+    return box_sum(c.double() * t) / box_sum(t).clamp(min=1.0)
 
 
-def _local_std(c: torch.Tensor, k: int, floor: float) -> torch.Tensor:
+def _local_std(c: torch.Tensor, k: int, floor: float,
+               terrain: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
     # var = E[(x - a)^2] - E[x - a]^2 for any constant a: with a = the image's median the moments
     # stay small; in float64 (_box_mean64) their difference keeps its digits in every kernel
-    c = (c - image_median(c)).double()
-    mean = _box_mean64(c, k)
-    mean_sq = _box_mean64(c * c, k)
+    c = (c - image_median(c, terrain)).double()
+    mean = _box_mean64(c, k, terrain)
+    mean_sq = _box_mean64(c * c, k, terrain)
     # sqrt(var + floor^2): the slope of sqrt at 0 turns rounding noise in a flat window's var into
     # visible std; the floor is below what the camera resolves, so texture is unchanged
     return ((mean_sq - mean * mean).clamp(min=0) + floor**2).sqrt().float()
 
 
-def _chromaticity(lin: torch.Tensor) -> torch.Tensor:
+def _chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) -> torch.Tensor:
     """(r, g) = (R, G) / (R + G + B) of linear RGB, minus the image's median: unchanged when the
     light's intensity changes (a shadow of the same light's colour, an exposure change)."""
     rg = lin[:, :2] / (lin.sum(1, keepdim=True) + 1e-3)
-    return rg - image_median(rg)
+    return rg - image_median(rg, terrain)
 
 
-def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
+def _log_chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) -> torch.Tensor:
     """(log R/G, log B/G, (log R/G + log B/G) / sqrt 2) of linear RGB, minus the image's median.
 
     The first two are unchanged when the light's intensity changes. The third is the projection
@@ -187,27 +198,50 @@ def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
     rg = log_rgb[:, 0:1] - log_rgb[:, 1:2]
     bg = log_rgb[:, 2:3] - log_rgb[:, 1:2]
     lc = torch.cat([rg, bg, (rg + bg) / math.sqrt(2.0)], 1)
-    return lc - image_median(lc)
+    return lc - image_median(lc, terrain)
 
 
 class PixelFeatures(nn.Module):
-    """RGB in [0, 1] (N, 3, H, W) -> features (N, D, H, W), D = len(features)."""
+    """RGB in [0, 1] (N, 3, H, W) -> features (N, D, H, W), D = len(features).
 
-    def __init__(self, features: list[str]) -> None:
+    ``terrain`` (H, W; 1 = scene, 0 = the vehicle's own body, ``sensors.camera.hood_polygon``):
+    the image medians and every window's statistics are taken over scene pixels only. A hood's
+    edge is a step in every channel, so without it the ground just above the hood is "textured"
+    in every window that reaches the hood, and the hood's grey pulls the image's medians."""
+
+    def __init__(self, features: list[str], terrain: np.ndarray | None = None) -> None:
         super().__init__()
         check_features(features)
         self.features = list(features)
+        t = None  # every pixel is the scene: the plain statistics, bit for bit
+        if terrain is not None and not bool(np.all(terrain)):
+            t = torch.from_numpy(np.asarray(terrain) > 0).float()[None, None]
+            if not t.any():
+                raise ConfigError(
+                    "params 'sensors.camera.hood_polygon': the hood covers the whole image, "
+                    "no scene pixel is left"
+                )
+        # not persistent: rebuilt from the model file's arch (its polygon), so that model files
+        # from before load as they were
+        self.register_buffer("terrain", t, persistent=False)
+
+    def _terrain(self, x: torch.Tensor) -> torch.Tensor | None:
+        t = self.terrain
+        if t is None or t.shape[-2:] == x.shape[-2:]:
+            return t
+        return (F.interpolate(t, size=x.shape[-2:], mode="nearest") > 0).float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        terrain = self._terrain(x)
         lin = srgb_to_linear(x.float())
         lab = rgb_to_lab(x, lin)
-        centred = lab - image_median(lab)
+        centred = lab - image_median(lab, terrain)
         chroma = log_y = log_chroma = None
 
         def log_chromaticity() -> torch.Tensor:
             nonlocal log_chroma
             if log_chroma is None:
-                log_chroma = _log_chromaticity(lin)
+                log_chroma = _log_chromaticity(lin, terrain)
             return log_chroma
 
         def lc_inv() -> torch.Tensor:  # the shadow-invariant channel, (N, 1, H, W)
@@ -222,13 +256,20 @@ class PixelFeatures(nn.Module):
                 log_y = torch.log(y.unsqueeze(1) + _BLACK)
             return log_y
 
+        def window_mean(c: torch.Tensor, k: int) -> torch.Tensor:
+            if terrain is None:
+                return F.avg_pool2d(c, k, 1, k // 2, count_include_pad=False)
+            num = F.avg_pool2d(c * terrain, k, 1, k // 2, count_include_pad=False)
+            den = F.avg_pool2d(terrain, k, 1, k // 2, count_include_pad=False)
+            return num / den.clamp(min=1e-6)
+
         out = []
         for name in self.features:
             if name in ("L", "a", "b"):
                 out.append(lab[:, "Lab".index(name)].unsqueeze(1))
             elif name.endswith("_chroma_centred"):
                 if chroma is None:
-                    chroma = _chromaticity(lin)
+                    chroma = _chromaticity(lin, terrain)
                 out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
             elif name in LOG_CHROMA_FEATURES:
                 j = LOG_CHROMA_FEATURES.index(name)
@@ -238,13 +279,13 @@ class PixelFeatures(nn.Module):
             elif (w := _WINDOW_RE.match(name)) is not None:
                 if w.group(1) == "logY":
                     c = log_lum()
-                    c = c - image_median(c)
+                    c = c - image_median(c, terrain)
                 elif w.group(1) == "lc_inv":
                     c = lc_inv()
                 else:
                     c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
                 k = int(w.group(3))
-                mean = F.avg_pool2d(c, k, 1, k // 2, count_include_pad=False)
+                mean = window_mean(c, k)
                 if w.group(2) == "mean":
                     out.append(mean)
                 elif w.group(2) == "contrast":
@@ -256,16 +297,24 @@ class PixelFeatures(nn.Module):
                 assert m is not None  # check_features: every other name is a std
                 k = int(m.group(3))
                 if m.group(1) == "logY":
-                    std = _local_std(log_lum(), k, _STD_FLOOR_LOG_Y)
+                    std = _local_std(log_lum(), k, _STD_FLOOR_LOG_Y, terrain)
                 elif m.group(1) == "lc_inv":  # a difference of logs too: log Y's floor
-                    std = _local_std(lc_inv(), k, _STD_FLOOR_LOG_Y)
+                    std = _local_std(lc_inv(), k, _STD_FLOOR_LOG_Y, terrain)
                 else:
-                    std = _local_std(centred[:, :1], k, _STD_FLOOR_L)
+                    std = _local_std(centred[:, :1], k, _STD_FLOOR_L, terrain)
                 if m.group(2) == "minstd":
                     # the least textured of the k x k windows that contain the pixel (Kuwahara):
                     # ground beside a shrub, or inside the shrub's cast shadow, has one window
                     # that sees only ground, where the plain std also sees the shrub's edge
-                    std = -F.max_pool2d(-std, k, 1, k // 2)
+                    if terrain is None:
+                        std = -F.max_pool2d(-std, k, 1, k // 2)
+                    else:
+                        # windows mostly over the hood measure a few pixels only: left out of
+                        # the min, but for the pixel's own window where no other is left
+                        share = _box_mean64(terrain, k).float()
+                        big = torch.full_like(std, 1e9)
+                        pooled = -F.max_pool2d(-torch.where(share >= 0.5, std, big), k, 1, k // 2)
+                        std = torch.where(pooled < 1e9, pooled, std)
                 out.append(std)
         return torch.cat(out, 1)
 
@@ -273,10 +322,16 @@ class PixelFeatures(nn.Module):
 class DensityModel(nn.Module):
     """Gaussian mixture over standardised pixel features; ``inference`` gives the error map."""
 
-    def __init__(self, features: list[str], components: int, input_size: tuple[int, int]) -> None:
+    def __init__(self, features: list[str], components: int, input_size: tuple[int, int],
+                 hood_polygon: list | None = None) -> None:  # fmt: skip
         super().__init__()
-        self.featurize = PixelFeatures(features)
         self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.hood_polygon = [list(map(float, p)) for p in hood_polygon or []]
+        terrain = None
+        if len(self.hood_polygon) >= 3:
+            h, w = self.input_size
+            terrain = polygon_mask(self.hood_polygon, w, h) == 0
+        self.featurize = PixelFeatures(features, terrain)
         d, k = len(features), int(components)
         self.register_buffer("feat_mean", torch.zeros(d))
         self.register_buffer("feat_std", torch.ones(d))

@@ -87,6 +87,10 @@ class ModelConfig:
     shadows: float = 0.0
     """density: share of each training frame's driven-pixel samples drawn from a copy of the frame
     with synthetic cast shadows (terrainrisk.learn.density.cast_shadows); 0 = off."""
+    exclude_hood: bool = False
+    """density: take the image medians and every window's statistics over the scene only, leaving
+    out the vehicle's own pixels (``sensors.camera.hood_polygon``, stored in the model file); a
+    model adapted from another (``train.init_from``) keeps that model's hood."""
     threshold: str = "driven_p95"
     """The label-free threshold stored in model.pt (terrainrisk.learn.risk.calibrate):
     ``driven_p<q>`` the q-th percentile of the validation frames' driven-pixel errors, ``all_p<q>``
@@ -389,8 +393,10 @@ def masked_vae_loss(
     return {"loss": rec + beta * kl, "recon": rec, "kl": kl}
 
 
-def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
-    """Everything needed to rebuild the model (stored in model.pt as ``arch``)."""
+def arch_dict(cfg: ModelConfig, input_size: tuple[int, int],
+              hood_polygon: list | None = None) -> dict[str, Any]:  # fmt: skip
+    """Everything needed to rebuild the model (stored in model.pt as ``arch``); ``hood_polygon``:
+    the pixels a density model leaves out of its statistics (``DensityModel.hood_polygon``)."""
     if cfg.kind == "density":
         return {
             "kind": "density",
@@ -398,6 +404,7 @@ def arch_dict(cfg: ModelConfig, input_size: tuple[int, int]) -> dict[str, Any]:
             "components": int(cfg.components),
             "covariance": cfg.covariance,
             "input_size": [int(input_size[0]), int(input_size[1])],
+            "hood_polygon": [[float(v) for v in pt] for pt in hood_polygon or []],
             "output": "image and per-pixel density error in [0, 1)",
         }
     return {
@@ -418,7 +425,8 @@ def build_from_arch(arch: dict[str, Any], normalization: dict[str, list[float]])
     if arch.get("kind", "vae") == "density":
         from terrainrisk.learn.density import DensityModel
 
-        return DensityModel(list(arch["features"]), int(arch["components"]), arch["input_size"])
+        return DensityModel(list(arch["features"]), int(arch["components"]), arch["input_size"],
+                            arch.get("hood_polygon"))  # fmt: skip
     cfg = ModelConfig(
         backbone=arch["backbone"],
         bottleneck=int(arch["bottleneck"]),

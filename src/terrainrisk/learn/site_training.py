@@ -143,7 +143,8 @@ def limit_drive(data: SiteFrames, seconds: float) -> SiteFrames:
 
 
 def load_init(path: str | Path, model_cfg: ModelConfig, input_size: tuple[int, int]) -> nn.Module:
-    """The model of ``train.init_from``, checked against the variant being trained.
+    """The model of ``train.init_from``, checked against the variant being trained (a density
+    model's hood is its own: the adapted model keeps it).
 
     Raises:
         InputError: another kind, architecture or input size than this variant's.
@@ -152,7 +153,7 @@ def load_init(path: str | Path, model_cfg: ModelConfig, input_size: tuple[int, i
 
     loaded = load_model(path)
     want = arch_dict(model_cfg, input_size)
-    have = {k: loaded.arch.get(k) for k in want if k != "output"}
+    have = {k: loaded.arch.get(k) for k in want if k not in ("output", "hood_polygon")}
     diff = {k: (have[k], want[k]) for k in have if have[k] != want[k]}
     if diff:
         raise InputError(
@@ -169,10 +170,17 @@ def fit_density(
     val_set: FramesDataset,
     init: DensityModel | None = None,
     relevance: float = 16.0,
+    hood_polygon: list | None = None,
 ) -> DensityModel:
     """Fit a density model on the driven pixels of ``train_set`` (or MAP-adapt ``init`` to them);
-    scale it on ``val_set``."""
-    model = DensityModel(model_cfg.features, model_cfg.components, train_set.input_size)
+    scale it on ``val_set``. ``hood_polygon`` (``sensors.camera.hood_polygon``) is left out of
+    the features' statistics with ``model.exclude_hood``; an ``init`` keeps its own."""
+    if init is not None:
+        hood_polygon = init.hood_polygon
+    elif not model_cfg.exclude_hood:
+        hood_polygon = None
+    model = DensityModel(model_cfg.features, model_cfg.components, train_set.input_size,
+                         hood_polygon)  # fmt: skip
     frames = [train_set.load(int(r)) for r in train_set.indices]
     samples = sample_driven_pixels(
         [f[0] for f in frames], [f[1] for f in frames], model.featurize,
@@ -234,6 +242,7 @@ def _train_one(
     first: bool,
     stop_after: int | None,
     live_dir: Path | None = None,
+    hood_polygon: list | None = None,
 ) -> tuple[nn.Module, dict[str, Any], FramesDataset, FramesDataset] | None:
     """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0."""
     t0 = time.perf_counter()
@@ -248,7 +257,7 @@ def _train_one(
     init = load_init(cfg.init_from, model_cfg, input_size) if cfg.init_from else None
     if model_cfg.kind == "density":
         model: nn.Module = fit_density(
-            model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance
+            model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance, hood_polygon
         )
     else:
         result = fit(
@@ -295,7 +304,7 @@ def _model_file(
     return {
         "format": MODEL_FORMAT,
         "format_version": MODEL_FORMAT_VERSION,
-        "arch": arch_dict(model_cfg, input_size),
+        "arch": arch_dict(model_cfg, input_size, getattr(model, "hood_polygon", None)),
         "state_dict": model.state_dict(),
         "normalization": {
             "mean": mean.flatten().tolist() if mean is not None else [0.0, 0.0, 0.0],
@@ -325,10 +334,13 @@ def train_site(
     out: str | Path,
     variant: str = "model",
     stop_after: int | None = None,
+    hood_polygon: list | None = None,
 ) -> dict[str, Any] | None:
     """Train every seed of one model variant for ``site`` and write ``out`` (see module doc).
 
     Args:
+        hood_polygon: ``sensors.camera.hood_polygon``, the vehicle's own pixels, which a density
+            model with ``exclude_hood`` leaves out of its statistics.
         stop_after: (VAE) end after that many epochs of the first seed without writing the final
             outputs (the checkpoints stay; used to simulate an interruption).
 
@@ -348,11 +360,11 @@ def train_site(
     try:
         if rank != 0:  # DDP: only rank 0 writes; the others train alongside
             _train_seeds(model_cfg, cfg, site, variant, data, input_size, seeds, out, stop_after,
-                         out / f".rank{rank}-unused", t0)  # fmt: skip
+                         out / f".rank{rank}-unused", t0, hood_polygon)  # fmt: skip
             return None
         with atomic_dir(out, owned=MODEL_SET, guarded=MODEL_FILES) as tmp:
             metrics = _train_seeds(model_cfg, cfg, site, variant, data, input_size, seeds, out,
-                                   stop_after, tmp, t0)  # fmt: skip
+                                   stop_after, tmp, t0, hood_polygon)  # fmt: skip
     except _Interrupted:
         return None
     log.info("site %s, variant %s: wrote %s (model.pt, exports and %d further seeds) in %.0f s",
@@ -363,7 +375,7 @@ def train_site(
 def _train_seeds(
     model_cfg: ModelConfig, cfg: TrainConfig, site: str, variant: str, data: SiteFrames,
     input_size: tuple[int, int], seeds: list[int], out: Path, stop_after: int | None,
-    tmp: Path, t0: float,
+    tmp: Path, t0: float, hood_polygon: list | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Train every seed and write the whole set into ``tmp`` (checkpoints go to ``out``)."""
     per_seed: list[dict[str, Any]] = []
@@ -372,7 +384,7 @@ def _train_seeds(
     for k, seed in enumerate(seeds):
         seed_cfg = dataclasses.replace(cfg, seed=seed)
         done = _train_one(model_cfg, seed_cfg, data, input_size, out, k == 0, stop_after,
-                          live_dir=tmp / "live")  # fmt: skip
+                          live_dir=tmp / "live", hood_polygon=hood_polygon)  # fmt: skip
         if done is None:
             raise _Interrupted
         model, summary, train_set, val_set = done
@@ -452,7 +464,7 @@ def adapt_once(
     model, summary, _, _ = done
     return LoadedModel(
         model=model.eval(),
-        arch=arch_dict(model_cfg, input_size),
+        arch=arch_dict(model_cfg, input_size, getattr(model, "hood_polygon", None)),
         input_size=input_size,
         normalization={"mean": [0.0] * 3, "std": [1.0] * 3},
         calibration=summary["calibration"],
