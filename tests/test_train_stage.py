@@ -153,6 +153,21 @@ def test_incompatible_input_size_fails_before_training(tmp_path: Path) -> None:
         load_configs(_params(tmp_path), [], "nope")
 
 
+def test_the_hood_reaches_the_density_default_only(tmp_path: Path) -> None:
+    # the density default leaves sensors.camera.hood_polygon out of its statistics, the colour
+    # floor and the VAE do not read it; a params file without the key names it
+    hood = OmegaConf.to_container(OmegaConf.load(ROOT / "params.yaml").sensors.camera.hood_polygon)
+    assert len(hood) >= 3
+    assert load_configs(_params(tmp_path), [], "density")[2] == hood
+    assert load_configs(_params(tmp_path), [], "colour")[2] == []
+    assert load_configs(_params(tmp_path), [], "vae")[2] == []
+    bare = tmp_path / "bare.yaml"
+    cfg = OmegaConf.load(ROOT / "params.yaml")
+    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train}), bare)
+    with pytest.raises(ConfigError, match="sensors.camera.hood_polygon"):
+        load_configs(bare, [], "density")
+
+
 def test_presets_and_resnet50_512_compose(tmp_path: Path) -> None:
     from dvc.utils.hydra import compose_and_dump
 

@@ -5,7 +5,8 @@
 # sun-to-sky-only shift, so about unchanged across a sky-lit cast shadow) and texture at two
 # scales (L_std5: the local std of L in a 5x5 window; L_minstd11: the least textured 11x11 window
 # holding the pixel, so ground beside a shrub or in its shadow is not textured by the shrub's
-# edge), fitted on the driven pixels; the features were chosen on the
+# edge), fitted on the driven pixels, with the vehicle's hood left out of the medians and windows
+# (exclude_hood); the features and the hood's exclusion were chosen on the
 # redclay, meadow and saltpan sites (best worst held-out AUROC over 3 seeds). Translation-equivariant
 # and robust to a site's soil colour and exposure; see README "Risk models". Every conf/model file
 # has the same keys.
