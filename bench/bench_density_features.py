@@ -87,22 +87,6 @@ def test_items(data: Path, testset: str, size: tuple[int, int]):
     return items
 
 
-def auroc(model: DensityModel, items, stride: int = 4) -> float:
-    from sklearn.metrics import roc_auc_score
-
-    x = torch.from_numpy(np.stack([i.transpose(2, 0, 1) for i, _ in items])).float() / 255.0
-    with torch.no_grad():
-        nll = torch.cat([model.nll(x[i : i + 16]) for i in range(0, len(x), 16)]).numpy()
-    ys, scores = [], []
-    for m, (_, lab, _) in zip(nll, items, strict=True):
-        up = cv2.resize(m, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
-        up, lab = up[::stride, ::stride], lab[::stride, ::stride]
-        keep = (lab == GROUND) | (lab == VEGETATION)
-        ys.append(lab[keep] == VEGETATION)
-        scores.append(up[keep])
-    return float(roc_auc_score(np.concatenate(ys), np.concatenate(scores)))
-
-
 def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | None]:
     """(AUROC, % of shadowed ground at or above theta*) as the evaluate stage computes them: the
     error map (``inference``, the model's error scale) upsampled bilinearly to the label image,
@@ -154,16 +138,22 @@ def fitted(
                        hood_polygon=hood_of(data) if hood else None)  # fmt: skip
 
 
-def adaptation(a, feats: list[str], seeds: list[int]) -> None:
+def _cell(model: DensityModel, items) -> str:
+    auc, shadow = scored(model, items)
+    return f"{auc:.3f}" + ("" if shadow is None else f" ({shadow:.1f} %)")
+
+
+def adaptation(a, feats: list[str], seeds: list[int], hood: bool = False) -> None:
     import copy
 
-    print(f"\nadaptation of {feats}: AUROC on the new site's test set, untrimmed / trim {a.trim}")
+    print(f"\nadaptation of {feats}: AUROC on the new site's test set (and its shadowed ground "
+          f"flagged at theta* %), untrimmed / trim {a.trim}, relevance {a.relevance:g}")  # fmt: skip
     for pair in a.adapt.split(","):
         src, dst = pair.split(":")
         items = test_items(a.data, dst, a.size)
         for seed in seeds:
-            model = fitted(a.data, src, seed, feats, a)
-            row = [f"0 s {auroc(model, items):.3f}"]
+            model = fitted(a.data, src, seed, feats, a, hood=hood)
+            row = [f"0 s {_cell(model, items)}"]
             for secs in (5.0, 10.0, 30.0):
                 frames = training_frames(a.data, dst, seed, a.size, secs)
                 samples = sample_driven_pixels([f[0] for f in frames], [f[1] for f in frames],
@@ -172,7 +162,7 @@ def adaptation(a, feats: list[str], seeds: list[int]) -> None:
                 for trim in (0.0, a.trim):
                     m = copy.deepcopy(model)
                     map_adapt(m, samples, a.relevance, 1e-3, trim)
-                    got.append(f"{auroc(m, items):.3f}")
+                    got.append(_cell(m, items))
                 row.append(f"{secs:g} s {' / '.join(got)}")
             print(f"  {src} -> {dst} seed {seed}: " + ", ".join(row), flush=True)
 
@@ -206,7 +196,8 @@ def main() -> None:
     select = a.select.split(",")
     print(describe())
     if a.adapt:
-        adaptation(a, a.candidate[0].split("=", 1)[1].partition(";")[0].split(","), seeds)
+        feats, _, opts = a.candidate[0].split("=", 1)[1].partition(";")
+        adaptation(a, feats.split(","), seeds, hood=opts == "hood")
         return
     tests = {t: test_items(a.data, t, size) for t in sites}
     summary = []
