@@ -135,7 +135,8 @@ def test_train_killed_and_failing_export_keep_the_old_set(tmp_path):
     labels = make_site(tmp_path / "labels" / "s", bags=("bag_a",), n=6)
     cfg = OmegaConf.load(ROOT / "params.yaml")
     params = tmp_path / "params.yaml"
-    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train}), params)
+    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train,
+                                     "sensors": cfg.sensors}), params)  # fmt: skip
     out = tmp_path / "models" / "s" / "density"
     argv = ["stages.train", "--params", str(params), "--site", "s", "--variant", "density",
             "--labels", str(labels), "--out", str(out), "train.seeds=2",

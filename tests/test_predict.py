@@ -54,7 +54,8 @@ def model_pt(tmp_path_factory) -> Path:
     labels = make_site(tmp / "labels" / "s", bags=("bag_a",), n=6)
     cfg = OmegaConf.load(ROOT / "params.yaml")
     params = tmp / "params.yaml"
-    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train}), params)
+    OmegaConf.save(OmegaConf.create({"model": cfg.model, "train": cfg.train,
+                                     "sensors": cfg.sensors}), params)  # fmt: skip
     out = tmp / "models" / "s"
     train_main(["--site", "s", "--variant", "vae", "--labels", str(labels), "--out", str(out),
                 "--params", str(params), *TINY])  # fmt: skip
