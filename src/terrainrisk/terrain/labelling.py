@@ -492,11 +492,14 @@ def label_drive(
         for sub in ("images", "masks", "overlays"):
             (tmp / sub).mkdir()
         # contiguous chunks of frames over cfg.jobs workers, results in frame order: the files
-        # and tables are those of jobs=1
+        # and tables are those of jobs=1. With the chain, a chunk computes the links of its frames
+        # and of the horizon past its last one, so one chunk per worker: more would compute each
+        # chunk's last horizon of links twice
         state = {"labels": (cfg, drive, frames, tmp)}
-        for row, contacts, refine in pool.flatten(
-            pool.run_chunks(jobs, state, _label_task, len(frames), "labels")
-        ):
+        parts = pool.chunks(len(frames), jobs, per_job=1 if cfg.refine_poses == "chain" else 4)
+        with pool.Pool(jobs, state, [__name__]) as px:
+            done = px.map(_label_task, parts, "labels", "frame")
+        for row, contacts, refine in pool.flatten(done):
             rows.append(row)
             if contacts is not None:
                 contact_rows.append(contacts)
