@@ -66,8 +66,9 @@ def test_jobs_2_writes_the_bytes_of_jobs_1(runs, stage):
 
 
 def test_chain_refinement_with_jobs_2_writes_the_bytes_of_jobs_1(drive, runs, tmp_path):
-    """``refine_poses: chain``: each worker computes the links of its own frames; the poses, and
-    so every file, are those of one process computing them all."""
+    """``refine_poses: chain``: the links are computed first, spread over the workers, and each
+    chunk of frames is handed those it reads; the poses, and so every file, are those of one
+    process computing them all."""
     p = ("--params", drive["params"], "--bag-id", BAG)
     ex = ("--extracted", drive["extracted"], "--poses", drive["poses"])
     outs = {}
@@ -201,6 +202,26 @@ def test_pool_works_here_while_the_workers_start():
         out = pool.flatten(px.map(_pid_chunk, pool.chunks(40, 2), None))
     assert [k for k, _ in out] == list(range(40))
     assert dict(out)[39] == os.getpid()  # the last chunk: taken before any worker could answer
+
+
+def _open3d_threads_chunk(chunk: range) -> list[tuple[int, int]]:
+    import open3d as o3d
+
+    time.sleep(0.05)
+    return [(os.getpid(), o3d.utility.get_max_threads()) for _ in chunk]
+
+
+def test_pool_holds_open3d_to_one_thread_per_process():
+    """Open3D runs on oneTBB, which no thread environment variable reaches: a preloaded Open3D
+    runs one thread in every worker and in this process while it takes tasks, and this
+    process's own limit comes back afterwards."""
+    o3d = pytest.importorskip("open3d")
+    before = o3d.utility.get_max_threads()
+    with pool.Pool(2, {}, [__name__, "open3d"]) as px:
+        out = pool.flatten(px.map(_open3d_threads_chunk, pool.chunks(40, 2), None))
+    assert {n for _, n in out} == {1}
+    assert len({pid for pid, _ in out}) >= 2  # workers and this process both ran tasks
+    assert o3d.utility.get_max_threads() == before
 
 
 def test_jobs_default_is_the_usable_cores():

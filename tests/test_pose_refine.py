@@ -258,3 +258,68 @@ def test_refine_chain_stops_at_a_pose_gap():
         (True, "ok"), (True, "ok"), (False, "no_pose")]  # fmt: skip
     rel_r = np.einsum("ij,kjl->kil", invert(refined[0]), refined)
     assert np.abs(rel_r[:11, :3, 3] - rel_g[:11, :3, 3]).max() < 0.01  # up to 1 s: corrected
+
+
+def _reads(chain: PoseChain) -> list[int]:
+    """Record the links ``chain.link`` is asked for (in order)."""
+    asked: list[int] = []
+    link = chain.link
+
+    def spy(j: int):
+        asked.append(j)
+        return link(j)
+
+    chain.link = spy
+    return asked
+
+
+@pytest.mark.parametrize(
+    "stamp_s, K, gap",
+    [(0.5, 41, False), (0.73, 41, False), (0.0, 41, False), (4.0, 15, False), (5.3, 3, False),
+     (0.5, 15, True), (1.3, 7, True)],
+)  # fmt: skip
+def test_chain_span_is_the_links_a_frame_reads(stamp_s, K, gap):
+    """``PoseChain.span`` names every link ``refine_chain`` reads for the frame (on a node, between
+    nodes, at the drive's start, past the last scans at 5.4 s), and no other but where a pose gap
+    stops the frame's chain early. That is what lets the labels stage compute the links first."""
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.01]), p=P_CHAIN)
+    if gap:
+        keep = (odom.stamps < 2.0e9) | (odom.stamps > 2.8e9)
+        odom = PoseInterpolator(odom.stamps[keep], odom.pos[keep], odom.rot[keep].as_quat(),
+                                max_gap_ns=int(0.5e9))  # fmt: skip
+    stamp = int(stamp_s * 1e9)
+    T_fut, _ = _rel(odom, stamp, K)
+    chain = PoseChain(sets, odom)
+    span = chain.span(stamp, (len(T_fut) - 1) * 0.1)
+    asked = _reads(chain)
+    refine_chain(chain, stamp, T_fut, 0.1)
+    assert asked and asked == sorted(set(asked))
+    if gap:
+        assert set(asked) <= set(span)
+    else:
+        assert asked == list(span)
+
+
+def test_chain_preloaded_links_are_not_computed_again():
+    """The links computed by one chain (another process), preloaded into a fresh chain, give the
+    frame the poses and records of computing them itself, without a single registration."""
+    sets, _, odom = _drive(np.array([0.0, 0.03, 0.01]), p=P_CHAIN)
+    stamp, K = int(1.25e9), 41
+    T_fut, _ = _rel(odom, stamp, K)
+    horizon = (K - 1) * 0.1
+    first = PoseChain(sets, odom)
+    links = first.links(first.span(stamp, horizon))
+    a, rec_a = refine_chain(PoseChain(sets, odom), stamp, T_fut, 0.1)
+
+    class NoScans:  # the drive's scan index, but no scan set can be read
+        def __getattr__(self, name):
+            return getattr(sets, name)
+
+        def get(self, *_):
+            pytest.fail("a preloaded link was registered again")
+
+    fresh = PoseChain(NoScans(), odom)
+    fresh.preload(links)
+    b, rec_b = refine_chain(fresh, stamp, T_fut, 0.1)
+    np.testing.assert_array_equal(a, b)
+    assert rec_a == rec_b

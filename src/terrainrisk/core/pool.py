@@ -9,8 +9,9 @@ Workers are forked from a ``forkserver`` (never from the stage's process itself,
 BLAS or OpenCV thread pools may be running: a fork copies their locks, not their threads): the
 server, started once per process, imports the stage's modules (``preload``) and forks a worker
 per slot in milliseconds, instead of each ``spawn``-ed worker importing numpy, scipy, pandas and
-OpenCV again (seconds each). Every worker runs one BLAS / OpenMP / OpenCV / torch thread, so N
-workers use N cores and do not oversubscribe them. What every task needs (the drive's configuration, poses, paths) is
+OpenCV again (seconds each). Every worker runs one BLAS / OpenMP / OpenCV / torch / Open3D
+thread, so N workers use N cores and do not oversubscribe them; a library whose threads are held
+that way only once it is loaded (Open3D, loaded lazily by the stages) goes into ``preload``. What every task needs (the drive's configuration, poses, paths) is
 handed to each worker once, as ``state``, and read by the task functions from ``STATE``; a task
 itself is a small picklable value (usually a ``range`` of frame indices).
 
@@ -23,6 +24,8 @@ caller's ``atomic_dir`` removes the half-written output as with ``jobs=1``.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import importlib
 import multiprocessing as mp
 import os
 import sys
@@ -100,6 +103,19 @@ def in_order(
         ex.shutdown(wait=True)
 
 
+def _open3d_threads(n: int) -> int | None:
+    """Open3D's thread limit set to ``n`` where it is loaded; returns the one before (None where
+    it is not). Open3D runs on oneTBB, which neither the thread environment variables nor
+    threadpoolctl reach: unlimited, each worker's registrations ran on every core, and two
+    workers on 2 cores were slower than one process."""
+    o3d = sys.modules.get("open3d")
+    if o3d is None or not hasattr(o3d, "utility"):
+        return None
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(n)
+    return before
+
+
 def _limit_threads() -> None:
     try:
         from threadpoolctl import threadpool_limits
@@ -111,6 +127,7 @@ def _limit_threads() -> None:
         mod = sys.modules.get(name)
         if mod is not None:
             getattr(mod, call)(1)
+    _open3d_threads(1)
 
 
 def warm_up(preload: Sequence[str] = ()) -> None:
@@ -131,18 +148,31 @@ def warm_up(preload: Sequence[str] = ()) -> None:
                 os.environ[name] = value
 
 
-def _one_thread():
+@contextlib.contextmanager
+def _one_thread() -> Iterator[None]:
+    """This process's BLAS / OpenMP and Open3D threads held to one while it runs tasks beside
+    the workers."""
     try:
         from threadpoolctl import threadpool_limits
 
-        return threadpool_limits(1)
+        limits = threadpool_limits(1)
     except ImportError:  # pragma: no cover
-        import contextlib
+        limits = contextlib.nullcontext()
+    before = _open3d_threads(1)
+    try:
+        with limits:
+            yield
+    finally:
+        if before is not None:
+            _open3d_threads(before)
 
-        return contextlib.nullcontext()
 
-
-def _init_worker(state: dict[str, Any]) -> None:
+def _init_worker(state: dict[str, Any], preload: Sequence[str] = ()) -> None:
+    # the modules are the fork server's already, unless it was started for another pool with
+    # another preload: then they are imported here, before the threads are limited
+    for name in preload:
+        if name != "__main__":
+            importlib.import_module(name)
     _limit_threads()
     STATE.clear()
     STATE.update(state)
@@ -164,6 +194,8 @@ class Pool:
             STATE.update(self.state)
             return self
         warm_up(self.preload)  # the preload applies to the server's first start only
+        for name in self.preload[1:]:  # here too: this process runs tasks with one thread each
+            importlib.import_module(name)
         self._saved = dict(STATE)  # this process runs tasks too while the workers start
         STATE.clear()
         STATE.update(self.state)
@@ -171,7 +203,7 @@ class Pool:
             self.jobs,
             mp_context=mp.get_context("forkserver"),
             initializer=_init_worker,
-            initargs=(self.state,),
+            initargs=(self.state, self.preload),
         )
         return self
 

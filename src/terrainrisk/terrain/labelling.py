@@ -213,7 +213,7 @@ class _Drive:
     """the LiDAR scans the poses are refined with (``refine_poses`` icp or chain), else None"""
     chain: PoseChain | None = None
     """``refine_poses: chain``: the drive's chain of links (empty when handed to the workers:
-    each process computes the links its frames need)"""
+    ``label_drive`` computes the links first and hands each chunk of frames those it reads)"""
     lidar_images: LidarImages | None = None
     """the LiDAR scans as range images (``occlusion`` lidar_range or combined), else None"""
 
@@ -314,23 +314,41 @@ def _contact_rows(stamp: int, lab, covered: int, wheel_names: np.ndarray) -> dic
     }
 
 
+def _ahead(cfg: LabelsConfig, drive: _Drive, stamp: int) -> tuple[np.ndarray, bool, str]:
+    """A frame's poses ahead (``trajectory_ahead``), whether its horizon was reached, and the
+    flag it is skipped with ("" when it is labelled)."""
+    T_fut, reached = trajectory_ahead(drive.poses, stamp, cfg.step_s, cfg.horizon_s, cfg.horizon_m)
+    if len(T_fut) == 0:
+        return T_fut, reached, "no_pose"
+    if cfg.min_speed_mps > 0 and (
+        speed_ahead(drive.poses, stamp, cfg.step_s, cfg.speed_window_s) < cfg.min_speed_mps
+    ):
+        return T_fut, reached, "slow"
+    return T_fut, reached, ""
+
+
+def _chain_spans(cfg: LabelsConfig, drive: _Drive, frames: pd.DataFrame) -> list[range]:
+    """Per frame, the chain's links its refinement reads (``PoseChain.span``; empty for a frame
+    that is skipped)."""
+    spans = []
+    for stamp in frames["stamp_ns"].to_numpy(np.int64):
+        T_fut, _, skip = _ahead(cfg, drive, int(stamp))
+        horizon = (len(T_fut) - 1) * cfg.step_s
+        ok = not skip and len(T_fut) >= 2 and horizon > 0
+        spans.append(drive.chain.span(int(stamp), horizon) if ok else range(0))
+    return spans
+
+
 def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
     """One frame: its row of frames.parquet, its contact points (None when not labelled) and its
     pose refinement's records (None without one)."""
     stamp = int(fr.stamp_ns)
     row = {**EMPTY_ROW, "stamp_ns": stamp}
     flags = []
-    T_fut, reached = trajectory_ahead(drive.poses, stamp, cfg.step_s, cfg.horizon_s, cfg.horizon_m)
+    T_fut, reached, skip = _ahead(cfg, drive, stamp)
     covered = len(T_fut)
-    if covered == 0:
-        return {**row, "flags": "no_pose"}, None, None
-    speed = (
-        speed_ahead(drive.poses, stamp, cfg.step_s, cfg.speed_window_s)
-        if cfg.min_speed_mps > 0
-        else None
-    )
-    if speed is not None and speed < cfg.min_speed_mps:
-        return {**row, "flags": "slow"}, None, None
+    if skip:
+        return {**row, "flags": skip}, None, None
     if not reached:
         flags.append("horizon_short")
     refine = None
@@ -483,8 +501,10 @@ def label_drive(
         n = len(pd.read_parquet(extracted / "frames.parquet", columns=["stamp_ns"])) if (
             extracted / "frames.parquet").is_file() else 0  # fmt: skip
         jobs = max(1, min(jobs, n // AUTO_FRAMES_PER_JOB))
+    # the registrations' Open3D, held to one thread per worker only where it is preloaded
+    preload = [__name__, *(["open3d"] if cfg.refine_poses != "none" else [])]
     if jobs > 1:
-        pool.warm_up([__name__])  # the workers' imports overlap the reading below
+        pool.warm_up(preload)  # the workers' imports overlap the reading below
     frames, drive = _open_drive(cfg, vehicle, hood_polygon, extracted, poses_dir, clouds_dir,
                                 time_fields)  # fmt: skip
     rows, contact_rows, refine_rows = [], [], []
@@ -492,13 +512,28 @@ def label_drive(
         for sub in ("images", "masks", "overlays"):
             (tmp / sub).mkdir()
         # contiguous chunks of frames over cfg.jobs workers, results in frame order: the files
-        # and tables are those of jobs=1. With the chain, a chunk computes the links of its frames
-        # and of the horizon past its last one, so one chunk per worker: more would compute each
-        # chunk's last horizon of links twice
+        # and tables are those of jobs=1
         state = {"labels": (cfg, drive, frames, tmp)}
-        parts = pool.chunks(len(frames), jobs, per_job=1 if cfg.refine_poses == "chain" else 4)
-        with pool.Pool(jobs, state, [__name__]) as px:
-            done = px.map(_label_task, parts, "labels", "frame")
+        parts = pool.chunks(len(frames), jobs)
+        with pool.Pool(jobs, state, preload) as px:
+            if drive.chain is None:
+                tasks = [(part, {}) for part in parts]
+            else:
+                # the chain's links first, each once, spread over the workers (a link spans
+                # several frames' horizons, so chunks of frames would each compute their
+                # neighbours' too); then each chunk of frames gets the links it reads
+                spans = _chain_spans(cfg, drive, frames)
+                need = sorted({j for sp in spans for j in sp})
+                cuts = pool.chunks(len(need), jobs, per_job=8)
+                links = {}
+                for part in px.map(_link_task, [need[c.start : c.stop] for c in cuts],
+                                   "chain links", "link"):  # fmt: skip
+                    links.update(part)
+                tasks = []
+                for part in parts:
+                    js = {j for sp in spans[part.start : part.stop] for j in sp}
+                    tasks.append((part, {j: links[j] for j in sorted(js)}))
+            done = px.map(_label_task, tasks, "labels", "frame", size=lambda t: len(t[0]))
         for row, contacts, refine in pool.flatten(done):
             rows.append(row)
             if contacts is not None:
@@ -508,9 +543,18 @@ def label_drive(
         return _write_tables(cfg, rows, contact_rows, drive.wheel_names, tmp, refine_rows)
 
 
-def _label_task(chunk: range) -> list[tuple]:
-    """Some frames of ``label_drive``, labelled and written: (row, contacts, refine) each."""
+def _link_task(js: list[int]) -> dict[int, tuple]:
+    """Some links of the drive's pose chain (``PoseChain.link``)."""
+    return pool.STATE["labels"][1].chain.links(js)
+
+
+def _label_task(task: tuple[range, dict]) -> list[tuple]:
+    """Some frames of ``label_drive``, labelled and written: (row, contacts, refine) each. The
+    task: the frames' indices and the chain links they read (empty without the chain)."""
+    chunk, links = task
     cfg, drive, frames, tmp = pool.STATE["labels"]
+    if links:
+        drive.chain.preload(links)
     part = frames.iloc[chunk.start : chunk.stop]
     out = []
     for fr in part.itertuples(index=False):

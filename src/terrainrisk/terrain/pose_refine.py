@@ -291,8 +291,9 @@ class PoseChain:
     Where ``refine_trajectory`` registers ~4 anchors per frame against a map at the frame (each
     camera frame its own registrations), a link serves every frame whose horizon spans it: one
     registration per ``anchor_s`` of driving, computed when a frame first needs it and cached.
-    A link depends on its two scan sets only, so the workers of the labels stage compute the links
-    of their own frames, and the result does not depend on ``jobs``."""
+    A link depends on its two scan sets only, so the labels stage computes the links its frames
+    ``span`` first, spread over its workers, and hands each chunk of frames those it reads
+    (``preload``): the result does not depend on ``jobs``."""
 
     def __init__(self, sets: ScanSets, poses) -> None:
         self.sets, self.poses = sets, poses
@@ -317,6 +318,35 @@ class PoseChain:
                 T = Ts[0] if ok[0] else None
             self._nodes[j] = (key, t, T)
         return self._nodes[j]
+
+    def start(self, stamp_ns: int) -> int:
+        """The node a frame at ``stamp_ns`` starts from: the last one at or before it (a node's
+        scans lie within half a scan period of its grid time, so one step back suffices)."""
+        j = max(0, (stamp_ns - self.t0) // self.step_ns)
+        if j > 0 and not self.node(j)[1] <= stamp_ns:
+            j -= 1
+        return int(j)
+
+    def span(self, stamp_ns: int, horizon_s: float) -> range:
+        """The links ``refine_chain`` may read for a frame at ``stamp_ns`` with this horizon: from
+        its start node while the link starts before the horizon's end, up to the last scans (it
+        reads fewer where a pose gap stops it). Computing these first, in any process, gives the
+        frame the links it would compute itself (``preload``)."""
+        j = m = self.start(stamp_ns)
+        end_ns = stamp_ns + horizon_s * 1e9
+        while self.node(m)[1] < end_ns:
+            m += 1
+            if not self.node(m)[1] > self.node(m - 1)[1]:  # past the last scans
+                break
+        return range(j, m)
+
+    def links(self, js) -> dict[int, tuple]:
+        """Links ``js``, computed (or taken from the cache): {j: ``link(j)``}."""
+        return {j: self.link(j) for j in js}
+
+    def preload(self, links: dict[int, tuple]) -> None:
+        """Take links computed elsewhere (``links``) into the cache."""
+        self._links.update(links)
 
     def forget_before(self, j: int) -> None:
         """Drop the nodes and links before node j: a process labels its frames in time order, so
@@ -362,11 +392,8 @@ def refine_chain(
     horizon = (K - 1) * step_s
     if K < 2 or horizon <= 0:
         return T_fut, []
-    # the last node at or before the frame (a node's scans lie within half a scan period of its
-    # grid time, so one step back suffices), then every node up to one past the horizon's end
-    j = max(0, (stamp_ns - chain.t0) // chain.step_ns)
-    if j > 0 and not chain.node(j)[1] <= stamp_ns:
-        j -= 1
+    # the last node at or before the frame, then every node up to one past the horizon's end
+    j = chain.start(stamp_ns)
     chain.forget_before(j)
     _, s0, T0 = chain.node(j)
     n_anchor = max(1, int(np.ceil(horizon / p.anchor_s - 1e-9)))
