@@ -647,6 +647,7 @@ poses:
     child_frame: null
     stamp: header
   gap_warn_s: 0.5
+  smooth_s: 0.6
   require_coverage: true
   default_typestore: ros2_humble
 clouds:

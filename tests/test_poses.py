@@ -185,6 +185,7 @@ def run_poses(tmp, params, *overrides, out="poses"):
             str(tmp / "ext"),
             "--out",
             str(tmp / out),
+            "poses.smooth_s=0",  # the import itself, to the bit (test_pose_smoothing.py: the rest)
             *overrides,
         ]
     )
@@ -364,7 +365,9 @@ def test_bag_sources_of_base_link(drive, overrides, tmp_path):
 def _with_bag(params, bag, overrides):
     from terrainrisk.core.config import apply_overrides, read_params
 
-    cfg = apply_overrides(read_params(params), [*overrides, "poses.source.pose_frame=base_link"])
+    cfg = apply_overrides(
+        read_params(params), [*overrides, "poses.source.pose_frame=base_link", "poses.smooth_s=0"]
+    )
     cfg.dataset.bags.tiny.path = str(bag)
     return cfg
 

@@ -56,7 +56,7 @@ def _run(tmp_path, extra):
 
 
 def test_exact_odometry_gives_the_truth(tmp_path):
-    manifest, report, pos_err, rot_err, _, _, _ = _run(tmp_path, EXACT)
+    manifest, report, pos_err, rot_err, _, _, _ = _run(tmp_path, [*EXACT, "poses.smooth_s=0"])
     assert pos_err.max() < 1e-3 and rot_err.max() < 0.01
     # frames before LIO-SAM's first pose are left out, so the poses cover every kept frame
     assert report["frames_covered"] and manifest["frames"]["selected"] >= 10
@@ -93,3 +93,19 @@ def test_mojave_preset_extracts_and_imports(tmp_path):
         pcfg, entry, sensors, tmp_path / "ext", tmp_path / "poses", "mojave_train"
     )
     assert report["frames_covered"]
+
+
+def test_the_smoothing_keeps_the_vehicles_motion_and_averages_the_noise(tmp_path):
+    """``poses.smooth_s`` (default 0.6 s) on the simulator's drive, pitching over the terrain:
+    exact odometry stays within 5 mm and 0.05 deg of the truth (measured: 0.5 mm, 0.016 deg), and
+    the default odometry's white noise is averaged (its pose-to-pose error 0.55x in position,
+    0.78x in rotation; the drift is the same either way)."""
+    _, report, pos_err, rot_err, _, _, _ = _run(tmp_path / "exact", EXACT)
+    assert report["smoothing"]["applied"]
+    assert pos_err.max() < 5e-3 and rot_err.max() < 0.05
+    noisy = {}
+    for smooth in ("0", "0.6"):
+        _, _, pos_err, rot_err, *_ = _run(tmp_path / smooth, [f"poses.smooth_s={smooth}"])
+        # the drift is the same either way: compare what changes from pose to pose
+        noisy[smooth] = (np.std(np.diff(pos_err)), np.std(np.diff(rot_err)))
+    assert noisy["0.6"][0] < 0.7 * noisy["0"][0] and noisy["0.6"][1] < 0.9 * noisy["0"][1]

@@ -11,6 +11,11 @@ source:
   parent_frame: null      # kind tf: chain parent; null: sensors.odom_frame
   child_frame: null       # kind tf: chain child; null: sensors.base_frame
   stamp: header           # header (message stamps) | bag (recording times)
-gap_warn_s: 0.5           # gaps between poses longer than this are listed in report.json
+gap_warn_s: 0.5           # gaps between poses longer than this are listed in report.json (and end a smoothing stretch)
+# the odometry's pose-to-pose jitter, smoothed: each pose from a quadratic in time fitted to the
+# poses within this window (s; 0 = the poses as recorded). Chosen on the worst of five synthetic
+# sites (redclay's terraces and ditches: longer windows smooth away the vehicle's own pitching);
+# README "Quality on the synthetic sites"
+smooth_s: 0.6
 require_coverage: true    # poses must cover the extracted camera frames' time range
 default_typestore: ros2_humble   # rosbags typestore for ROS2 bags without message definitions

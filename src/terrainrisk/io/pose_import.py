@@ -6,9 +6,10 @@
 ``out``:
 
 - ``poses.parquet``: ``stamp_ns`` int64, ``px py pz``, ``qx qy qz qw`` float64 (base_link in odom),
-  sorted, duplicate stamps removed.
-- ``report.json``: source, count, rate, time range, gaps over ``gap_warn_s``, warnings, and the
-  extracted frames' time range it covers.
+  sorted, duplicate stamps removed, the jitter smoothed over ``smooth_s`` (``smooth_poses``).
+- ``report.json``: source, count, rate, time range, gaps over ``gap_warn_s``, warnings, the
+  extracted frames' time range it covers, and how far the smoothing moved the poses
+  (``smoothing``: RMS and largest position and rotation change).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from terrainrisk.core.atomic import atomic_dir
-from terrainrisk.core.config import select, to_schema
+from terrainrisk.core.config import check_range, select, to_schema
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.core.sensors import SensorsConfig
 from terrainrisk.io.bags import BagEntry, bag_config, open_bag
@@ -39,6 +40,7 @@ from terrainrisk.io.poses import (
     read_kitti,
     read_lio_sam_pcd,
     read_tum,
+    smooth_poses,
     tf_chain_poses,
     to_base_link,
 )
@@ -95,11 +97,15 @@ class PosesConfig:
     """The poses must cover the extracted camera frames' time range."""
     default_typestore: str = "ros2_humble"
     """rosbags typestore for ROS2 bags without message definitions."""
+    smooth_s: float = 0.6
+    """The odometry's pose-to-pose jitter smoothed: each pose from a quadratic in time fitted to
+    the poses within this window (s; 0 = as recorded). No fit reaches across a gap."""
 
     def validate(self) -> None:
         self.source.validate()
         if self.gap_warn_s <= 0:
             raise ConfigError(f"params 'poses.gap_warn_s' must be > 0; got {self.gap_warn_s}")
+        check_range("poses.smooth_s", self.smooth_s, 0, 10)
 
 
 def read_source(
@@ -179,7 +185,9 @@ def import_poses(
     table, desc, pose_frame = read_source(cfg, entry, sensors, bag_id)
     T_base_pf = extrinsic(transforms, pose_frame, tpath)
     base = to_base_link(table, T_base_pf)
+    base, smoothing = smooth_poses(base, cfg.smooth_s, int(round(cfg.gap_warn_s * NS)))
     report = pose_report(base, int(round(cfg.gap_warn_s * NS)), desc)
+    report["smoothing"] = smoothing
     report["T_base_pose_frame"] = T_base_pf.tolist()
     fpath = Path(extracted) / "frames.parquet"
     if fpath.is_file():

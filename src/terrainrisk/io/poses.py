@@ -537,6 +537,65 @@ class PoseInterpolator:
 # --- report -----------------------------------------------------------------------------------
 
 
+def _local_quadratic(t: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per sample i, the value at ``t[i]`` of the least-squares quadratic in time through the
+    samples ``lo[i]:hi[i]`` (``y`` (N, M, C): sample j's value as seen from i, j = lo[i] + m;
+    padded rows beyond hi[i] are ignored). Rows with fewer than 3 samples give 0 (no change)."""
+    n, m = y.shape[:2]
+    j = lo[:, None] + np.arange(m)[None]
+    w = (j < hi[:, None]).astype(np.float64)
+    dt = (t[np.minimum(j, len(t) - 1)] - t[:, None]) * w  # s, 0 on padding
+    A = np.stack([np.ones_like(dt), dt, dt * dt], -1) * w[..., None]  # (N, M, 3)
+    G = np.einsum("nma,nmb->nab", A, A)
+    rhs = np.einsum("nma,nmc->nac", A, y)
+    ok = (hi - lo >= 3) & (np.abs(np.linalg.det(G)) > 1e-18)
+    out = np.zeros((n, y.shape[2]))
+    if ok.any():
+        out[ok] = np.linalg.solve(G[ok], rhs[ok])[:, 0, :]
+    return out
+
+
+def smooth_poses(
+    table: PoseTable, window_s: float, gap_ns: int
+) -> tuple[PoseTable, dict[str, Any]]:
+    """The poses with their jitter smoothed: each pose replaced by the value at its time of a
+    least-squares quadratic in time through the poses within ``window_s / 2`` of it (position;
+    rotation as rotation vectors relative to the pose, so the fit is on SO(3)); a gap longer than
+    ``gap_ns`` ends a stretch, and no fit reaches across it. A quadratic over a short window keeps
+    a vehicle's motion (speed, turning, and pitch over terrain slower than the window) and
+    averages the odometry's pose-to-pose noise. Returns the table and a report of what moved."""
+    n = len(table)
+    info: dict[str, Any] = {"window_s": float(window_s)}
+    if window_s <= 0 or n < 3:
+        return table, {**info, "applied": False}
+    st = np.asarray(table.stamp_ns, np.int64)
+    t = (st - st[0]) / NS
+    segment = np.concatenate([[0], np.cumsum(np.diff(st) > gap_ns)])
+    key = segment * (t[-1] + 2 * window_s + 1) + t  # times made increasing across stretches
+    half = window_s / 2
+    lo = np.searchsorted(key, key - half - 1e-9, "left")
+    hi = np.searchsorted(key, key + half + 1e-9, "right")
+    m = int((hi - lo).max())
+    j = np.minimum(lo[:, None] + np.arange(m)[None], n - 1)
+    pos = np.asarray(table.pos, np.float64)
+    d_pos = _local_quadratic(t, pos[j] - pos[:, None], lo, hi)
+    R = Rotation.from_quat(table.quat)
+    rel = (R[np.repeat(np.arange(n), m)].inv() * R[j.ravel()]).as_rotvec().reshape(n, m, 3)
+    d_rot = _local_quadratic(t, rel, lo, hi)
+    new_pos = pos + d_pos
+    new_quat = (R * Rotation.from_rotvec(d_rot)).as_quat()
+    moved = np.linalg.norm(d_pos, axis=1)
+    turned = np.degrees(np.linalg.norm(d_rot, axis=1))
+    info.update(
+        applied=True,
+        position_change_rms_m=float(np.sqrt(np.mean(moved**2))),
+        position_change_max_m=float(moved.max()),
+        rotation_change_rms_deg=float(np.sqrt(np.mean(turned**2))),
+        rotation_change_max_deg=float(turned.max()),
+    )
+    return PoseTable(st, new_pos, new_quat, list(table.warnings)), info
+
+
 def pose_report(table: PoseTable, gap_threshold_ns: int, source: dict[str, Any]) -> dict[str, Any]:
     """Count, rate, time range, gaps longer than the threshold and warnings of a pose table."""
     st = table.stamp_ns
