@@ -84,3 +84,19 @@ def test_smooth_s_is_validated():
     with pytest.raises(ConfigError, match="poses.smooth_s"):
         PosesConfig(smooth_s=-0.1).validate()
     PosesConfig(smooth_s=0.0).validate()
+
+
+def test_blocks_of_poses_give_the_same_poses(monkeypatch):
+    """IMU-rate odometry is fitted a block of poses at a time (memory); the blocks' seams change
+    nothing."""
+    import terrainrisk.io.poses as poses_mod
+
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 6, 0.01)
+    pos, rot = _drive(t)
+    table = _table(t, pos + 0.01 * rng.standard_normal(pos.shape), rot)
+    whole, _ = smooth_poses(table, 0.6, GAP)
+    monkeypatch.setattr(poses_mod, "SMOOTH_BLOCK", 500)  # blocks of 8 poses
+    blocks, _ = smooth_poses(table, 0.6, GAP)
+    np.testing.assert_allclose(blocks.pos, whole.pos, atol=1e-12)
+    np.testing.assert_allclose(blocks.quat, whole.quat, atol=1e-12)

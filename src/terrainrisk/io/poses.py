@@ -537,14 +537,21 @@ class PoseInterpolator:
 # --- report -----------------------------------------------------------------------------------
 
 
-def _local_quadratic(t: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Per sample i, the value at ``t[i]`` of the least-squares quadratic in time through the
-    samples ``lo[i]:hi[i]`` (``y`` (N, M, C): sample j's value as seen from i, j = lo[i] + m;
-    padded rows beyond hi[i] are ignored). Rows with fewer than 3 samples give 0 (no change)."""
+SMOOTH_BLOCK = 1_000_000
+"""``smooth_poses`` fits at most this many (pose, neighbour) pairs at a time (~100 MB)."""
+
+
+def _local_quadratic(
+    t: np.ndarray, t_rows: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """Per row i (a sample at time ``t_rows[i]``), the value at that time of the least-squares
+    quadratic in time through the samples ``lo[i]:hi[i]`` of ``t`` (``y`` (N, M, C): sample j's
+    value as seen from row i, j = lo[i] + m; padding beyond hi[i] is ignored). Rows with fewer
+    than 3 samples give 0 (no change)."""
     n, m = y.shape[:2]
     j = lo[:, None] + np.arange(m)[None]
     w = (j < hi[:, None]).astype(np.float64)
-    dt = (t[np.minimum(j, len(t) - 1)] - t[:, None]) * w  # s, 0 on padding
+    dt = (t[np.minimum(j, len(t) - 1)] - t_rows[:, None]) * w  # s, 0 on padding
     A = np.stack([np.ones_like(dt), dt, dt * dt], -1) * w[..., None]  # (N, M, 3)
     G = np.einsum("nma,nmb->nab", A, A)
     rhs = np.einsum("nma,nmc->nac", A, y)
@@ -576,12 +583,17 @@ def smooth_poses(
     lo = np.searchsorted(key, key - half - 1e-9, "left")
     hi = np.searchsorted(key, key + half + 1e-9, "right")
     m = int((hi - lo).max())
-    j = np.minimum(lo[:, None] + np.arange(m)[None], n - 1)
     pos = np.asarray(table.pos, np.float64)
-    d_pos = _local_quadratic(t, pos[j] - pos[:, None], lo, hi)
     R = Rotation.from_quat(table.quat)
-    rel = (R[np.repeat(np.arange(n), m)].inv() * R[j.ravel()]).as_rotvec().reshape(n, m, 3)
-    d_rot = _local_quadratic(t, rel, lo, hi)
+    d_pos, d_rot = np.zeros((n, 3)), np.zeros((n, 3))
+    block = max(1, SMOOTH_BLOCK // m)  # IMU-rate odometry holds hundreds of poses a window
+    for a in range(0, n, block):
+        rows = np.arange(a, min(n, a + block))
+        j = np.minimum(lo[rows, None] + np.arange(m)[None], n - 1)
+        span = (t, t[rows])
+        d_pos[rows] = _local_quadratic(*span, pos[j] - pos[rows, None], lo[rows], hi[rows])
+        rel = (R[np.repeat(rows, m)].inv() * R[j.ravel()]).as_rotvec().reshape(len(rows), m, 3)
+        d_rot[rows] = _local_quadratic(*span, rel, lo[rows], hi[rows])
     new_pos = pos + d_pos
     new_quat = (R * Rotation.from_rotvec(d_rot)).as_quat()
     moved = np.linalg.norm(d_pos, axis=1)
