@@ -87,6 +87,16 @@ def test_items(data: Path, testset: str, size: tuple[int, int]):
     return items
 
 
+def upsampled_errors(model: DensityModel, items):
+    """Each test image's error map (``inference``, the model's error scale) upsampled bilinearly
+    to its label image, as the evaluate stage scores it; one at a time."""
+    x = torch.from_numpy(np.stack([i.transpose(2, 0, 1) for i, _, _ in items])).float() / 255.0
+    with torch.no_grad():
+        err = torch.cat([model.inference(x[i : i + 16])[1] for i in range(0, len(x), 16)]).numpy()
+    for e, (_, lab, _) in zip(err, items, strict=True):
+        yield cv2.resize(e, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
 def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | None]:
     """(AUROC, % of shadowed ground at or above theta*) as the evaluate stage computes them: the
     error map (``inference``, the model's error scale) upsampled bilinearly to the label image,
@@ -94,13 +104,9 @@ def scored(model: DensityModel, items, stride: int = 4) -> tuple[float, float | 
     shadow share from ``roc.summarize`` and ``roc.share_at_or_above`` (theta* = the point nearest
     (0, 1) of the test set's ROC; min-max normalisation is monotone, so the bins decide). On every
     ``stride``-th label pixel in each direction; None when the test set has no shadow masks."""
-    x = torch.from_numpy(np.stack([i.transpose(2, 0, 1) for i, _, _ in items])).float() / 255.0
-    with torch.no_grad():
-        err = torch.cat([model.inference(x[i : i + 16])[1] for i in range(0, len(x), 16)]).numpy()
     hist = ScoreHistogram()
     shadows = False
-    for e, (_, lab, shadow) in zip(err, items, strict=True):
-        up = cv2.resize(e, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
+    for up, (_, lab, shadow) in zip(upsampled_errors(model, items), items, strict=True):
         up, lab = up[::stride, ::stride], lab[::stride, ::stride]
         ground = lab == GROUND
         hist.add(up[ground], up[lab == VEGETATION])

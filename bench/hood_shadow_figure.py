@@ -18,7 +18,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_density_features as B  # noqa: E402
@@ -47,16 +46,11 @@ def main() -> None:
     rgb = read_sample(open_testset(a.data / "data/testsets" / a.site).samples[k])[0]
     panels = [rgb.copy()]
     _label(panels[0], f"{a.site} test image")
-    x = torch.from_numpy(np.stack([i.transpose(2, 0, 1) for i, _, _ in items])).float() / 255.0
     for hood in (False, True):
         model = B.fitted(a.data, a.site, 0, FEATURES, opts, hood=hood)
-        with torch.no_grad():
-            err = torch.cat([model.inference(x[i : i + 16])[1] for i in range(0, len(x), 16)])
         hist = ScoreHistogram()
-        ups = []
-        for e, (_, lab, _) in zip(err.numpy(), items, strict=True):
-            up = cv2.resize(e, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_LINEAR)
-            ups.append(up)
+        ups = list(B.upsampled_errors(model, items))
+        for up, (_, lab, _) in zip(ups, items, strict=True):
             hist.add(up[lab == GROUND], up[lab == VEGETATION])
         _, lab, shadow = items[k]
         flagged = hist.binning.index(ups[k]) >= summarize(hist).theta_edge
