@@ -3,10 +3,11 @@
 A 200 000-point cloud (rolling ground with boxes standing on it, float32 as the clouds stage
 writes it), 2 wheels x 41 contact lines, a 480x297 camera (and 960x594), both search methods of
 the spherical test, with the paper's gate (rho 0.35, a round 0.5 deg gate) and with the default
-``labels`` keys. The range-image method runs twice in the same run, interleaved: the fast path
+``labels`` keys of that test (rho 0.25, a 0.25 deg gate cut at the ray, the 0.06 m lift). The
+range-image method runs twice in the same run, interleaved: the fast path
 (what the stage runs: the cloud cropped to the cells the contact points' gates read before any
-trigonometry, the fill area-averaged over the trajectory's box only) and the code it replaced
-(``labels.reference_path``: the whole-cloud search and whole-image fill); their outputs are
+trigonometry) and the search it replaced (``labels.reference_path``: the whole-cloud search;
+both fill with the scanline fill the stage runs); their outputs are
 checked equal, and the ratio printed.
 BLAS and OpenCV are held to one thread. Usage: python bench/bench_labels.py [--seconds 3]
 """
@@ -79,10 +80,15 @@ def main() -> None:
             for ti in t
         ]
     )
-    paper = dict(rho=0.35, gate_deg=0.5, gate_below_deg=None, occlusion_lift=0.0)
+    # the spherical test: the one the 100 frames/s target and the fast search are about (the
+    # labels default, combined, needs the LiDAR scans: timed by bench_occlusion_methods.py)
+    paper = dict(
+        occlusion="spherical", rho=0.35, gate_deg=0.5, gate_below_deg=None, occlusion_lift=0.0
+    )
+    spherical = dict(occlusion="spherical")
     for w, h in ((480, 297), (960, 594)):
         cam = CameraModel.from_hfov(w, h, 80.0)
-        for keys, base in (("paper", paper), ("default", {})):
+        for keys, base in (("paper", paper), ("default", spherical)):
             for method in ("range_image", "kdtree"):
                 opts = LabelOptions(**{**base, "method": method})
 

@@ -96,3 +96,40 @@ def test_vehicle_config_errors_name_the_key():
         _vehicle(wheelbase=9.0)
     with pytest.raises(ConfigError, match="projected_wheels"):
         _vehicle(projected_wheels=["middle"])
+
+
+def _image_quad(cam: CameraModel, uv: np.ndarray, depth: float = 10.0) -> np.ndarray:
+    """A camera-frame quad at ``depth`` whose corners project to the pixels ``uv`` (4, 2)."""
+    x = (uv[:, 0] - cam.K[0, 2]) / cam.K[0, 0] * depth
+    y = (uv[:, 1] - cam.K[1, 2]) / cam.K[1, 1] * depth
+    return np.c_[x, y, np.full(len(uv), depth)]
+
+
+def test_fill_counts_the_pixels_whose_centres_are_inside():
+    """Pixel centres at integers: a square from x 10.0 to 13.0 holds the centres 10, 11 and 12
+    (an edge through a centre counts on its left and upper side); one from 10.2 to 12.7 holds
+    11 and 12. cv2.fillPoly set every pixel the outline touched, which made both wider."""
+    cam = CameraModel.from_hfov(40, 30, 60.0)
+    for x0, x1, cols in [(10.0, 13.0, [10, 11, 12]), (10.2, 12.7, [11, 12])]:
+        uv = np.array([[x0, 5.0], [x1, 5.0], [x1, 9.0], [x0, 9.0]])
+        mask = fill_polygons(cam, [_image_quad(cam, uv)], near=0.5)
+        ys, xs = np.nonzero(mask)
+        assert sorted(set(xs)) == cols and sorted(set(ys)) == [5, 6, 7, 8]
+
+
+def test_thin_far_stripes_fill_their_area():
+    """A wheel track far ahead is a stripe 1.5-4 pixels wide: the mask's pixel count is its area
+    within 2 % over many random placements (cv2.fillPoly at 4x, area-averaged: 10-23 % more)."""
+    cam = CameraModel.from_hfov(480, 297, 90.0)
+    rng = np.random.default_rng(0)
+    for width in (1.5, 2.5, 4.0):
+        filled = area = 0.0
+        for _ in range(200):
+            ang = rng.uniform(-0.5, 0.5)
+            d = np.array([np.sin(ang), np.cos(ang)])
+            n = np.array([d[1], -d[0]])
+            o = rng.uniform([100, 100], [300, 200])
+            uv = np.array([o, o + n * width, o + n * width + 20 * d, o + 20 * d])
+            filled += (fill_polygons(cam, [_image_quad(cam, uv)], near=0.5) > 0).sum()
+            area += 20 * width
+        assert filled / area == pytest.approx(1.0, abs=0.02), width

@@ -1,8 +1,9 @@
 """The fast labels core gives exactly the results of the code it replaced (issue 15 item 1): the
 cropped range-image occlusion search (``min_range_image``) those of the whole-cloud one
 (``min_range_image_reference``) per query ray on random scenes, and ``label_frame`` those of
-``labels.reference_path`` (that search and the whole-image fill) per frame, and byte for byte
-through the labels stage on a tiny simulated drive (tests/simtiny.py).
+``labels.reference_path`` (that search) per frame, and byte for byte through the labels stage on a
+tiny simulated drive (tests/simtiny.py); the scanline fill (``fill_polygons``) the per-pixel
+point-in-polygon test (``fill_polygons_reference``).
 """
 
 from __future__ import annotations
@@ -149,7 +150,8 @@ def test_labels_stage_writes_the_bytes_of_the_reference(drive, tmp_path):
 
 
 def test_fill_equals_the_reference_behind_and_beside_the_camera():
-    """Polygons crossing the near plane, wholly behind it, and reaching past the image's edges."""
+    """Polygons crossing the near plane, wholly behind it, reaching past the image's edges, and
+    overlapping: the scanline fill equals the per-pixel point-in-polygon test."""
     from terrainrisk.terrain.labels import fill_polygons, fill_polygons_reference
 
     cam = CameraModel.from_hfov(160, 99, 80.0)

@@ -185,8 +185,9 @@ def import_poses(
     table, desc, pose_frame = read_source(cfg, entry, sensors, bag_id)
     T_base_pf = extrinsic(transforms, pose_frame, tpath)
     base = to_base_link(table, T_base_pf)
-    base, smoothing = smooth_poses(base, cfg.smooth_s, int(round(cfg.gap_warn_s * NS)))
-    report = pose_report(base, int(round(cfg.gap_warn_s * NS)), desc)
+    gap_ns = int(round(cfg.gap_warn_s * NS))  # a gap both warns and bounds the smoothing
+    base, smoothing = smooth_poses(base, cfg.smooth_s, gap_ns)
+    report = pose_report(base, gap_ns, desc)
     report["smoothing"] = smoothing
     report["T_base_pose_frame"] = T_base_pf.tolist()
     fpath = Path(extracted) / "frames.parquet"

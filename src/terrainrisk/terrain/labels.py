@@ -31,9 +31,6 @@ from terrainrisk.terrain.occlusion import (
     raycast_occluded,
 )
 
-FILL_SHIFT = 3  # sub-pixel bits for cv2.fillPoly
-SUPERSAMPLE = 4  # masks are filled at this many times the image resolution, then area-averaged
-
 
 @dataclass
 class LabelOptions:
@@ -275,82 +272,96 @@ def quad_polygons(p_cam: np.ndarray, visible: np.ndarray) -> list[np.ndarray]:
     return list(quads)
 
 
-def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) -> np.ndarray:
-    """Fill 3D polygons (camera frame) into a uint8 mask (255 inside), clipping at ``near``."""
-    mask = np.zeros((camera.height, camera.width), np.uint8)
+def _projected_polygons(
+    camera: CameraModel, polygons: list[np.ndarray], near: float
+) -> list[np.ndarray]:
+    """The polygons (camera frame) clipped at ``near`` and projected to pixels (x, y), pixel
+    centres at integers, as stacks (P, V, 2) of polygons with V vertices; vertices held within a
+    few image sizes (far-off ones only cost)."""
     if not polygons:
-        return mask
+        return []
+    lim = 4.0 * max(camera.width, camera.height)
     polys = np.stack(polygons) if len({len(p) for p in polygons}) == 1 else None
-    front = polys is not None and bool((polys[..., 2] >= near).all())
-    if front:  # common case: everything in front of the near plane, project in one call
+    if polys is not None and bool((polys[..., 2] >= near).all()):
+        # common case: everything in front of the near plane, project in one call
         uv = camera.project(polys.reshape(-1, 3)).reshape(len(polys), -1, 2)
-        pix = list(uv)
-    else:
-        pix = []
-        for poly in polygons:
-            clipped = clip_polygon_near(poly, near)
-            if len(clipped) >= 3:
-                pix.append(camera.project(clipped))
-    lim = 4.0 * max(camera.width, camera.height)  # far-off vertices only slow the rasteriser down
-    # fillPoly sets every pixel the outline touches, which widens a 3-pixel far stripe by a third:
-    # fill at SUPERSAMPLE x and keep the pixels at least half covered (pixel-area semantics)
-    s = SUPERSAMPLE
-    fine = np.zeros((camera.height * s, camera.width * s), np.uint8)
+        return [np.clip(uv, -lim, lim)]
+    by_size: dict[int, list[np.ndarray]] = {}
+    for poly in polygons:
+        clipped = clip_polygon_near(poly, near)
+        if len(clipped) >= 3:
+            by_size.setdefault(len(clipped), []).append(clipped)
+    return [
+        np.clip(camera.project(np.concatenate(g)).reshape(len(g), n, 2), -lim, lim)
+        for n, g in sorted(by_size.items())
+    ]
 
-    def scale(p: np.ndarray) -> np.ndarray:
-        return np.round(((np.clip(p, -lim, lim) + 0.5) * s - 0.5) * (1 << FILL_SHIFT)).astype(
-            np.int32
-        )
 
-    # element by element, so one call over the stacked polygons gives each one's values
-    scaled = list(scale(uv)) if front else [scale(p) for p in pix]
-    if not scaled:  # every polygon clipped away
+def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) -> np.ndarray:
+    """Fill 3D polygons (camera frame) into a uint8 mask (255 inside), clipping at ``near``.
+
+    A pixel is inside when its centre is (even-odd rule; an edge through a centre counts on its
+    left and upper side): the truth's and the test sets' pixels are the scene at the pixel's centre
+    ray. cv2.fillPoly also sets the pixels the outline only touches, which widened every stripe by
+    ~0.16 px per edge even filled at 4x and area-averaged: a 2.5-pixel far stripe by 14 %. One
+    scanline pass over all polygons' edges, vectorised: crossings of each edge with the pixel rows
+    it spans, sorted per polygon and row, paired into spans, whose pixels are set."""
+    H, W = camera.height, camera.width
+    mask = np.zeros((H, W), np.uint8)
+    pix = _projected_polygons(camera, polygons, near)
+    if not pix:
         return mask
-    cv2.fillPoly(fine, scaled, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT)
-    # area-average only the pixels the polygons' box reaches (each pixel's value is its own
-    # s x s block's: outside the box they stay 0)
-    pts = np.concatenate([p.reshape(-1, 2) for p in scaled])
-    x0, y0 = (np.maximum(pts.min(0) >> FILL_SHIFT, 0) // s - 1).clip(0)
-    x1, y1 = np.minimum((pts.max(0) >> FILL_SHIFT) // s + 2, [camera.width, camera.height])
-    if x1 > x0 and y1 > y0:
-        box = fine[y0 * s : y1 * s, x0 * s : x1 * s]
-        cover = cv2.resize(box, (int(x1 - x0), int(y1 - y0)), interpolation=cv2.INTER_AREA)
-        mask[y0:y1, x0:x1][cover >= 128] = 255
+    a = np.concatenate([p.reshape(-1, 2) for p in pix])  # edge starts
+    b = np.concatenate([np.roll(p, -1, 1).reshape(-1, 2) for p in pix])  # edge ends
+    first = np.cumsum([0] + [len(p) for p in pix])[:-1]
+    poly = np.concatenate(
+        [f + np.repeat(np.arange(len(p)), p.shape[1]) for f, p in zip(first, pix, strict=True)]
+    )
+    y_lo, y_hi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    # rows i with y_lo <= i < y_hi (half-open: a vertex on a row counts once), inside the image
+    r0 = np.maximum(np.ceil(y_lo), 0).astype(np.int64)
+    r1 = np.minimum(np.ceil(y_hi), H).astype(np.int64)  # exclusive
+    n = np.maximum(r1 - r0, 0)
+    if not n.any():
+        return mask
+    e = np.repeat(np.arange(len(a)), n)
+    row = r0[e] + (np.arange(len(e)) - np.repeat(np.cumsum(n) - n, n))
+    x = a[e, 0] + (row - a[e, 1]) * (b[e, 0] - a[e, 0]) / (b[e, 1] - a[e, 1])
+    order = np.lexsort((x, row, poly[e]))  # each (polygon, row) holds an even number of crossings
+    x = x[order]
+    row = row[order]
+    # pixels j with x_start <= j < x_end
+    j0 = np.clip(np.ceil(x[0::2]), 0, W).astype(np.int64)
+    j1 = np.clip(np.ceil(x[1::2]), 0, W).astype(np.int64)
+    length = np.maximum(j1 - j0, 0)
+    start = row[0::2] * W + j0  # each span's first pixel, flat
+    # every span's pixels, flat (a few thousand: the cost follows the mask, not the image)
+    total = int(length.sum())
+    pixels = np.repeat(start - (np.cumsum(length) - length), length) + np.arange(total)
+    mask.reshape(-1)[pixels] = 255
     return mask
 
 
 def fill_polygons_reference(
     camera: CameraModel, polygons: list[np.ndarray], near: float
 ) -> np.ndarray:
-    """``fill_polygons`` area-averaging the whole supersampled image (the labels stage's code until
-    issue 15 item 1; ``reference_path`` runs it)."""
-    mask = np.zeros((camera.height, camera.width), np.uint8)
-    if not polygons:
-        return mask
-    polys = np.stack(polygons) if len({len(p) for p in polygons}) == 1 else None
-    front = polys is not None and bool((polys[..., 2] >= near).all())
-    if front:  # common case: everything in front of the near plane, project in one call
-        uv = camera.project(polys.reshape(-1, 3)).reshape(len(polys), -1, 2)
-        pix = list(uv)
-    else:
-        pix = []
-        for poly in polygons:
-            clipped = clip_polygon_near(poly, near)
-            if len(clipped) >= 3:
-                pix.append(camera.project(clipped))
-    lim = 4.0 * max(camera.width, camera.height)  # far-off vertices only slow the rasteriser down
-    # fillPoly sets every pixel the outline touches, which widens a 3-pixel far stripe by a third:
-    # fill at SUPERSAMPLE x and keep the pixels at least half covered (pixel-area semantics)
-    s = SUPERSAMPLE
-    fine = np.zeros((camera.height * s, camera.width * s), np.uint8)
-    scaled = [
-        np.round(((np.clip(p, -lim, lim) + 0.5) * s - 0.5) * (1 << FILL_SHIFT)).astype(np.int32)
-        for p in pix
-    ]
-    cv2.fillPoly(fine, scaled, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT)
-    cover = cv2.resize(fine, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
-    mask[cover >= 128] = 255
-    return mask
+    """``fill_polygons`` by the textbook point-in-polygon test of every pixel centre (a crossing
+    count of the ray to its right, with the same half-open rule), one polygon at a time: what the
+    tests and ``reference_path`` hold the scanline fill to."""
+    H, W = camera.height, camera.width
+    inside = np.zeros((H, W), bool)
+    ys, xs = np.mgrid[0:H, 0:W].astype(float)
+    for p in (q for stack in _projected_polygons(camera, polygons, near) for q in stack):
+        odd = np.zeros((H, W), bool)
+        for (x0, y0), (x1, y1) in zip(p, np.roll(p, -1, 0), strict=True):
+            if y0 == y1:
+                continue
+            lo, hi = min(y0, y1), max(y0, y1)
+            spans = (ys >= lo) & (ys < hi)
+            cross = x0 + (ys - y0) * (x1 - x0) / (y1 - y0)
+            odd ^= spans & (cross > xs)
+        inside |= odd
+    return np.where(inside, np.uint8(255), np.uint8(0))
 
 
 @dataclass
@@ -490,17 +501,14 @@ def overlay(image_rgb: np.ndarray, label: FrameLabel, alpha: float = 0.45) -> np
 
 @contextmanager
 def reference_path() -> Iterator[None]:
-    """While inside, ``label_frame`` runs the code it had before issue 15 item 1: the occlusion
-    search over the whole cloud (``occlusion.min_range_image_reference``) and the fill
-    area-averaging the whole image (``fill_polygons_reference``). The tests and
-    ``bench/bench_labels.py`` hold the fast path to its outputs; not for the stages."""
-    global fill_polygons
-    saved = occlusion.min_range_image, fill_polygons
-    occlusion.min_range_image, fill_polygons = (
-        occlusion.min_range_image_reference,
-        fill_polygons_reference,
-    )
+    """While inside, ``label_frame`` runs the occlusion search it had before issue 15 item 1, over
+    the whole cloud (``occlusion.min_range_image_reference``). The tests and
+    ``bench/bench_labels.py`` hold the fast path to its outputs; not for the stages. (The fill
+    is held to ``fill_polygons_reference`` by the tests alone: that one is a per-pixel test, too
+    slow to time beside it.)"""
+    saved = occlusion.min_range_image
+    occlusion.min_range_image = occlusion.min_range_image_reference
     try:
         yield
     finally:
-        occlusion.min_range_image, fill_polygons = saved
+        occlusion.min_range_image = saved
