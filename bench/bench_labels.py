@@ -8,7 +8,8 @@ range-image method runs twice in the same run, interleaved: the fast path
 (what the stage runs: the cloud cropped to the cells the contact points' gates read before any
 trigonometry) and the search it replaced (``labels.reference_path``: the whole-cloud search;
 both fill with the scanline fill the stage runs); their outputs are
-checked equal, and the ratio printed.
+checked equal, and the ratio printed. The fill alone is timed against the one it replaced
+(cv2.fillPoly at 4x, area-averaged; kept in this file), with the pixels each sets.
 BLAS and OpenCV are held to one thread. Usage: python bench/bench_labels.py [--seconds 3]
 """
 
@@ -29,9 +30,56 @@ from _machine import describe  # noqa: E402
 from terrainrisk.core.camera import CameraModel  # noqa: E402
 from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert  # noqa: E402
 from terrainrisk.core.vehicle import VehicleGeometry  # noqa: E402
-from terrainrisk.terrain.labels import LabelOptions, label_frame, reference_path  # noqa: E402
+from terrainrisk.terrain.labels import (  # noqa: E402
+    LabelOptions,
+    _projected_polygons,
+    contacts_in_camera,
+    fill_polygons,
+    label_frame,
+    quad_polygons,
+    reference_path,
+)
 
 FIELDS = ("mask", "uv", "in_view", "occluded", "evidence", "p_cam")
+
+
+def fill_fillpoly_4x(camera: CameraModel, polygons: list[np.ndarray], near: float) -> np.ndarray:
+    """The fill the labels stage ran until 2026-12-21, kept here only to time against: cv2.fillPoly
+    at 4x the image (3 sub-pixel bits), area-averaged over the polygons' box, pixels at least half
+    covered. It sets every pixel the outline touches, so its stripes are wider than their area."""
+    s, shift = 4, 3
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    pix = [q for stack in _projected_polygons(camera, polygons, near) for q in stack]
+    if not pix:
+        return mask
+    fine = np.zeros((camera.height * s, camera.width * s), np.uint8)
+    scaled = [np.round(((p + 0.5) * s - 0.5) * (1 << shift)).astype(np.int32) for p in pix]
+    cv2.fillPoly(fine, scaled, 255, lineType=cv2.LINE_8, shift=shift)
+    pts = np.concatenate(scaled)
+    x0, y0 = (np.maximum(pts.min(0) >> shift, 0) // s - 1).clip(0)
+    x1, y1 = np.minimum((pts.max(0) >> shift) // s + 2, [camera.width, camera.height])
+    if x1 > x0 and y1 > y0:
+        box = fine[y0 * s : y1 * s, x0 * s : x1 * s]
+        cover = cv2.resize(box, (int(x1 - x0), int(y1 - y0)), interpolation=cv2.INTER_AREA)
+        mask[y0:y1, x0:x1][cover >= 128] = 255
+    return mask
+
+
+def _time_fill(cam: CameraModel, polygons: list[np.ndarray], seconds: float) -> None:
+    """The scanline fill against the fill it replaced, alternating, on the same polygons."""
+    rates = {"scanline": [], "fillPoly 4x": []}
+    for _ in range(2):
+        rates["scanline"].append(_rate(lambda: fill_polygons(cam, polygons, 0.5), seconds / 4))
+        rates["fillPoly 4x"].append(
+            _rate(lambda: fill_fillpoly_4x(cam, polygons, 0.5), seconds / 4)
+        )
+    new, old = (1e3 / float(np.mean(rates[k])) for k in rates)
+    n_new = int((fill_polygons(cam, polygons, 0.5) > 0).sum())
+    n_old = int((fill_fillpoly_4x(cam, polygons, 0.5) > 0).sum())
+    print(
+        f"fill {cam.width}x{cam.height}, {len(polygons)} quads: scanline {new:.2f} ms, fillPoly 4x "
+        f"{old:.2f} ms, ratio {old / new:4.2f}; pixels {n_new} against {n_old} ({n_new / n_old - 1:+.1%})"
+    )
 
 
 def scene(n=200_000, seed=0):
@@ -88,6 +136,8 @@ def main() -> None:
     spherical = dict(occlusion="spherical")
     for w, h in ((480, 297), (960, 594)):
         cam = CameraModel.from_hfov(w, h, 80.0)
+        p_cam = contacts_in_camera(invert(T_base_cam), fut[0], fut, contacts)
+        _time_fill(cam, quad_polygons(p_cam, np.ones(p_cam.shape[:3], bool)), args.seconds)
         for keys, base in (("paper", paper), ("default", spherical)):
             for method in ("range_image", "kdtree"):
                 opts = LabelOptions(**{**base, "method": method})
