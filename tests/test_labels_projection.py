@@ -133,3 +133,24 @@ def test_thin_far_stripes_fill_their_area():
             filled += (fill_polygons(cam, [_image_quad(cam, uv)], near=0.5) > 0).sum()
             area += 20 * width
         assert filled / area == pytest.approx(1.0, abs=0.02), width
+
+
+def test_a_polygon_with_a_nan_vertex_is_left_out():
+    """A NaN vertex would break the scanline fill's pairing of crossings (and smear spans across
+    the other polygons): the polygon is left out, the others fill as they would alone."""
+    cam = CameraModel.from_hfov(120, 80, 60.0)
+    good = [
+        _image_quad(cam, np.array([[10.0, 10.0], [30.0, 10.0], [30.0, 40.0], [10.0, 40.0]])),
+        _image_quad(cam, np.array([[60.0, 20.0], [90.0, 25.0], [85.0, 70.0], [55.0, 60.0]])),
+    ]
+    bad = _image_quad(cam, np.array([[40.0, 5.0], [70.0, 5.0], [70.0, 50.0], [40.0, 50.0]]))
+    bad[2, 1] = np.nan
+    alone = fill_polygons(cam, good, near=0.5)
+    assert alone.any()
+    np.testing.assert_array_equal(fill_polygons(cam, [good[0], bad, good[1]], near=0.5), alone)
+    # the same where the near-plane clip takes the slow path (polygons of different sizes)
+    tri = _image_quad(cam, np.array([[100.0, 60.0], [110.0, 60.0], [105.0, 70.0], [100.0, 60.0]]))[
+        :3
+    ]
+    both = fill_polygons(cam, [*good, tri], near=0.5)
+    np.testing.assert_array_equal(fill_polygons(cam, [good[0], bad, good[1], tri], near=0.5), both)

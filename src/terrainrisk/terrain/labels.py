@@ -277,24 +277,25 @@ def _projected_polygons(
 ) -> list[np.ndarray]:
     """The polygons (camera frame) clipped at ``near`` and projected to pixels (x, y), pixel
     centres at integers, as stacks (P, V, 2) of polygons with V vertices; vertices held within a
-    few image sizes (far-off ones only cost)."""
+    few image sizes (far-off ones only cost). A polygon with a non-finite vertex is left out: its
+    edges would break the fill's pairing of crossings."""
     if not polygons:
         return []
     lim = 4.0 * max(camera.width, camera.height)
     polys = np.stack(polygons) if len({len(p) for p in polygons}) == 1 else None
     if polys is not None and bool((polys[..., 2] >= near).all()):
         # common case: everything in front of the near plane, project in one call
-        uv = camera.project(polys.reshape(-1, 3)).reshape(len(polys), -1, 2)
-        return [np.clip(uv, -lim, lim)]
-    by_size: dict[int, list[np.ndarray]] = {}
-    for poly in polygons:
-        clipped = clip_polygon_near(poly, near)
-        if len(clipped) >= 3:
-            by_size.setdefault(len(clipped), []).append(clipped)
-    return [
-        np.clip(camera.project(np.concatenate(g)).reshape(len(g), n, 2), -lim, lim)
-        for n, g in sorted(by_size.items())
-    ]
+        stacks = [camera.project(polys.reshape(-1, 3)).reshape(len(polys), -1, 2)]
+    else:
+        by_size: dict[int, list[np.ndarray]] = {}
+        for poly in polygons:
+            clipped = clip_polygon_near(poly, near)
+            if len(clipped) >= 3:
+                by_size.setdefault(len(clipped), []).append(clipped)
+        stacks = [camera.project(np.concatenate(g)).reshape(len(g), n, 2)
+                  for n, g in sorted(by_size.items())]  # fmt: skip
+    finite = [uv[np.isfinite(uv).all(axis=(1, 2))] for uv in stacks]
+    return [np.clip(uv, -lim, lim) for uv in finite if len(uv)]
 
 
 def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) -> np.ndarray:
@@ -347,7 +348,7 @@ def fill_polygons_reference(
 ) -> np.ndarray:
     """``fill_polygons`` by the textbook point-in-polygon test of every pixel centre (a crossing
     count of the ray to its right, with the same half-open rule), one polygon at a time: what the
-    tests and ``reference_path`` hold the scanline fill to."""
+    tests hold the scanline fill to."""
     H, W = camera.height, camera.width
     inside = np.zeros((H, W), bool)
     ys, xs = np.mgrid[0:H, 0:W].astype(float)
