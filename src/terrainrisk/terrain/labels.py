@@ -29,6 +29,7 @@ from terrainrisk.terrain.occlusion import (
     OCCLUSION_TESTS,
     occluded_points,
     raycast_occluded,
+    run_positions,
 )
 
 
@@ -326,7 +327,7 @@ def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) 
     if not n.any():
         return mask
     e = np.repeat(np.arange(len(a)), n)
-    row = r0[e] + (np.arange(len(e)) - np.repeat(np.cumsum(n) - n, n))
+    row = r0[e] + run_positions(n)
     x = a[e, 0] + (row - a[e, 1]) * (b[e, 0] - a[e, 0]) / (b[e, 1] - a[e, 1])
     order = np.lexsort((x, row, poly[e]))  # each (polygon, row) holds an even number of crossings
     x = x[order]
@@ -337,9 +338,7 @@ def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) 
     length = np.maximum(j1 - j0, 0)
     start = row[0::2] * W + j0  # each span's first pixel, flat
     # every span's pixels, flat (a few thousand: the cost follows the mask, not the image)
-    total = int(length.sum())
-    pixels = np.repeat(start - (np.cumsum(length) - length), length) + np.arange(total)
-    mask.reshape(-1)[pixels] = 255
+    mask.reshape(-1)[np.repeat(start, length) + run_positions(length)] = 255
     return mask
 
 

@@ -305,6 +305,14 @@ LIDAR_TESTS = ("lidar_range", "combined")
 """The occlusion tests that read the LiDAR scans."""
 
 
+def run_positions(counts: np.ndarray) -> np.ndarray:
+    """0, 1, .., counts[0] - 1, 0, 1, .., counts[1] - 1, ...: each element's place in its run, for
+    runs of ``counts`` (int) laid end to end (``np.repeat(starts, counts) + run_positions(counts)``
+    lists every run's indices)."""
+    first = np.cumsum(counts) - counts
+    return np.arange(int(counts.sum())) - np.repeat(first, counts)
+
+
 def _within(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``np.all((p >= lo) & (p <= hi), axis=1)`` for points (n, d), one axis at a time: the same
     answer, ten times faster (numpy's reduction over a 3-long axis costs more than the tests).
@@ -384,8 +392,7 @@ def raycast_occluded(
     pts, obs = np.asarray(xyz[near], np.float64), np.asarray(obstacle[near], bool)
 
     ray = np.repeat(np.arange(n), counts)
-    first = np.cumsum(counts) - counts
-    j = np.arange(total) - np.repeat(first, counts)
+    j = run_positions(counts)
     # (np.repeat: the values of vec[ray] and length[ray], without a gather's index reads)
     s = (
         origin
