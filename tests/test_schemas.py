@@ -101,3 +101,11 @@ def test_entry_schemas_have_no_value_defaults(key: str) -> None:
 
 def _all_missing(tree: dict) -> bool:
     return all(_all_missing(v) if isinstance(v, dict) else v == "???" for v in tree.values())
+
+
+@pytest.mark.parametrize("preset", sorted(p.stem for p in (ROOT / "conf/site").glob("*.yaml")))
+def test_every_site_preset_loads_and_validates(preset: str) -> None:
+    """Each conf/site preset (the held-out ones too, which the default run does not compose) is a
+    complete SiteConfig that the simulate stage accepts."""
+    site = to_schema(OmegaConf.load(ROOT / f"conf/site/{preset}.yaml"), SiteConfig, preset)
+    site.validate(f"sites.{preset}")
