@@ -32,10 +32,10 @@ from terrainrisk.core.geometry import body_to_optical, from_xyz_rpy, invert  # n
 from terrainrisk.core.vehicle import VehicleGeometry  # noqa: E402
 from terrainrisk.terrain.labels import (  # noqa: E402
     LabelOptions,
-    _projected_polygons,
     contacts_in_camera,
     fill_polygons,
     label_frame,
+    projected_polygons,
     quad_polygons,
     reference_path,
 )
@@ -49,7 +49,7 @@ def fill_fillpoly_4x(camera: CameraModel, polygons: list[np.ndarray], near: floa
     covered. It sets every pixel the outline touches, so its stripes are wider than their area."""
     s, shift = 4, 3
     mask = np.zeros((camera.height, camera.width), np.uint8)
-    pix = [q for stack in _projected_polygons(camera, polygons, near) for q in stack]
+    pix = [q for stack in projected_polygons(camera, polygons, near) for q in stack]
     if not pix:
         return mask
     fine = np.zeros((camera.height * s, camera.width * s), np.uint8)

@@ -273,7 +273,7 @@ def quad_polygons(p_cam: np.ndarray, visible: np.ndarray) -> list[np.ndarray]:
     return list(quads)
 
 
-def _projected_polygons(
+def projected_polygons(
     camera: CameraModel, polygons: list[np.ndarray], near: float
 ) -> list[np.ndarray]:
     """The polygons (camera frame) clipped at ``near`` and projected to pixels (x, y), pixel
@@ -310,7 +310,7 @@ def fill_polygons(camera: CameraModel, polygons: list[np.ndarray], near: float) 
     it spans, sorted per polygon and row, paired into spans, whose pixels are set."""
     H, W = camera.height, camera.width
     mask = np.zeros((H, W), np.uint8)
-    pix = _projected_polygons(camera, polygons, near)
+    pix = projected_polygons(camera, polygons, near)
     if not pix:
         return mask
     a = np.concatenate([p.reshape(-1, 2) for p in pix])  # edge starts
@@ -351,7 +351,7 @@ def fill_polygons_reference(
     H, W = camera.height, camera.width
     inside = np.zeros((H, W), bool)
     ys, xs = np.mgrid[0:H, 0:W].astype(float)
-    for p in (q for stack in _projected_polygons(camera, polygons, near) for q in stack):
+    for p in (q for stack in projected_polygons(camera, polygons, near) for q in stack):
         odd = np.zeros((H, W), bool)
         for (x0, y0), (x1, y1) in zip(p, np.roll(p, -1, 0), strict=True):
             if y0 == y1:
