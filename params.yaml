@@ -450,6 +450,7 @@ model:
     features:
     - lc_inv_mean3
     - L_std5
+    - L_minstd5
     - L_minstd11
     components: 6
     covariance: full
