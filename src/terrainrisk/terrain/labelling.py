@@ -327,28 +327,25 @@ def _ahead(cfg: LabelsConfig, drive: _Drive, stamp: int) -> tuple[np.ndarray, bo
     return T_fut, reached, ""
 
 
-def _chain_spans(cfg: LabelsConfig, drive: _Drive, frames: pd.DataFrame) -> tuple[list, list]:
+def _chain_spans(cfg: LabelsConfig, drive: _Drive, frames: pd.DataFrame) -> list[range]:
     """Per frame, the chain's links its refinement reads (``PoseChain.span``; empty for a frame
-    that is skipped), and its ``_ahead``, which the frame's labelling then reuses."""
-    spans, aheads = [], []
+    that is skipped)."""
+    spans = []
     for stamp in frames["stamp_ns"].to_numpy(np.int64):
-        ahead = _ahead(cfg, drive, int(stamp))
-        T_fut, _, skip = ahead
+        T_fut, _, skip = _ahead(cfg, drive, int(stamp))
         horizon = (len(T_fut) - 1) * cfg.step_s
         ok = not skip and len(T_fut) >= 2 and horizon > 0
         spans.append(drive.chain.span(int(stamp), horizon) if ok else range(0))
-        aheads.append(ahead)
-    return spans, aheads
+    return spans
 
 
-def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path, ahead: tuple | None = None):
+def _label_one(cfg: LabelsConfig, drive: _Drive, fr, tmp: Path):
     """One frame: its row of frames.parquet, its contact points (None when not labelled) and its
-    pose refinement's records (None without one). ``ahead``: the frame's ``_ahead``, where the
-    caller has it already (``_chain_spans``)."""
+    pose refinement's records (None without one)."""
     stamp = int(fr.stamp_ns)
     row = {**EMPTY_ROW, "stamp_ns": stamp}
     flags = []
-    T_fut, reached, skip = ahead if ahead is not None else _ahead(cfg, drive, stamp)
+    T_fut, reached, skip = _ahead(cfg, drive, stamp)
     covered = len(T_fut)
     if skip:
         return {**row, "flags": skip}, None, None
@@ -520,12 +517,12 @@ def label_drive(
         parts = pool.chunks(len(frames), jobs)
         with pool.Pool(jobs, state, preload) as px:
             if drive.chain is None:
-                tasks = [(part, {}, None) for part in parts]
+                tasks = [(part, {}) for part in parts]
             else:
                 # the chain's links first, each once, spread over the workers (a link spans
                 # several frames' horizons, so chunks of frames would each compute their
                 # neighbours' too); then each chunk of frames gets the links it reads
-                spans, aheads = _chain_spans(cfg, drive, frames)
+                spans = _chain_spans(cfg, drive, frames)
                 need = sorted({j for sp in spans for j in sp})
                 cuts = pool.chunks(len(need), jobs, per_job=8)
                 links = {}
@@ -535,8 +532,7 @@ def label_drive(
                 tasks = []
                 for part in parts:
                     js = {j for sp in spans[part.start : part.stop] for j in sp}
-                    tasks.append((part, {j: links[j] for j in sorted(js)},
-                                  aheads[part.start : part.stop]))  # fmt: skip
+                    tasks.append((part, {j: links[j] for j in sorted(js)}))
             done = px.map(_label_task, tasks, "labels", "frame", size=lambda t: len(t[0]))
         for row, contacts, refine in pool.flatten(done):
             rows.append(row)
@@ -552,19 +548,17 @@ def _link_task(js: list[int]) -> dict[int, tuple]:
     return pool.STATE["labels"][1].chain.links(js)
 
 
-def _label_task(task: tuple[range, dict, list | None]) -> list[tuple]:
+def _label_task(task: tuple[range, dict]) -> list[tuple]:
     """Some frames of ``label_drive``, labelled and written: (row, contacts, refine) each. The
-    task: the frames' indices, the chain links they read and their ``_ahead`` (empty and None
-    without the chain)."""
-    chunk, links, aheads = task
+    task: the frames' indices and the chain links they read (empty without the chain)."""
+    chunk, links = task
     cfg, drive, frames, tmp = pool.STATE["labels"]
     if links:
         drive.chain.preload(links)
     part = frames.iloc[chunk.start : chunk.stop]
     out = []
-    for i, fr in enumerate(part.itertuples(index=False)):
-        ahead = aheads[i] if aheads is not None else None
-        row, contacts, *rest = _label_one(cfg, drive, fr, tmp, ahead)
+    for fr in part.itertuples(index=False):
+        row, contacts, *rest = _label_one(cfg, drive, fr, tmp)
         if contacts is not None:  # one block of numbers, not ten small arrays per frame
             contacts = np.rec.fromarrays(list(contacts.values()), names=list(contacts))
         out.append((row, contacts, *rest))
