@@ -1,4 +1,4 @@
-"""The picture of README "The vehicle's hood": a test image, and the shadowed ground that a site's
+"""The picture of docs/risk_models.md "The vehicle's hood": a test image, and the shadowed ground that a site's
 density model (the default's features, seed 0, fitted as the train stage fits it) flags at theta*,
 with every pixel in its statistics and with the hood left out (``model.density.exclude_hood``).
 
