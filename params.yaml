@@ -545,6 +545,7 @@ train:
   epochs: 40
   batch_size: 8
   lr: 0.001
+  lr_schedule: constant
   weight_decay: 0.0
   beta: 0.01
   loss_norm: pixels

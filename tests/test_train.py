@@ -13,7 +13,13 @@ from test_train_fixture import make_site
 from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.learn.dataset import FramesDataset, load_site_frames, split_frames
 from terrainrisk.learn.model import ModelConfig
-from terrainrisk.learn.training import TrainConfig, TrainingError, fit, validation_loss
+from terrainrisk.learn.training import (
+    TrainConfig,
+    TrainingError,
+    fit,
+    learning_rate,
+    validation_loss,
+)
 
 TINY_MODEL = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16)
 
@@ -236,3 +242,29 @@ def test_moving_average_of_the_weights_is_kept_and_resumed(tmp_path: Path) -> No
         assert torch.equal(v, kept[k]), k
     with pytest.raises(ConfigError, match="ema_decay"):
         tiny_cfg(ema_decay=1.0).validate()
+
+
+def test_cosine_schedule_falls_to_zero_and_resumes_on_the_curve(tmp_path: Path) -> None:
+    cfg = tiny_cfg(epochs=3, lr=1e-3, lr_schedule="cosine")
+    assert learning_rate(cfg, 0, 30) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 15, 30) == pytest.approx(5e-4)
+    assert learning_rate(cfg, 30, 30) == pytest.approx(0.0, abs=1e-15)
+    rates = [learning_rate(cfg, s, 30) for s in range(31)]
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False))
+    assert learning_rate(tiny_cfg(lr=1e-3), 29, 30) == 1e-3  # constant: the paper's
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)  # 2 steps per epoch
+    full = fit(TINY_MODEL, cfg, train, val, tmp_path / "a")
+    # the epoch's last step's rate is what the history records: steps 1, 3, 5 of 6
+    expected = [learning_rate(cfg, s, 6) for s in (1, 3, 5)]
+    assert [h["lr"] for h in full.history] == pytest.approx(expected)
+    const = fit(TINY_MODEL, tiny_cfg(epochs=3, lr=1e-3), train, val, tmp_path / "c")
+    changed = [k for k, v in const.model.state_dict().items()
+               if v.is_floating_point() and not torch.equal(v, full.model.state_dict()[k])]  # fmt: skip
+    assert changed  # the schedule changes the steps
+    fit(TINY_MODEL, cfg, train, val, tmp_path / "b", stop_after=1)
+    resumed = fit(TINY_MODEL, cfg, train, val, tmp_path / "b")
+    assert resumed.resumed_from == 1
+    for k, v in resumed.model.state_dict().items():
+        assert torch.equal(v, full.model.state_dict()[k]), k
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        tiny_cfg(lr_schedule="linear").validate()

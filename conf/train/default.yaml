@@ -8,6 +8,7 @@ input_size: [96, 160]     # [H, W] model input (multiples of 2**len(model.decode
 epochs: 40
 batch_size: 8             # global batch (split over DDP processes)
 lr: 1.0e-3                # Adam
+lr_schedule: constant    # constant (the paper) | cosine: lr falls to 0 along a half cosine over the steps
 weight_decay: 0.0
 beta: 0.01                # KL weight (KL summed over latent dims / (w*h))
 loss_norm: pixels         # pixels: 1/(w h) sum m*e (the paper) | mask: mean error inside the mask

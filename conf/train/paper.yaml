@@ -7,6 +7,7 @@ input_size: [224, 224]    # [H, W] as in the paper
 epochs: 100
 batch_size: 4             # global batch (split over DDP processes)
 lr: 1.0e-4                # Adam
+lr_schedule: constant    # constant (the paper) | cosine: lr falls to 0 along a half cosine over the steps
 weight_decay: 0.0
 beta: 0.01                # KL weight (KL summed over latent dims / (w*h))
 loss_norm: pixels         # pixels: 1/(w h) sum m*e (the paper) | mask: mean error inside the mask

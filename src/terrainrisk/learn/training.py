@@ -54,6 +54,16 @@ _RUNTIME_KEYS = {
 _MODEL_RUNTIME_KEYS = {"threshold"}  # the label-free threshold rule: calibration, not weights
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate(cfg: TrainConfig, step: int, steps: int) -> float:
+    """The learning rate of optimizer step ``step`` (0-based) of ``steps`` (``lr_schedule``)."""
+    if cfg.lr_schedule == "cosine" and steps > 0:
+        return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, steps) / steps))
+    return cfg.lr
+
+
 @dataclass
 class TrainConfig:
     """The ``train`` params section (conf/train/<preset>.yaml)."""
@@ -70,7 +80,11 @@ class TrainConfig:
     batch_size: int = 8
     """Global batch size (split over the DDP processes; must be divisible by their number)."""
     lr: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (the peak, with ``lr_schedule: cosine``)."""
+    lr_schedule: str = "constant"
+    """``constant`` (the paper) or ``cosine``: the learning rate falls from ``lr`` to 0 along a
+    half cosine over the run's optimizer steps (a function of the step alone, so a resumed run
+    continues on the same curve)."""
     weight_decay: float = 0.0
     """Adam weight decay."""
     beta: float = 0.01
@@ -153,6 +167,7 @@ class TrainConfig:
             ("drive_seconds", self.drive_seconds >= 0, ">= 0"),
             ("batch_size", self.batch_size >= 1, ">= 1"),
             ("lr", self.lr > 0, "> 0"),
+            ("lr_schedule", self.lr_schedule in LR_SCHEDULES, " or ".join(map(repr, LR_SCHEDULES))),
             ("beta", self.beta >= 0, ">= 0"),
             ("loss_norm", self.loss_norm in ("pixels", "mask"), "'pixels' or 'mask'"),
             ("split", self.split in ("random", "time_blocks"), "'random' or 'time_blocks'"),
@@ -633,8 +648,11 @@ def _train_epoch(
         disable=run.rank != 0, leave=False,
     )  # fmt: skip
     t_epoch = t_ready = time.perf_counter()
+    steps = cfg.epochs * len(loader)
     for b, (x, m, rows) in enumerate(loader):
         wait += time.perf_counter() - t_ready
+        for group in run.optimizer.param_groups:
+            group["lr"] = learning_rate(cfg, epoch * len(loader) + b, steps)
         x, m = augment(x, m, rows, epoch, cfg)
         x = x.to(run.device, non_blocking=True)
         m = m.to(run.device, non_blocking=True)
