@@ -507,7 +507,7 @@ model:
     weights: ''
   vae:
     kind: vae
-    seeds: 1
+    seeds: 0
     input_size: null
     backbone: resnet18
     bottleneck: 256
@@ -542,7 +542,7 @@ train:
   input_size:
   - 96
   - 160
-  epochs: 40
+  epochs: 8
   batch_size: 8
   lr: 0.001
   lr_schedule: constant

@@ -16,6 +16,7 @@ Usage, in a clone where the site's labels and the test sets have been built::
         --test redclay=<clone>/data/testsets/redclay --test meadow=<clone>/data/testsets/meadow \\
         --name preset -S train.threads=1
     # the paper's form: add -S model.vae.photometric=none -S train.ema_decay=0
+    # AUROC along the epochs of each seed's run instead (every 2nd epoch): add --curve 2
 
 (``train.threads=1``: on 2 cores shared with other work, torch's spinning threads slowed a
 training 17-fold.) A seed takes ~4-6 min on 2 CPU cores.
@@ -56,6 +57,9 @@ def main() -> None:
     p.add_argument("--variant", default="vae", help="key of params.model (a VAE variant)")
     p.add_argument("--params", default=str(ROOT / "params.yaml"))
     p.add_argument("--name", default="candidate")
+    p.add_argument("--curve", type=int, default=0, metavar="N",
+                   help="instead: every N epochs along each seed's run, the weights of that epoch "
+                        "(train.select last) scored, one row per epoch")  # fmt: skip
     p.add_argument("-S", action="append", default=[], help="model.<variant>.K=V or train.K=V")
     a = p.parse_args()
     print(describe(), flush=True)
@@ -76,6 +80,10 @@ def main() -> None:
         tr, va = split_frames(data.frames, cfg.val_fraction, seed, cfg.split, cfg.split_blocks)
         train_set = FramesDataset(data.frames, tr, size, cache=True)
         val_set = FramesDataset(data.frames, va, size, cache=True)
+        if a.curve > 0:
+            curve(a.name, model_cfg, dataclasses.replace(cfg, select="last"), train_set, val_set,
+                  tests, a.curve)  # fmt: skip
+            continue
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as ckpt:
             result = fit(model_cfg, cfg, train_set, val_set, ckpt)
@@ -85,6 +93,8 @@ def main() -> None:
             cells[name].append((auroc, shadow))
             row[name] = [round(auroc, 4), None if shadow is None else round(shadow, 1)]
         print(a.name, "seed", seed, json.dumps(row), flush=True)
+    if a.curve > 0:
+        return
     parts = [a.name]
     for name, got in cells.items():
         aurocs = np.array([g[0] for g in got])
@@ -93,6 +103,19 @@ def main() -> None:
         parts.append(f"{name} {aurocs.mean():.3f} ± {std:.3f}"
                      + (f" (shadowed {np.mean(shadows):.1f} %)" if shadows else ""))  # fmt: skip
     print("SUMMARY", " | ".join(parts), flush=True)
+
+
+def curve(name, model_cfg, cfg, train_set, val_set, tests, every: int) -> None:
+    """One seed's run, stopped every ``every`` epochs and resumed from its checkpoint (the same
+    steps as one uninterrupted run): the AUROC of that epoch's weights on each test set, beside
+    the validation loss the ``best`` selection reads."""
+    with tempfile.TemporaryDirectory() as ckpt:
+        for epoch in range(every, cfg.epochs + 1, every):
+            result = fit(model_cfg, cfg, train_set, val_set, ckpt, stop_after=epoch)
+            row = {"epoch": epoch, "val_loss": round(result.history[-1]["val_loss"], 9)}
+            for test, items in tests.items():
+                row[test] = round(scored(result.model.eval(), items)[0], 4)
+            print(name, "seed", cfg.seed, "CURVE", json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

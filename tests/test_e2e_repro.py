@@ -112,7 +112,7 @@ def test_dvc_repro_end_to_end(tiny_repo):
         ev = json.loads((repo / f"eval/arroyo_{variant}__arroyo/metrics.json").read_text())
         assert 0.0 <= ev["auroc"] <= 1.0, variant
         seeds = ev["seeds"]
-        assert seeds["n"] == (1 if variant == "vae" else 2), variant  # train=tiny: 2 seeds
+        assert seeds["n"] == 2, variant  # train=tiny: 2 seeds (the VAE too: model.vae.seeds 0)
         assert 0.0 <= seeds["auroc"]["mean"] <= 1.0 and seeds["auroc"]["std"] >= 0.0
     table = (repo / "reports/table1.md").read_text()
     assert all(f"| {v} |" in table for v in ("density", "colour", "vae")), table

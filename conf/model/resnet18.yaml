@@ -2,7 +2,7 @@
 # The paper's masked VAE with a resnet18 encoder (Schmid et al. 2022): `-S model=vae` trains only
 # this variant, `-S model.vae.bottleneck=512` ablates it. Every conf/model file has the same keys.
 kind: vae
-seeds: 1                        # 0 = train.seeds; 1 keeps the default make repro within 15 min on 2 CPU cores
+seeds: 0                        # 0 = train.seeds (8 epochs: ~1 min a seed on 2 CPU cores)
 input_size: null                # [H, W] this variant's input; null = train.input_size
 backbone: resnet18              # torchvision encoder, randomly initialised unless `weights` is set
 bottleneck: 256                 # latent size n (the paper: 256 or 512)

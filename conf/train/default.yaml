@@ -1,11 +1,14 @@
-# The embedded default, sized for a 2-core CPU: about 3.5 minutes per model on ~150 frames
-# (ResNet18-256, 96x160 input, 40 epochs of ~5 s + ~15 s loading, calibration, export; mojave
-# in-site AUROC 0.62 after 20 epochs, 0.82 after 40).
+# The embedded default, sized for a 2-core CPU: the VAE (ResNet18-256, 96x160 input) trains in
+# about a minute per seed on ~150 frames (8 epochs of ~5 s, + loading, calibration, export).
 # `-S train=paper` selects the paper's setting (conf/train/paper.yaml). Both files have the same keys.
 seed: 0                   # split, initial weights, shuffling, latent noise (first seed)
 seeds: 3                  # seeds per site and variant (seed, seed+1, ...): figures are mean +- std
 input_size: [96, 160]     # [H, W] model input (multiples of 2**len(model.decoder_channels)); keeps the camera's ~1.6 aspect
-epochs: 40
+# epochs: the VAE's AUROC on held-out sites peaks within its first ~12 epochs and then falls as
+# the decoder learns where the driven stripe lies in the image (steppe, one seed: 0.82 at epoch 8,
+# 0.51 at 40); 8 was chosen on the steppe and saltpan models over 3 seeds (docs/risk_models.md
+# "How long to train the VAE"); the paper trains 100 (conf/train/paper.yaml)
+epochs: 8
 batch_size: 8             # global batch (split over DDP processes)
 lr: 1.0e-3                # Adam
 lr_schedule: constant    # constant (the paper) | cosine: lr falls to 0 along a half cosine over the steps

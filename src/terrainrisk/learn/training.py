@@ -75,8 +75,8 @@ class TrainConfig:
     is their mean +- std. A variant may train fewer (``model.<variant>.seeds``)."""
     input_size: list[int] = field(default_factory=lambda: [96, 160])
     """Model input [H, W]; images are resized to it (INTER_AREA), masks with nearest neighbour."""
-    epochs: int = 40
-    """Number of epochs."""
+    epochs: int = 8
+    """Number of epochs (the VAE's; a density model has none)."""
     batch_size: int = 8
     """Global batch size (split over the DDP processes; must be divisible by their number)."""
     lr: float = 1e-3
@@ -470,10 +470,13 @@ def fit(
 
     end = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
     steps = cfg.epochs * len(loader)
-    if run.ema is not None and run.rank == 0 and steps * (1.0 - cfg.ema_decay) < 3.0:
-        log.warning("train.ema_decay %g averages over ~%.0f optimizer steps, more than a third of "
-                    "this run's %d: the kept weights stay close to the first ones; lower it "
-                    "(e.g. %.2f) or set 0", cfg.ema_decay, 1.0 / (1.0 - cfg.ema_decay), steps,
+    # the first weights still weigh (ema_decay ** steps) in the average at the end: more than
+    # e^-1 when the average spans more steps than the run has. The VAE preset's 8 epochs of ~15
+    # steps with 0.99 are just under that (~30 %), by measurement (docs/risk_models.md)
+    if run.ema is not None and run.rank == 0 and steps * (1.0 - cfg.ema_decay) < 1.0:
+        log.warning("train.ema_decay %g averages over ~%.0f optimizer steps, more than this run's "
+                    "%d: the kept weights stay close to the first ones; lower it (e.g. %.2f) or "
+                    "set 0", cfg.ema_decay, 1.0 / (1.0 - cfg.ema_decay), steps,
                     max(0.0, 1.0 - 3.0 / max(steps, 1)))  # fmt: skip
     n_images = 0
     train_time = wait_time = 0.0
