@@ -268,3 +268,17 @@ def test_cosine_schedule_falls_to_zero_and_resumes_on_the_curve(tmp_path: Path) 
         assert torch.equal(v, full.model.state_dict()[k]), k
     with pytest.raises(ConfigError, match="lr_schedule"):
         tiny_cfg(lr_schedule="linear").validate()
+
+
+def test_moving_average_longer_than_the_run_is_warned_about(tmp_path: Path, caplog) -> None:
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)  # 2 steps per epoch
+    with caplog.at_level("WARNING", logger="terrainrisk.learn.training"):
+        fit(TINY_MODEL, tiny_cfg(epochs=1, ema_decay=0.99), train, val, tmp_path / "a")
+    assert (
+        "train.ema_decay 0.99 averages over ~100 optimizer steps, more than this run's 2"
+        in caplog.text
+    )
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="terrainrisk.learn.training"):
+        fit(TINY_MODEL, tiny_cfg(epochs=1, ema_decay=0.4), train, val, tmp_path / "b")
+    assert "ema_decay" not in caplog.text  # ~1.7 steps: within the run's 2
