@@ -1,10 +1,11 @@
 """The paper's VAE over seeds: one site's model, trained as the ``train`` stage trains it, scored
 on several test sets (AUROC and the share of shadowed ground at or above theta*).
 
-How the VAE preset's ``model.vae.photometric`` and ``train.ema_decay`` were chosen (README "The
-paper's VAE"): the model of a held-out site (saltpan) for each candidate, seeds 0-2, in-site and
-on two other held-out sites' test sets; the arroyo and mojave test sets measure, they do not
-choose. Each seed is ``training.fit`` on the train stage's split of that seed (``split_frames``),
+How the VAE preset's ``model.vae.photometric`` and ``train.ema_decay`` were chosen
+(docs/risk_models.md "The VAE preset, 2026-12-22"), and ``train.epochs`` ("How long to train the
+VAE"): the model of a held-out site (saltpan; steppe too for the epochs) for each candidate,
+seeds 0-2, in-site and on two other held-out sites' test sets; the arroyo and mojave test sets
+measure, they do not choose. Each seed is ``training.fit`` on the train stage's split of that seed (``split_frames``),
 from ``params.yaml`` with the ``-S`` overrides; the cells are computed as
 ``bench_density_features.scored`` computes them (the evaluate stage's histogram, theta* and shadow
 share, on every 4th label pixel).

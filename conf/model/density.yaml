@@ -8,8 +8,8 @@
 # textured by that edge), fitted on the driven pixels, with the vehicle's hood left out of the
 # medians and windows (exclude_hood); the features and the hood's exclusion were chosen on the
 # held-out sites (redclay, meadow and saltpan; L_minstd5 on 2026-12-24 with moor and steppe too:
-# the worst held-out AUROC within 0.005, then the worst held-out shadow share; README "The same
-# two on seven sites"). Translation-equivariant
+# the worst held-out AUROC within 0.005, then the worst held-out shadow share; docs/risk_models.md
+# "The same two on seven sites"). Translation-equivariant
 # and robust to a site's soil colour and exposure; see README "Risk models". Every conf/model file
 # has the same keys.
 kind: density

@@ -9,7 +9,7 @@ bottleneck: 256                 # latent size n (the paper: 256 or 512)
 decoder_channels: [256, 128, 64, 32, 16]  # one 2x upsampling stage each: input H, W must be multiples of 2**5 = 32
 decoder_upsample: nearest       # nearest | bilinear (upsample + 3x3 conv) | transposed (4x4 stride-2 conv)
 norm: batch                     # batch (BatchNorm) | group (GroupNorm: batch-independent)
-photometric: scale             # per-image grey-world normalisation of input and target; none = the paper (docs/risk_models.md "The VAE preset")
+photometric: scale             # per-image grey-world normalisation of input and target; none = the paper (docs/risk_models.md "The VAE preset, 2026-12-22")
 weights: ""                     # optional local torchvision resnet50 state_dict; nothing is downloaded
 features: [a_centred, b_centred, L_std5, L_std11]   # (density keys: unused by a VAE)
 components: 6

@@ -15,7 +15,7 @@ gap_warn_s: 0.5           # gaps between poses longer than this are listed in re
 # the odometry's pose-to-pose jitter, smoothed: each pose from a quadratic in time fitted to the
 # poses within this window (s; 0 = the poses as recorded). Chosen on the worst of five synthetic
 # sites (redclay's terraces and ditches: longer windows smooth away the vehicle's own pitching);
-# README "Quality on the synthetic sites"
+# docs/labels_quality.md "The odometry's jitter is smoothed"
 smooth_s: 0.6
 require_coverage: true    # poses must cover the extracted camera frames' time range
 default_typestore: ros2_humble   # rosbags typestore for ROS2 bags without message definitions

@@ -20,7 +20,7 @@ split: random             # random (the paper) | time_blocks (contiguous blocks,
 split_blocks: 10
 min_mask_share: 0.01      # frames with less driven area are left out (and counted in metrics.json)
 select: best              # best (lowest validation loss) | last
-ema_decay: 0.99           # moving average of the weights per step, validated and kept (0 = off, the paper; docs/risk_models.md "The VAE preset")
+ema_decay: 0.99           # moving average of the weights per step, validated and kept (0 = off, the paper; docs/risk_models.md "The VAE preset, 2026-12-22")
 # augmentation (not in the paper): mirrored and circularly shifted frames put the driven stripes
 # at many image columns, so the decoder learns to reconstruct terrain beyond them. Measured on
 # mojave (in-site AUROC 0.46 -> 0.83); 0 and 0 reproduce the paper's training.

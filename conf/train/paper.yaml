@@ -16,7 +16,7 @@ split: random             # random (the paper) | time_blocks (contiguous blocks,
 split_blocks: 10
 min_mask_share: 0.01      # frames with less driven area are left out (and counted in metrics.json)
 select: best              # best (lowest validation loss) | last
-ema_decay: 0.0            # moving average of the weights per step (0 = off, the paper; docs/risk_models.md "The VAE preset")
+ema_decay: 0.0            # moving average of the weights per step (0 = off, the paper; docs/risk_models.md "The VAE preset, 2026-12-22")
 # no augmentation in the paper (conf/train/default.yaml explains the keys)
 augment_flip: 0.0         # probability of a left-right mirror of frame and mask
 augment_shift: 0.0        # largest circular horizontal shift, fraction of the width
