@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrainrisk.core.geometry import from_xyz_rpy, invert, to_pos_quat
+from terrainrisk.core.geometry import from_xyz_rpy, invert, row_norms, to_pos_quat
 from terrainrisk.io.poses import PoseInterpolator
 from terrainrisk.terrain.clouds import (
     OBSTACLE,
+    REFERENCE_MARGIN_M,
     CloudParams,
     DustFilter,
     LidarScans,
@@ -261,31 +262,57 @@ def test_scan_file_errors(tmp_path, missing):
 def test_dust_test_with_shared_trees_equals_a_tree_per_test(radius):
     """The cached per-scan trees give the masks the per-test tree over the refs' near points
     gives: dust clumps removed, ground seen by the neighbours kept; refs with no point in reach
-    (no evidence) and beyond-1-m radii (the per-test path) included."""
+    (no evidence) and beyond-1-m radii (the per-test path) included. Each shared tree holds only
+    its scan's points near its own sensor: refs whose sensor was up to REFERENCE_MARGIN_M away
+    (their trees leave out points the test reads unless the margin holds) and one further away
+    (the per-test path) give the same masks."""
     rng = np.random.default_rng(3)
     origin = np.array([0.0, 0.0, 1.5])
 
-    def ground(n, shift):
-        xy = rng.uniform(-14, 14, (n, 2)) + shift
+    def ground(n, shift, half=14.0):
+        xy = rng.uniform(-half, half, (n, 2)) + shift
         return np.column_stack([xy, 0.02 * rng.standard_normal(n)])
 
     scan = np.vstack([ground(6000, 0), rng.normal([4, 1, 2.5], 0.3, (80, 3))])  # ground + a clump
     refs = [(ground(6000, 0.1), rng.random(6000) < 0.9) for _ in range(3)]
+    origins = [origin, origin + [REFERENCE_MARGIN_M * 0.99, 0, 0], origin - [0, 3.0, 0]]
     refs.append((ground(500, 40.0), np.ones(500, bool)))  # nothing within reach of the origin
+    origins.append(origin + [40.0, 0, 0])
     keep = rng.random(len(scan)) < 0.95
     d = DustFilter(temporal_radius=radius)
     want, c1 = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs, d)
-    trees = [reference_tree(*r) for r in refs]
+    trees = [reference_tree(*r, o, d) for r, o in zip(refs, origins, strict=True)]
+    got, c2 = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs, d, trees[:3])
+    ref3, _ = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs[:3], d)
+    np.testing.assert_array_equal(got, ref3)
     got, c2 = dust_filter(scan, keep, {"raw": len(scan)}, origin, refs, d, trees)
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got, want)  # the far ref's tree: the per-test path
     assert c1 == c2
     if radius < 1:  # the clump is removed, the ground that neighbours saw is not
         assert got[6000:].mean() < 0.05 and got[:6000].sum() > 0.9 * keep[:6000].sum()
+    # the trees really leave out what no test within the margin reads
+    assert trees[0].tree.n < refs[0][1].sum()
     # only a far ref: no evidence, nothing removed by the temporal test
-    alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d, trees[3:])
+    alone, _ = dust_filter(
+        scan, keep, {}, origin, refs[3:], d, [reference_tree(*refs[3], origin, d)]
+    )
     ref_alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d)
     np.testing.assert_array_equal(alone, ref_alone)
     assert alone.sum() == keep.sum()
+
+
+def test_reference_tree_keeps_only_points_near_its_sensor():
+    """A 40 m wide ref: its tree holds the points within max_range + 1 + the margin of its
+    sensor, so a test whose sensor is within the margin reads everything it could reach."""
+    rng = np.random.default_rng(5)
+    xyz = np.column_stack([rng.uniform(-40, 40, (20000, 2)), np.zeros(20000)])
+    origin = np.array([1.0, 2.0, 1.5])
+    d = DustFilter()
+    t = reference_tree(xyz, np.ones(len(xyz), bool), origin, d)
+    radius = d.max_range + 1.0 + REFERENCE_MARGIN_M
+    assert t.tree.n == int((np.linalg.norm(xyz - origin, axis=1) < radius).sum()) < len(xyz)
+    assert t.covers(origin + [REFERENCE_MARGIN_M, 0, 0], d.max_range)
+    assert not t.covers(origin + [REFERENCE_MARGIN_M + 0.01, 0, 0], d.max_range)
 
 
 class _Camera:
@@ -332,3 +359,14 @@ def test_voxel_keeps_the_first_point_of_each_voxel():
     np.testing.assert_array_equal(voxel_keep_first(xyz, 0.15), np.sort(first))
     assert voxel_keep_first(xyz[:0], 0.15).shape == (0,)
     np.testing.assert_array_equal(voxel_keep_first(xyz, 0.0), np.arange(len(xyz)))
+
+
+def test_row_norms_are_the_values_of_numpy_norm():
+    """The clouds stage's range, dust and camera tests compare row_norms with thresholds: it must
+    give np.linalg.norm's values bit for bit, so that its outputs did not change with it."""
+    rng = np.random.default_rng(11)
+    for scale in (1e-3, 1.0, 80.0, 1e6):
+        v = rng.standard_normal((50_000, 3)) * scale
+        np.testing.assert_array_equal(row_norms(v), np.linalg.norm(v, axis=1))
+    v32 = rng.standard_normal((50_000, 3)).astype(np.float32) * 30
+    np.testing.assert_array_equal(row_norms(v32), np.linalg.norm(v32, axis=1))

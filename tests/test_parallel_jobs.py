@@ -204,6 +204,16 @@ def test_pool_works_here_while_the_workers_start():
     assert dict(out)[39] == os.getpid()  # the last chunk: taken before any worker could answer
 
 
+def test_pool_leaves_later_maps_to_the_workers():
+    """Once the workers are up, this process takes no task of a later map: it would be one
+    process more than the cores the workers already use."""
+    with pool.Pool(2, {}, [__name__]) as px:
+        px.map(_pid_chunk, pool.chunks(40, 2), None)
+        out = pool.flatten(px.map(_pid_chunk, pool.chunks(40, 2), None))
+    assert [k for k, _ in out] == list(range(40))
+    assert os.getpid() not in {pid for _, pid in out}
+
+
 def _open3d_threads_chunk(chunk: range) -> list[tuple[int, int]]:
     import open3d as o3d
 

@@ -186,6 +186,10 @@ class Pool:
         self.state = state
         self.preload = ["__main__", *preload]
         self._ex: cf.ProcessPoolExecutor | None = None
+        # a worker has answered: the workers are up, and this process takes no more tasks (in a
+        # later map it would be one process more than cores: clouds' frames pass ran 1.2x the
+        # work of jobs=1 with it, 1.0x without)
+        self._workers_up = False
 
     def __enter__(self) -> Pool:
         if self.jobs == 1:
@@ -243,6 +247,7 @@ class Pool:
         # submitted, one at a time, and runs them itself. The first submission waits for the
         # fork server to finish its imports and start a worker (a second or more on 2 cores);
         # submitting in a thread lets this process work through that wait instead of idling.
+        # Once a worker has answered, in this map or an earlier one, it only waits.
         assert self._ex is not None
         results: list[Any] = [None] * len(tasks)
         failed: dict[int, BaseException] = {}
@@ -268,7 +273,11 @@ class Pool:
         submitter = threading.Thread(target=submit_all, name="pool-submit", daemon=True)
         submitter.start()
         try:
-            while not failed and not any(f.done() for _, f in list(submitted)):
+            while (
+                not self._workers_up
+                and not failed
+                and not any(f.done() for _, f in list(submitted))
+            ):
                 with claim:
                     if ends[0] >= ends[1]:
                         break
@@ -286,6 +295,7 @@ class Pool:
             submitter.join()
             index = {f: k for k, f in submitted}
             for fut in cf.as_completed(index):
+                self._workers_up = True
                 k = index[fut]
                 if fut.cancelled():
                     continue

@@ -264,7 +264,7 @@ def _filter_task(keys: list[tuple[str, int]]) -> np.ndarray:
         for k in nbs:
             if k not in refs_of:
                 ref = (np.load(_spill(job, "t", *k), mmap_mode="r"), np.load(_spill(job, "k", *k)))
-                refs_of[k] = (ref, reference_tree(*ref))
+                refs_of[k] = (ref, reference_tree(*ref, np.load(_spill(job, "o", *k)), dust_cfg))
         keep, counts = dust_filter(xyz, pre_dust, {}, origin, [refs_of[k][0] for k in nbs],
                                    dust_cfg, [refs_of[k][1] for k in nbs])  # fmt: skip
         for k in [k for k in refs_of if k not in nbs]:  # the chunk walks the scans in order:

@@ -22,7 +22,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from terrainrisk.core.errors import InputError
-from terrainrisk.core.geometry import invert
+from terrainrisk.core.geometry import invert, row_norms
 from terrainrisk.core.vehicle import BodyBox
 from terrainrisk.io import point_time
 from terrainrisk.io.scans import ScanStore
@@ -108,7 +108,7 @@ class LidarScans:
 # filters (each returns a boolean keep-mask)
 # --------------------------------------------------------------------------------------------
 def range_mask(xyz_sensor: np.ndarray, min_range: float, max_range: float) -> np.ndarray:
-    r = np.linalg.norm(xyz_sensor, axis=1)
+    r = row_norms(xyz_sensor)
     return (r >= min_range) & (r <= max_range)
 
 
@@ -486,7 +486,9 @@ class ScanCache:
         self.p = params
         self._cache: dict[tuple[str, int], ProcessedScan | None] = {}
         self._pre: dict[tuple[str, int], tuple | None] = {}
-        self._trees: dict[tuple[str, int], cKDTree] = {}  # the dust test's, per reference scan
+        self._trees: dict[
+            tuple[str, int], ReferenceTree
+        ] = {}  # the dust test's, per reference scan
         self.processed = 0  # how many scans were processed (tests check: once each)
         self.transformed = 0
         self.skipped_no_pose: list[tuple[str, int]] = []
@@ -539,7 +541,7 @@ class ScanCache:
                 if other is not None:
                     refs.append(other[:2])
                     if self.share_trees and key not in self._trees:
-                        self._trees[key] = reference_tree(*other[:2])
+                        self._trees[key] = reference_tree(other[0], other[1], other[3], self.p.dust)
                     trees.append(self._trees.get(key))
         trees = trees if self.share_trees else None
         keep, counts = dust_filter(xyz_odom, keep, counts, origin, refs, self.p.dust, trees)
@@ -623,7 +625,7 @@ def dust_filter(
     origin: np.ndarray,
     refs: list[tuple[np.ndarray, np.ndarray]],
     d: DustFilter,
-    ref_trees: list[cKDTree] | None = None,
+    ref_trees: list[ReferenceTree] | None = None,
 ) -> tuple[np.ndarray, dict[str, int]]:
     """The keep-mask after dust removal (a new array) and the counts with ``dust``; ``refs``: the
     (xyz_odom, keep) of the neighbouring scans that have a pose (``scan_neighbours``).
@@ -633,17 +635,26 @@ def dust_filter(
     of one tree over the refs' near points per test. The answer is the same: a tested point is
     within ``max_range`` of the origin, so every reference point within ``temporal_radius`` of it
     is among the refs' points within ``max_range + 1`` that the tree per test holds (for
-    ``temporal_radius`` <= 1 m; beyond, the tree per test is used)."""
+    ``temporal_radius`` <= 1 m; beyond, the tree per test is used), and a shared tree holds every
+    point of its scan within ``max_range + 1 + REFERENCE_MARGIN_M`` of that scan's own sensor
+    (the tree per test is used too when a ref's sensor was further than the margin from this
+    one's)."""
     keep = keep.copy()
     if d.enabled:
-        near = keep & (np.linalg.norm(xyz_odom - origin, axis=1) < d.max_range)
+        near = keep & (row_norms(xyz_odom - origin) < d.max_range)
         if d.temporal_radius > 0 and refs:
             idx = np.flatnonzero(near)
             reach = d.max_range + 1.0
-            if ref_trees is not None and d.temporal_radius <= 1.0:
+            if (
+                ref_trees is not None
+                and d.temporal_radius <= 1.0
+                and all(t.covers(origin, d.max_range) for t in ref_trees)
+            ):
                 # the tree per test would hold the refs' points within reach of the origin:
                 # none (and so no evidence: keep) when no ref has a point that near
-                trees = [t for t in ref_trees if t.n and t.query(origin, k=1)[0] < reach]
+                trees = [
+                    t.tree for t in ref_trees if t.tree.n and t.tree.query(origin, k=1)[0] < reach
+                ]
                 if trees and len(idx):
                     seen = np.zeros(len(idx), bool)
                     for tree in trees:
@@ -655,7 +666,7 @@ def dust_filter(
             else:
                 parts = []
                 for oxyz, okeep in refs:
-                    sel = okeep & (np.linalg.norm(oxyz - origin, axis=1) < reach)
+                    sel = okeep & (row_norms(oxyz - origin) < reach)
                     parts.append(oxyz[sel])
                 keep[
                     idx[transient_mask(xyz_odom[idx], np.concatenate(parts), d.temporal_radius)]
@@ -666,15 +677,41 @@ def dust_filter(
     return keep, {**counts, "dust": int(keep.sum())}
 
 
-def reference_tree(xyz_odom: np.ndarray, keep: np.ndarray) -> cKDTree:
-    """A scan's kept points as the dust test of its neighbours reads them (``dust_filter``).
+REFERENCE_MARGIN_M = 5.0
+"""How far (m) the sensor of a scan under the dust test may be from a neighbour's for the
+neighbour's shared tree to serve it: 0.2-0.3 s apart (``scan_neighbours``) at up to 17-25 m/s."""
+
+
+@dataclass
+class ReferenceTree:
+    """A scan's kept points near its sensor, as the dust test of its neighbours reads them."""
+
+    tree: cKDTree
+    origin: np.ndarray
+    radius: float
+    """the tree holds every kept point within this distance of ``origin``"""
+
+    def covers(self, origin: np.ndarray, max_range: float) -> bool:
+        """Whether it holds every kept point within ``max_range + 1`` m of ``origin``."""
+        return bool(np.linalg.norm(origin - self.origin) + max_range + 1.0 <= self.radius)
+
+
+def reference_tree(
+    xyz_odom: np.ndarray, keep: np.ndarray, origin: np.ndarray, d: DustFilter
+) -> ReferenceTree:
+    """A scan's kept points within ``d.max_range + 1 + REFERENCE_MARGIN_M`` of its sensor (the
+    only ones a neighbour's dust test can read: 51-60 % of a 64-beam scan's), as the dust test
+    of its neighbours reads them (``dust_filter``).
 
     Built by the sliding-midpoint rule without shrinking the nodes (``balanced_tree`` and
     ``compact_nodes`` off): 1.9x faster to build than scipy's default median splits on a
     71k-point 64-beam scan (11.5 against 22.2 ms, idle machine), with queries as fast; a
     nearest-neighbour distance does not depend on how the tree splits, so the dust test's answer
     is the same."""
-    return cKDTree(xyz_odom[keep], balanced_tree=False, compact_nodes=False)
+    radius = d.max_range + 1.0 + REFERENCE_MARGIN_M
+    sel = keep & (row_norms(xyz_odom - origin) < radius)
+    tree = cKDTree(xyz_odom[sel], balanced_tree=False, compact_nodes=False)
+    return ReferenceTree(tree, np.asarray(origin, float), radius)
 
 
 def processed_scan(
@@ -779,20 +816,24 @@ def segment_window(xyz: np.ndarray, p: CloudParams) -> tuple[np.ndarray, np.ndar
 def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_deg: float = 5.0):
     """A crop keeping points in front of the camera, within its field of view plus a margin."""
     T_cam_odom = invert(T_odom_cam)
+    R, t = T_cam_odom[:3, :3], T_cam_odom[:3, 3]
     half_h, half_v = (a + np.radians(margin_deg) for a in camera.half_fov())
     # |atan2(x, z)| < h for z > 0 is |x| < z tan(h) (always true from h = 90 deg): no arctan
     # per point (a crop of 820k points: 56 ms against 75-94 ms; the transform is the rest)
     tan_h, tan_v = (np.tan(a) if a < np.pi / 2 else np.inf for a in (half_h, half_v))
 
     def crop(xyz: np.ndarray) -> np.ndarray:
-        pc = xyz.astype(np.float64) @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
-        z = pc[:, 2]
-        return (
-            (z > 0.05)
-            & (np.abs(pc[:, 0]) < z * tan_h)
-            & (np.abs(pc[:, 1]) < z * tan_v)
-            & (np.linalg.norm(pc, axis=1) < max_range)
-        )
+        # the points as rows x, y, z of a (3, N) array: contiguous rows instead of strided columns
+        # (1.44M merged points of a 64-beam window: 27 against 125 ms, the same mask)
+        x, y, z = R @ xyz.T.astype(np.float64) + t[:, None]
+        r2 = x * x
+        r2 += y * y
+        r2 += z * z  # the order np.linalg.norm sums in (geometry.row_norms)
+        keep = z > 0.05
+        keep &= np.abs(x) < z * tan_h
+        keep &= np.abs(y) < z * tan_v
+        keep &= np.sqrt(r2, out=r2) < max_range
+        return keep
 
     return crop
 
