@@ -124,6 +124,7 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path: Path) -> 
     with_grid = tiny_cfg(epochs=3, grid_images=2)  # what is shown does not change the weights
     again = fit(TINY_MODEL, with_grid, train, val, tmp_path / "b", live_dir=tmp_path / "c_live")
     assert again.resumed_from == 3 and again.finished
+    assert again.train_images_per_s is None and again.data_wait_share is None  # no step: null
     tsv = pd.read_csv(tmp_path / "c_live/plots/metrics/val/loss.tsv", sep="\t")
     assert list(tsv["step"]) == [0, 1, 2]
     grids = sorted(p.name for p in (tmp_path / "c_live/plots/images").rglob("*.png"))

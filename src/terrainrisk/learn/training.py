@@ -210,8 +210,10 @@ class FitResult:
     epochs_done: int
     history: list[dict[str, float]]
     resumed_from: int | None
-    train_images_per_s: float
-    data_wait_share: float
+    train_images_per_s: float | None
+    """None when no step ran here (every epoch was resumed): metrics.json writes null, never a
+    NaN that strict JSON readers refuse"""
+    data_wait_share: float | None
     seconds: float
     device: str
     world_size: int
@@ -519,8 +521,8 @@ def fit(
         epochs_done=done,
         history=run.history,
         resumed_from=run.resumed_from,
-        train_images_per_s=n_images / train_time if train_time > 0 else float("nan"),
-        data_wait_share=wait_time / train_time if train_time > 0 else float("nan"),
+        train_images_per_s=n_images / train_time if train_time > 0 else None,
+        data_wait_share=wait_time / train_time if train_time > 0 else None,
         seconds=time.perf_counter() - t_start,
         device=str(run.device),
         world_size=run.world,
