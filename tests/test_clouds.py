@@ -16,7 +16,10 @@ from terrainrisk.terrain.clouds import (
     ScanCache,
     build_frame_cloud,
     camera_view_crop,
+    cell_keys,
+    dust_cell,
     dust_filter,
+    in_sorted,
     outlier_mask,
     reference_tree,
     segment_ground,
@@ -299,6 +302,44 @@ def test_dust_test_with_shared_trees_equals_a_tree_per_test(radius):
     ref_alone, _ = dust_filter(scan, keep, {}, origin, refs[3:], d)
     np.testing.assert_array_equal(alone, ref_alone)
     assert alone.sum() == keep.sum()
+
+
+def test_dust_cells_are_a_shortcut_that_changes_no_mask():
+    """Two points in one dust cell are nearer than the temporal radius, so a query whose cell
+    holds a ref point is seen without the tree: the masks with the cells equal those without,
+    and coordinates beyond the keys' range (or NaN) turn the shortcut off instead of aliasing."""
+    rng = np.random.default_rng(8)
+    d = DustFilter(temporal_radius=0.2)
+    cell = dust_cell(d)
+    pts = rng.uniform(-3, 3, (200_000, 3))
+    keys = cell_keys(pts, cell)
+    order = np.argsort(keys, kind="stable")
+    k, p = keys[order], pts[order]
+    same = np.flatnonzero(k[1:] == k[:-1])
+    assert len(same) > 1000
+    assert np.linalg.norm(p[same + 1] - p[same], axis=1).max() < d.temporal_radius
+    np.testing.assert_array_equal(
+        in_sorted(np.unique(keys[:1000]), keys[:2000]), np.isin(keys[:2000], keys[:1000])
+    )
+    assert not in_sorted(np.zeros(0, np.int64), keys[:5]).any()
+    assert cell_keys(np.array([[0.0, 0.0, 2.0**20 * cell]]), cell) is None
+    assert cell_keys(np.array([[0.0, np.nan, 0.0]]), cell) is None
+
+    origin = np.array([0.0, 0.0, 1.5])
+    ground = np.column_stack([rng.uniform(-12, 12, (8000, 2)), 0.02 * rng.standard_normal(8000)])
+    scan = np.vstack([ground, rng.normal([4, 1, 2.5], 0.3, (80, 3))])
+    keep = np.ones(len(scan), bool)
+    refs = [
+        (ground + rng.normal(0, 0.05, ground.shape), np.ones(len(ground), bool)) for _ in range(2)
+    ]
+    trees = [reference_tree(*r, origin, d) for r in refs]
+    assert all(t.cells is not None for t in trees)
+    with_cells, _ = dust_filter(scan, keep, {}, origin, refs, d, trees)
+    for t in trees:
+        t.cells = None
+    without, _ = dust_filter(scan, keep, {}, origin, refs, d, trees)
+    np.testing.assert_array_equal(with_cells, without)
+    assert with_cells[:8000].mean() > 0.9 and with_cells[8000:].mean() < 0.1
 
 
 def test_reference_tree_keeps_only_points_near_its_sensor():

@@ -652,15 +652,21 @@ def dust_filter(
             ):
                 # the tree per test would hold the refs' points within reach of the origin:
                 # none (and so no evidence: keep) when no ref has a point that near
-                trees = [
-                    t.tree for t in ref_trees if t.tree.n and t.tree.query(origin, k=1)[0] < reach
-                ]
+                trees = [t for t in ref_trees if t.tree.n and t.tree.query(origin, k=1)[0] < reach]
                 if trees and len(idx):
+                    query = xyz_odom[idx]
+                    keys = cell_keys(query, dust_cell(d))
                     seen = np.zeros(len(idx), bool)
-                    for tree in trees:
+                    for ref in trees:
                         todo = np.flatnonzero(~seen)
-                        dist, _ = tree.query(xyz_odom[idx[todo]], k=1,
-                                             distance_upper_bound=d.temporal_radius)  # fmt: skip
+                        if keys is not None and ref.cells is not None:
+                            # a ref point in the same cell is nearer than the radius: seen,
+                            # without a tree query (64 % of the queries on a 64-beam drive)
+                            same = in_sorted(ref.cells, keys[todo])
+                            seen[todo[same]] = True
+                            todo = todo[~same]
+                        dist, _ = ref.tree.query(query[todo], k=1,
+                                                 distance_upper_bound=d.temporal_radius)  # fmt: skip
                         seen[todo[np.isfinite(dist)]] = True
                     keep[idx[~seen]] = False
             else:
@@ -682,6 +688,36 @@ REFERENCE_MARGIN_M = 5.0
 neighbour's shared tree to serve it: 0.2-0.3 s apart (``scan_neighbours``) at up to 17-25 m/s."""
 
 
+CELL_BITS = 21
+"""bits per axis of a ``cell_keys`` key (three in an int64): +-2**20 cells of the dust test's
+~0.115 m, +-120 km around the odometry origin"""
+
+
+def dust_cell(d: DustFilter) -> float:
+    """The cell edge of the dust test's same-cell shortcut: any two points in one cell are less
+    than ``temporal_radius`` apart (the diagonal, with 0.1 % to spare for rounding)."""
+    return d.temporal_radius / np.sqrt(3.0) * 0.999
+
+
+def cell_keys(xyz: np.ndarray, cell: float) -> np.ndarray | None:
+    """One int64 key per point for its cell of a grid of ``cell`` m fixed in the odometry frame,
+    or None when a point lies beyond the keys' range (``CELL_BITS``) or is not finite."""
+    ijk = np.floor(xyz / cell)
+    half = 2 ** (CELL_BITS - 1)
+    if len(ijk) and not (np.abs(ijk).max() < half):  # also False for NaN
+        return None
+    ijk = ijk.astype(np.int64) + half
+    return (ijk[:, 0] << (2 * CELL_BITS)) | (ijk[:, 1] << CELL_BITS) | ijk[:, 2]
+
+
+def in_sorted(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Whether each of ``keys`` is in ``sorted_keys`` (ascending, unique)."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), bool)
+    pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return sorted_keys[pos] == keys
+
+
 @dataclass
 class ReferenceTree:
     """A scan's kept points near its sensor, as the dust test of its neighbours reads them."""
@@ -690,6 +726,8 @@ class ReferenceTree:
     origin: np.ndarray
     radius: float
     """the tree holds every kept point within this distance of ``origin``"""
+    cells: np.ndarray | None = None
+    """the sorted ``cell_keys`` of the same points (``dust_cell``), or None"""
 
     def covers(self, origin: np.ndarray, max_range: float) -> bool:
         """Whether it holds every kept point within ``max_range + 1`` m of ``origin``."""
@@ -710,8 +748,11 @@ def reference_tree(
     is the same."""
     radius = d.max_range + 1.0 + REFERENCE_MARGIN_M
     sel = keep & (row_norms(xyz_odom - origin) < radius)
-    tree = cKDTree(xyz_odom[sel], balanced_tree=False, compact_nodes=False)
-    return ReferenceTree(tree, np.asarray(origin, float), radius)
+    points = xyz_odom[sel]
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    keys = cell_keys(points, dust_cell(d)) if d.temporal_radius > 0 else None
+    cells = np.unique(keys) if keys is not None else None
+    return ReferenceTree(tree, np.asarray(origin, float), radius, cells)
 
 
 def processed_scan(
