@@ -557,7 +557,6 @@ train:
   ema_decay: 0.99
   augment_flip: 0.5
   augment_shift: 0.3
-  augment_shift_rows: 0.0
   shuffle: true
   device: auto
   amp: true

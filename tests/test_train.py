@@ -191,32 +191,6 @@ def test_augmentation_moves_image_and_mask_together_and_is_seeded() -> None:
     assert torch.equal(x[:, :, :, 3:5], torch.full_like(x[:, :, :, 3:5], 2.0))  # input untouched
 
 
-def test_vertical_shift_moves_the_stripe_to_other_rows_and_leaves_the_rest_alone() -> None:
-    from terrainrisk.learn.training import TrainConfig, augment
-
-    rng = np.random.default_rng(1)
-    x = torch.from_numpy(rng.random((8, 3, 16, 20), dtype=np.float32))
-    m = torch.zeros(8, 1, 16, 20)
-    m[:, :, 12:, 6:10] = 1  # the driven stripe at the bottom rows
-    x[:, 0:1][m == 1] = 2.0
-    rows = torch.arange(8)
-    base = TrainConfig(augment_flip=0.5, augment_shift=0.3)
-    xa, ma = augment(x, m, rows, 0, base)
-    assert {tuple(torch.nonzero(ma[i, 0].any(1)).ravel().tolist()) for i in range(8)} == {
-        (12, 13, 14, 15)
-    }
-    cfg = TrainConfig(augment_flip=0.5, augment_shift=0.3, augment_shift_rows=0.4)
-    xv, mv = augment(x, m, rows, 0, cfg)
-    assert torch.equal(xv[:, 0:1] == 2.0, mv == 1)  # frame and mask moved together
-    stripe_rows = {tuple(torch.nonzero(mv[i, 0].any(1)).ravel().tolist()) for i in range(8)}
-    assert len(stripe_rows) > 1 and stripe_rows != {(12, 13, 14, 15)}
-    # the horizontal draws are those without the vertical shift: the same columns per frame
-    for i in range(8):
-        assert torch.equal(mv[i, 0].any(0), ma[i, 0].any(0))
-    with pytest.raises(ConfigError, match="augment_shift_rows"):
-        TrainConfig(augment_shift_rows=0.7).validate()
-
-
 class _Planted:
     """An object whose unpickling runs code (what a hostile checkpoint would carry)."""
 

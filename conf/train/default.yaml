@@ -26,7 +26,6 @@ ema_decay: 0.99           # moving average of the weights per step, validated an
 # mojave (in-site AUROC 0.46 -> 0.83); 0 and 0 reproduce the paper's training.
 augment_flip: 0.5         # probability of a left-right mirror of frame and mask
 augment_shift: 0.3        # largest circular horizontal shift, fraction of the width
-augment_shift_rows: 0.0   # largest circular vertical shift, fraction of the height (0 = off)
 shuffle: true
 device: auto              # auto | cpu | cuda
 amp: true                 # float16 autocast + GradScaler on CUDA only

@@ -20,7 +20,6 @@ ema_decay: 0.0            # moving average of the weights per step (0 = off, the
 # no augmentation in the paper (conf/train/default.yaml explains the keys)
 augment_flip: 0.0         # probability of a left-right mirror of frame and mask
 augment_shift: 0.0        # largest circular horizontal shift, fraction of the width
-augment_shift_rows: 0.0   # largest circular vertical shift, fraction of the height (0 = off)
 shuffle: true
 device: auto              # auto | cpu | cuda
 amp: true                 # float16 autocast + GradScaler on CUDA only

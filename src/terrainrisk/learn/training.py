@@ -111,9 +111,6 @@ class TrainConfig:
     """Largest horizontal shift (circular, fraction of the width) of a training frame and its mask:
     the driven stripes then appear at many image columns, so the decoder learns to reconstruct
     terrain beyond the few columns the vehicle's wheels cover (0 = off, the paper)."""
-    augment_shift_rows: float = 0.0
-    """Largest vertical shift (circular, fraction of the height) of a training frame and its mask:
-    the driven stripe then also appears at other image rows than the bottom ones (0 = off)."""
     shuffle: bool = True
     """Shuffle the training frames every epoch (seeded)."""
     device: str = "auto"
@@ -180,7 +177,6 @@ class TrainConfig:
             ("ema_decay", 0 <= self.ema_decay < 1, "in [0, 1)"),
             ("augment_flip", 0 <= self.augment_flip <= 1, "in [0, 1]"),
             ("augment_shift", 0 <= self.augment_shift <= 0.5, "in [0, 0.5]"),
-            ("augment_shift_rows", 0 <= self.augment_shift_rows <= 0.5, "in [0, 0.5]"),
             ("device", self.device in ("auto", "cpu", "cuda"), "'auto', 'cpu' or 'cuda'"),
             ("num_workers", self.num_workers >= 0, ">= 0"),
             ("keep_checkpoints", self.keep_checkpoints >= 1, ">= 1"),
@@ -283,11 +279,11 @@ def augment(
     x: torch.Tensor, m: torch.Tensor, rows: torch.Tensor, epoch: int, cfg: TrainConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Seeded per frame and epoch (so resume and DDP see the same): mirror and shift x and m."""
-    if cfg.augment_flip <= 0 and cfg.augment_shift <= 0 and cfg.augment_shift_rows <= 0:
+    if cfg.augment_flip <= 0 and cfg.augment_shift <= 0:
         return x, m
     x, m = x.clone(), m.clone()
     g = torch.Generator()
-    height, width = x.shape[-2:]
+    width = x.shape[-1]
     for i, row in enumerate(rows.tolist()):  # a loop over the batch (a few frames), not pixels
         g.manual_seed((cfg.seed * 2_000_003 + epoch * 7_919 + int(row) + 17) % (2**63 - 1))
         flip, shift = torch.rand(2, generator=g).tolist()
@@ -296,11 +292,6 @@ def augment(
         pixels = int(round((2 * shift - 1) * cfg.augment_shift * width))
         if pixels:
             x[i], m[i] = x[i].roll(pixels, -1), m[i].roll(pixels, -1)
-        if cfg.augment_shift_rows > 0:  # a third draw only then: the other settings' draws stay
-            rows_shift = float(torch.rand(1, generator=g))
-            pixels = int(round((2 * rows_shift - 1) * cfg.augment_shift_rows * height))
-            if pixels:
-                x[i], m[i] = x[i].roll(pixels, -2), m[i].roll(pixels, -2)
     return x, m
 
 
