@@ -54,15 +54,20 @@ def invert(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def row_norms(v: np.ndarray) -> np.ndarray:
-    """The Euclidean norm of each row of an (N, 3) array: the values ``np.linalg.norm(v,
-    axis=1)`` gives (x² + y², then + z²; a test holds them equal), 3-5x faster, with no (N, 3)
-    temporary and no reduction along the short axis."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+def norms3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """sqrt(x² + y² + z²) element by element, summed in the order ``np.linalg.norm`` sums the
+    three values of a row (x² + y², then + z²), so that it gives that function's values bit for
+    bit (a test holds them equal)."""
     s = x * x
     s += y * y
     s += z * z
     return np.sqrt(s, out=s)
+
+
+def row_norms(v: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each row of an (N, 3) array: ``np.linalg.norm(v, axis=1)``'s values
+    (``norms3``), 3-5x faster, with no (N, 3) temporary and no reduction along the short axis."""
+    return norms3(v[:, 0], v[:, 1], v[:, 2])
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:

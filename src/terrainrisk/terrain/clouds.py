@@ -22,7 +22,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from terrainrisk.core.errors import InputError
-from terrainrisk.core.geometry import invert, row_norms
+from terrainrisk.core.geometry import invert, norms3, row_norms
 from terrainrisk.core.vehicle import BodyBox
 from terrainrisk.io import point_time
 from terrainrisk.io.scans import ScanStore
@@ -486,9 +486,8 @@ class ScanCache:
         self.p = params
         self._cache: dict[tuple[str, int], ProcessedScan | None] = {}
         self._pre: dict[tuple[str, int], tuple | None] = {}
-        self._trees: dict[
-            tuple[str, int], ReferenceTree
-        ] = {}  # the dust test's, per reference scan
+        # the dust test's, per reference scan
+        self._trees: dict[tuple[str, int], ReferenceTree] = {}
         self.processed = 0  # how many scans were processed (tests check: once each)
         self.transformed = 0
         self.skipped_no_pose: list[tuple[str, int]] = []
@@ -865,15 +864,12 @@ def camera_view_crop(T_odom_cam: np.ndarray, camera, max_range: float, margin_de
 
     def crop(xyz: np.ndarray) -> np.ndarray:
         # the points as rows x, y, z of a (3, N) array: contiguous rows instead of strided columns
-        # (1.44M merged points of a 64-beam window: 27 against 125 ms, the same mask)
+        # (1.44M random points, a microbench: 27 against 105-135 ms, the same mask)
         x, y, z = R @ xyz.T.astype(np.float64) + t[:, None]
-        r2 = x * x
-        r2 += y * y
-        r2 += z * z  # the order np.linalg.norm sums in (geometry.row_norms)
         keep = z > 0.05
         keep &= np.abs(x) < z * tan_h
         keep &= np.abs(y) < z * tan_v
-        keep &= np.sqrt(r2, out=r2) < max_range
+        keep &= norms3(x, y, z) < max_range
         return keep
 
     return crop
