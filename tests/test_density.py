@@ -18,6 +18,7 @@ from terrainrisk.learn.density import (
     cast_shadows,
     check_features,
     fit_mixture,
+    min_pool,
     rgb_to_lab,
     sample_driven_pixels,
 )
@@ -82,6 +83,25 @@ def test_window_features_are_local_mean_and_contrast() -> None:
     flat[..., 4, 4] = 0.1
     c = PixelFeatures(["L_contrast3"])(flat)[0, 0]
     assert c[4, 4] < -10 and c[0, 0].abs() < 1e-4 and c[3, 3] > 0  # beside the spot: brighter
+
+
+@pytest.mark.parametrize("k", [1, 3, 5, 7, 11, 21])
+def test_min_pool_is_max_pool_of_the_negated_to_the_bit(k: int) -> None:
+    """``min_pool`` (the minstd features' window minimum) equals ``-max_pool2d(-x)`` exactly, at
+    the image's edges too (windows clipped), with ties, with images smaller than the window, and
+    with the 1e9 stand-ins of the hood's windows."""
+    import torch.nn.functional as F
+
+    g = torch.Generator().manual_seed(k)
+    for shape in [(2, 1, 24, 40), (1, 3, 7, 5), (1, 1, 1, 1), (1, 1, 3, 30)]:
+        x = torch.randint(0, 5, shape, generator=g).float() * 0.25  # many ties
+        x[..., : shape[2] // 2, :] = torch.rand(
+            shape[0], shape[1], shape[2] // 2, shape[3], generator=g
+        )
+        x[..., 0, 0] = 1e9
+        got = min_pool(x, k)
+        assert got.dtype == x.dtype and got.shape == x.shape
+        assert torch.equal(got, -F.max_pool2d(-x, k, 1, k // 2)), shape
 
 
 def test_minstd_is_the_least_textured_window_that_holds_the_pixel() -> None:
