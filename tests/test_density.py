@@ -13,6 +13,7 @@ from terrainrisk.core.errors import ConfigError, InputError
 from terrainrisk.eval.evaluation import aggregate_seeds, seed_models
 from terrainrisk.learn.dataset import FramesDataset, load_site_frames
 from terrainrisk.learn.density import (
+    LOG_CHROMA_FEATURES,
     DensityModel,
     PixelFeatures,
     cast_shadows,
@@ -102,6 +103,23 @@ def test_min_pool_is_max_pool_of_the_negated_to_the_bit(k: int) -> None:
         got = min_pool(x, k)
         assert got.dtype == x.dtype and got.shape == x.shape
         assert torch.equal(got, -F.max_pool2d(-x, k, 1, k // 2)), shape
+
+
+def test_centred_channels_equal_the_whole_image_centring_to_the_bit() -> None:
+    """The features centre each channel only when needed; the values are those of centring all
+    channels at once (``image_median`` of CIELAB, ``_log_chromaticity``), with a hood too."""
+    from terrainrisk.learn.density import _log_chromaticity, image_median, srgb_to_linear
+
+    g = torch.Generator().manual_seed(5)
+    x = (torch.rand(2, 3, 24, 32, generator=g) * 255).round() / 255
+    names = ["L_centred", "a_centred", "b_centred", *LOG_CHROMA_FEATURES]
+    for hood in (None, HOOD):
+        model = DensityModel(names, 2, (24, 32), hood)
+        t = model.featurize.terrain
+        lab = rgb_to_lab(x)
+        want = torch.cat([lab - image_median(lab, t), _log_chromaticity(srgb_to_linear(x), t)], 1)
+        with torch.no_grad():
+            assert torch.equal(model.featurize(x), want)
 
 
 def test_minstd_is_the_least_textured_window_that_holds_the_pixel() -> None:

@@ -225,11 +225,16 @@ def _log_chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) ->
     amount: a light of a higher colour temperature), so it is also unchanged, to first order,
     across a cast shadow of the same surface (Finlayson et al.'s illuminant-invariant image with
     the direction fixed, not fitted)."""
+    lc = _log_chromaticity_uncentred(lin)
+    return lc - image_median(lc, terrain)
+
+
+def _log_chromaticity_uncentred(lin: torch.Tensor) -> torch.Tensor:
+    """``_log_chromaticity`` before the image's median is taken off."""
     log_rgb = torch.log(lin.clamp(min=0) + _BLACK)
     rg = log_rgb[:, 0:1] - log_rgb[:, 1:2]
     bg = log_rgb[:, 2:3] - log_rgb[:, 1:2]
-    lc = torch.cat([rg, bg, (rg + bg) / math.sqrt(2.0)], 1)
-    return lc - image_median(lc, terrain)
+    return torch.cat([rg, bg, (rg + bg) / math.sqrt(2.0)], 1)
 
 
 class PixelFeatures(nn.Module):
@@ -266,18 +271,30 @@ class PixelFeatures(nn.Module):
         terrain = self._terrain(x)
         lin = srgb_to_linear(x.float())
         lab = rgb_to_lab(x, lin)
-        centred = lab - image_median(lab, terrain)
         chroma = log_y = log_chroma = None
+        # a channel minus its image's median, each only when a feature needs it: the medians
+        # (a selection over every pixel) were a third of the features' time, and a channel's
+        # median does not depend on the others (the same values as centring all three)
+        centred_lab: dict[int, torch.Tensor] = {}
+        centred_lc: dict[int, torch.Tensor] = {}
 
-        def log_chromaticity() -> torch.Tensor:
+        def centred(i: int) -> torch.Tensor:  # channel i of CIELAB, centred, (N, 1, H, W)
+            if i not in centred_lab:
+                c = lab[:, i : i + 1]
+                centred_lab[i] = c - image_median(c, terrain)
+            return centred_lab[i]
+
+        def log_chromaticity(j: int) -> torch.Tensor:  # channel j of _log_chromaticity
             nonlocal log_chroma
             if log_chroma is None:
-                log_chroma = _log_chromaticity(lin, terrain)
-            return log_chroma
+                log_chroma = _log_chromaticity_uncentred(lin)
+            if j not in centred_lc:
+                c = log_chroma[:, j : j + 1]
+                centred_lc[j] = c - image_median(c, terrain)
+            return centred_lc[j]
 
         def lc_inv() -> torch.Tensor:  # the shadow-invariant channel, (N, 1, H, W)
-            j = LOG_CHROMA_FEATURES.index("lc_inv_centred")
-            return log_chromaticity()[:, j : j + 1]
+            return log_chromaticity(LOG_CHROMA_FEATURES.index("lc_inv_centred"))
 
         def log_lum() -> torch.Tensor:
             nonlocal log_y
@@ -306,7 +323,7 @@ class PixelFeatures(nn.Module):
                 elif source == "lc_inv":  # a difference of logs too: log Y's floor
                     c, floor = lc_inv(), _STD_FLOOR_LOG_Y
                 else:
-                    c, floor = centred[:, :1], _STD_FLOOR_L
+                    c, floor = centred(0), _STD_FLOOR_L
                 if source not in centred64:
                     centred64[source] = _centred64(c, terrain)
                 stds[(source, k)] = _local_std(c, k, floor, terrain, centred64[source])
@@ -321,10 +338,9 @@ class PixelFeatures(nn.Module):
                     chroma = _chromaticity(lin, terrain)
                 out.append(chroma[:, "rg".index(name[0])].unsqueeze(1))
             elif name in LOG_CHROMA_FEATURES:
-                j = LOG_CHROMA_FEATURES.index(name)
-                out.append(log_chromaticity()[:, j : j + 1])
+                out.append(log_chromaticity(LOG_CHROMA_FEATURES.index(name)))
             elif name.endswith("_centred"):
-                out.append(centred[:, "Lab".index(name[0])].unsqueeze(1))
+                out.append(centred("Lab".index(name[0])))
             elif (w := _WINDOW_RE.match(name)) is not None:
                 if w.group(1) == "logY":
                     c = log_lum()
@@ -332,7 +348,7 @@ class PixelFeatures(nn.Module):
                 elif w.group(1) == "lc_inv":
                     c = lc_inv()
                 else:
-                    c = centred[:, "Lab".index(w.group(1))].unsqueeze(1)
+                    c = centred("Lab".index(w.group(1)))
                 k = int(w.group(3))
                 mean = window_mean(c, k)
                 if w.group(2) == "mean":
