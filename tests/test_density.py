@@ -122,6 +122,24 @@ def test_centred_channels_equal_the_whole_image_centring_to_the_bit() -> None:
             assert torch.equal(model.featurize(x), want)
 
 
+def test_nll_in_blocks_is_the_nll_of_the_whole_batch(monkeypatch) -> None:
+    """``nll`` takes the mixture's terms a block of pixels at a time (an odd block size here, so
+    that blocks cross rows and images): the same numbers as over the whole batch at once."""
+    import terrainrisk.learn.density as density
+
+    g = torch.Generator().manual_seed(7)
+    model = DensityModel(["L_std5", "lc_inv_mean3", "a_centred"], 3, (20, 28))
+    model.means.copy_(torch.randn(3, 3, generator=g))
+    a = torch.randn(3, 3, 3, generator=g) * 0.3 + torch.eye(3)
+    model.prec_chol.copy_(torch.linalg.cholesky(a @ a.transpose(1, 2)))
+    x = torch.rand(3, 3, 20, 28, generator=g)
+    with torch.no_grad():
+        whole = model._nll(model.standardised(x))
+        monkeypatch.setattr(density, "NLL_BLOCK_PIXELS", 333)
+        blocks = model.nll(x)
+    assert blocks.shape == (3, 20, 28) and torch.equal(blocks, whole)
+
+
 def test_minstd_is_the_least_textured_window_that_holds_the_pixel() -> None:
     """``L_minstd<k>`` is the smallest ``L_std<k>`` over the k x k windows that contain the pixel:
     flat ground beside a textured block keeps a window of flat ground (low where ``L_std`` sees

@@ -379,6 +379,12 @@ class PixelFeatures(nn.Module):
         return torch.cat(out, 1)
 
 
+NLL_BLOCK_PIXELS = 1 << 16
+"""``DensityModel.nll`` takes the mixture's terms over this many pixels at a time: its (pixels,
+components, D) temporaries then stay in the cache (8 images at 192 x 320: 74 against 158 ms on 2
+cores), and a pixel's terms are the same numbers in any block (tested)."""
+
+
 class DensityModel(nn.Module):
     """Gaussian mixture over standardised pixel features; ``inference`` gives the error map."""
 
@@ -409,6 +415,20 @@ class DensityModel(nn.Module):
     def nll(self, x: torch.Tensor) -> torch.Tensor:
         """Negative log-likelihood per pixel (N, H, W) of images in [0, 1]."""
         z = self.standardised(x)
+        n = z.shape[0] * z.shape[1] * z.shape[2]
+        tracing = (
+            torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export()
+        )
+        if tracing or n <= NLL_BLOCK_PIXELS:  # (an export's graph must not unroll a batch's blocks)
+            return self._nll(z)
+        flat = z.reshape(1, 1, n, z.shape[-1])
+        blocks = [
+            self._nll(flat[:, :, i : i + NLL_BLOCK_PIXELS]) for i in range(0, n, NLL_BLOCK_PIXELS)
+        ]
+        return torch.cat(blocks, 2).view(z.shape[:-1])
+
+    def _nll(self, z: torch.Tensor) -> torch.Tensor:
+        """``nll`` of standardised features (N, H, W, D)."""
         d = z.shape[-1]
         # y_k = (z - mu_k) @ L_k with L_k the precision's Cholesky factor, as in scikit-learn;
         # the difference first (not z @ L - mu @ L): no cancellation of large terms in float32
