@@ -1,7 +1,9 @@
 """The density model's per-pixel work, this tree against another git revision, in one run.
 
 Times ``PixelFeatures`` and ``DensityModel.nll`` (features, standardisation and the mixture's
-terms) on a batch of random images at the model's input size, with this tree's
+terms) on a batch of random images at the model's input size, and the error map of one image
+through each model exported to ONNX (onnxruntime, as ``terrainrisk predict --backend onnx``
+runs it), with this tree's
 ``terrainrisk/learn/density.py`` and with the one of ``--rev`` (read from git, loaded beside this
 tree's package), alternately, best of ``--repeats``; and checks that both give the same numbers
 to the bit. Both models get the same random mixture (the default's 6 components) and the hood of
@@ -48,6 +50,30 @@ def best_ms(fn, repeats: int) -> float:
     return min(times) * 1e3
 
 
+class _ErrorMap(torch.nn.Module):
+    def __init__(self, model: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model.inference(x)[1]
+
+
+def onnx_session(model: torch.nn.Module, example: torch.Tensor, path: Path):
+    """The model's error map exported to ONNX (opset 17, dynamic batch), as an onnxruntime
+    session on CPU."""
+    import warnings
+
+    import onnxruntime as ort
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_ErrorMap(model), (example,), str(path), input_names=["image"],
+                          output_names=["error"], dynamic_axes={"image": {0: "n"}, "error": {0: "n"}},
+                          opset_version=17, dynamo=False)  # fmt: skip
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rev", required=True, help="git revision of this repository to compare with")
@@ -88,11 +114,24 @@ def main() -> None:
                 t["features"] = min(t["features"], best_ms(lambda m=m: m.featurize(x), a.repeats))
                 t["nll"] = min(t["nll"], best_ms(lambda m=m: m.nll(x), a.repeats))
     same = all(torch.equal(p, q) for p, q in zip(outs["reference"], outs["this tree"], strict=True))
+    onnx_out = {}
+    with tempfile.TemporaryDirectory(prefix="bench_density_onnx_") as tmp:
+        sessions = {key: onnx_session(m, x[:2], Path(tmp) / f"{i}.onnx") for i, (key, m) in enumerate(models.items())}  # fmt: skip
+        one = x[:1].numpy()
+        for key, sess in sessions.items():
+            onnx_out[key] = sess.run(None, {"image": one})[0]
+            times[key]["onnx"] = float("inf")
+        for _ in range(2):
+            for key, sess in sessions.items():
+                ms = best_ms(lambda sess=sess: sess.run(None, {"image": one}), a.repeats)
+                times[key]["onnx"] = min(times[key]["onnx"], ms)
+    same_onnx = bool((onnx_out["reference"] == onnx_out["this tree"]).all())
     print("| what | reference (ms) | this tree (ms) | ratio |\n|---|---|---|---|")
-    for what in ("features", "nll"):
+    for what in ("features", "nll", "onnx"):
         ref, new = times["reference"][what], times["this tree"][what]
         print(f"| {what} | {ref:.1f} | {new:.1f} | {ref / new:.2f} |")
-    print(f"outputs: {'identical' if same else 'DIFFER'}")
+    print(f"outputs: eager {'identical' if same else 'DIFFER'}, "
+          f"ONNX (one image) {'identical' if same_onnx else 'DIFFER'}")  # fmt: skip
 
 
 if __name__ == "__main__":
