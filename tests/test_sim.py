@@ -348,3 +348,43 @@ def test_render_threads_write_the_same_bytes(outputs, tmp_path):
         assert run[0].read_bytes() == outputs[0].read_bytes()
         assert _digest(run[1]) == _digest(outputs[1])
         assert _digest(run[2]) == _digest(outputs[2])
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e5])
+def test_trajectory_mask_prefilter_keeps_every_pixel_within_the_tyre(offset: float) -> None:
+    """The truth mask's grid prefilter (``truth._near_path``) leaves the mask as the tree query
+    over the path's whole bounding box gives it: with points just inside and just outside the
+    tyre's half width of a curved path, far from the origin too (the cell's rounding)."""
+    from scipy.spatial import cKDTree
+
+    from terrainrisk.sim.truth import trajectory_mask
+
+    rng = np.random.default_rng(1)
+    s = np.linspace(0, 30, 801)
+    paths = np.stack([np.stack([s, 3 * np.sin(s / 7) + dy, 0.02 * s], 1) for dy in (-0.8, 0.8)])
+    paths[..., :2] += offset
+    tyre = 0.25
+    h, w = 60, 80
+    base = paths[rng.integers(0, 2, h * w), rng.integers(0, 801, h * w)]
+    ang = rng.uniform(0, 2 * np.pi, h * w)
+    # distances from a path point: around the half width (both sides of it), and anywhere
+    r = np.where(rng.random(h * w) < 0.5, tyre / 2 * (1 + rng.uniform(-1e-3, 1e-3, h * w)),
+                 rng.uniform(0, 2.0, h * w))  # fmt: skip
+    pts = base + np.stack([r * np.cos(ang), r * np.sin(ang), rng.normal(0, 0.2, h * w)], 1)
+    geom = np.where(rng.random((h, w)) < 0.9, 0, 3)
+    hood = np.zeros((h, w), np.uint8)
+    hood[-5:] = 1
+    got = trajectory_mask(pts.reshape(h, w, 3).astype(np.float32), geom, paths, tyre, hood)
+
+    want = np.zeros(h * w, bool)  # the bounding-box filter before the grid
+    ter = np.flatnonzero(geom.reshape(-1) == 0)
+    p = pts.astype(np.float32)[ter]
+    for path in paths:
+        lo, hi = path[:, :2].min(0) - tyre, path[:, :2].max(0) + tyre
+        near = np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), 1)
+        d, j = cKDTree(path[:, :2]).query(p[near, :2], distance_upper_bound=tyre / 2)
+        ok = np.isfinite(d) & (np.abs(p[near, 2] - path[np.minimum(j, len(path) - 1), 2]) < 0.3)
+        want[ter[np.flatnonzero(near)[ok]]] = True
+    want = want.reshape(h, w) & (hood == 0)
+    assert 200 < int(want.sum()) < h * w // 2
+    np.testing.assert_array_equal(got, (want * 255).astype(np.uint8))

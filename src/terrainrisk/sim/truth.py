@@ -30,6 +30,35 @@ def wheel_paths(
     return np.einsum("kij,wsj->wski", T[:, :3, :3], contacts_base) + T[None, None, :, :3, 3]
 
 
+def _path_cells(xy: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
+    """Each point's (N, 2) grid cell as floats (NaN stays NaN) and the cell's edge, a little over
+    ``radius``: two points closer than the radius are then at most one cell apart in each axis,
+    also after the division's rounding (in float64: at any coordinate a drive reaches)."""
+    cell = radius * 1.01
+    with np.errstate(invalid="ignore"):
+        return np.floor(np.asarray(xy, np.float64) / cell), cell
+
+
+def _near_path(cells: np.ndarray, path_xy: np.ndarray, cell: float) -> np.ndarray:
+    """Which points (their ``_path_cells``) may lie within the radius of a path point: those on
+    or next to a cell the path passes. A superset of the points within the radius, so that the
+    exact test after it (a tree query) sees ~a tenth of the points it saw over the path's
+    bounding box: the mask of a default camera frame in 7.6-8.1 against 24-27 ms."""
+    path_ij = np.floor(np.asarray(path_xy, np.float64) / cell).astype(np.int64)
+    lo = path_ij.min(0) - 1
+    shape = path_ij.max(0) - lo + 2
+    grid = np.zeros(tuple(shape), bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            grid[path_ij[:, 0] - lo[0] + di, path_ij[:, 1] - lo[1] + dj] = True
+    ij = cells - lo
+    inside = np.flatnonzero(
+        (ij[:, 0] >= 0) & (ij[:, 0] < shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[1])
+    )
+    k = ij[inside].astype(np.int64)
+    return inside[grid[k[:, 0], k[:, 1]]]
+
+
 def trajectory_mask(points: np.ndarray, geom: np.ndarray, centre_paths: np.ndarray, tyre_width: float,
                     hood_mask: np.ndarray) -> np.ndarray:  # fmt: skip
     """uint8 0/255 mask of terrain pixels inside the swept tyre footprints (see module doc)."""
@@ -37,16 +66,16 @@ def trajectory_mask(points: np.ndarray, geom: np.ndarray, centre_paths: np.ndarr
     out = np.zeros(H * W, bool)
     ter = np.flatnonzero(geom.reshape(-1) == 0)
     p = points.reshape(-1, 3)[ter]
+    cells, cell = _path_cells(p[:, :2], tyre_width / 2)
     for path in centre_paths:  # one per wheel
-        lo, hi = path[:, :2].min(0) - tyre_width, path[:, :2].max(0) + tyre_width
-        near = np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), 1)
-        if not near.any():
+        near = _near_path(cells, path[:, :2], cell)
+        if not len(near):
             continue
         d, j = cKDTree(path[:, :2]).query(p[near, :2], distance_upper_bound=tyre_width / 2)
         ok = np.isfinite(d)
         jj = np.minimum(j, len(path) - 1)
         ok &= np.abs(p[near, 2] - path[jj, 2]) < 0.3
-        out[ter[np.flatnonzero(near)[ok]]] = True
+        out[ter[near[ok]]] = True
     out = out.reshape(H, W) & (hood_mask == 0)
     return (out * 255).astype(np.uint8)
 
