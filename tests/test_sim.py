@@ -350,11 +350,14 @@ def test_render_threads_write_the_same_bytes(outputs, tmp_path):
         assert _digest(run[2]) == _digest(outputs[2])
 
 
-@pytest.mark.parametrize("offset", [0.0, 1e5])
-def test_trajectory_mask_prefilter_keeps_every_pixel_within_the_tyre(offset: float) -> None:
+@pytest.mark.parametrize(("offset", "tyre"), [(0.0, 0.25), (1e5, 0.25), (0.0, 1e-4)])
+def test_trajectory_mask_prefilter_keeps_every_pixel_within_the_tyre(
+    offset: float, tyre: float
+) -> None:
     """The truth mask's grid prefilter (``truth._near_path``) leaves the mask as the tree query
     over the path's whole bounding box gives it: with points just inside and just outside the
-    tyre's half width of a curved path, far from the origin too (the cell's rounding)."""
+    tyre's half width of a curved path, far from the origin too (the cell's rounding), and for
+    a tyre far narrower than the path is long (the grid's cells then follow the path's extent)."""
     from scipy.spatial import cKDTree
 
     from terrainrisk.sim.truth import trajectory_mask
@@ -363,7 +366,6 @@ def test_trajectory_mask_prefilter_keeps_every_pixel_within_the_tyre(offset: flo
     s = np.linspace(0, 30, 801)
     paths = np.stack([np.stack([s, 3 * np.sin(s / 7) + dy, 0.02 * s], 1) for dy in (-0.8, 0.8)])
     paths[..., :2] += offset
-    tyre = 0.25
     h, w = 60, 80
     base = paths[rng.integers(0, 2, h * w), rng.integers(0, 801, h * w)]
     ang = rng.uniform(0, 2 * np.pi, h * w)

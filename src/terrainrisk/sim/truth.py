@@ -30,11 +30,14 @@ def wheel_paths(
     return np.einsum("kij,wsj->wski", T[:, :3, :3], contacts_base) + T[None, None, :, :3, 3]
 
 
-def _path_cells(xy: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
-    """Each point's (N, 2) grid cell as floats (NaN stays NaN) and the cell's edge, a little over
-    ``radius``: two points closer than the radius are then at most one cell apart in each axis,
-    also after the division's rounding (in float64: at any coordinate a drive reaches)."""
-    cell = radius * 1.01
+def _path_cells(xy: np.ndarray, radius: float, paths_xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Each point's (N, 2) grid cell as floats (NaN stays NaN) and the cell's edge: a little over
+    ``radius``, so that two points closer than the radius are at most one cell apart in each
+    axis, also after the division's rounding (in float64: at any coordinate a drive reaches);
+    and no less than 1/1024 of the paths' extent, so that a path's grid stays small whatever the
+    tyre's width."""
+    extent = float(np.ptp(paths_xy.reshape(-1, 2), axis=0).max()) if paths_xy.size else 0.0
+    cell = max(radius * 1.01, extent / 1024)
     with np.errstate(invalid="ignore"):
         return np.floor(np.asarray(xy, np.float64) / cell), cell
 
@@ -66,7 +69,7 @@ def trajectory_mask(points: np.ndarray, geom: np.ndarray, centre_paths: np.ndarr
     out = np.zeros(H * W, bool)
     ter = np.flatnonzero(geom.reshape(-1) == 0)
     p = points.reshape(-1, 3)[ter]
-    cells, cell = _path_cells(p[:, :2], tyre_width / 2)
+    cells, cell = _path_cells(p[:, :2], tyre_width / 2, centre_paths[..., :2])
     for path in centre_paths:  # one per wheel
         near = _near_path(cells, path[:, :2], cell)
         if not len(near):
