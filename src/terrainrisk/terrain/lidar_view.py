@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from terrainrisk.core.errors import InputError
+from terrainrisk.core.geometry import row_norms
 from terrainrisk.terrain.clouds import LazyLidarScans
 
 log = logging.getLogger(__name__)
@@ -178,19 +179,12 @@ def _with_poses(cells: list[tuple], T_all: np.ndarray, valid_all: np.ndarray, la
     return out
 
 
-def _norm(v: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(v, axis=1)`` of (n, 3) float64, to the bit (the same sums in the same
-    order: x^2 + y^2, then + z^2), in a fifth of its time (no reduction over a 3-long axis)."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    return np.sqrt((x * x + y * y) + z * z)
-
-
 def _cells(xyz_sensor: np.ndarray, t_ns: np.ndarray | None, stamp_ns: int, layout: BeamLayout):
     """A scan's ranges (columns, beams; float32, NaN: no return), returns per column and each
     column's time relative to ``stamp_ns`` (the mean of its returns'; a column without any: the
     scan's mean)."""
     xyz = np.asarray(xyz_sensor, np.float64)
-    r = _norm(xyz)
+    r = row_norms(xyz)
     ok = np.isfinite(r) & (r > 0)
     t = np.full(len(r), stamp_ns, np.int64) if t_ns is None else np.asarray(t_ns, np.int64)
     if not ok.all():  # (the extract writes returns only: usually none to drop)
@@ -257,7 +251,7 @@ def _bracket(images: list[RangeImage], pts: np.ndarray, nearest: bool = False):
         c = [column[s] for s in rows]
     c0 = np.floor(fc).astype(np.int64) % n_col
     c1 = (c0 + 1) % n_col
-    r = _norm(p)
+    r = row_norms(p)
     e = np.arcsin(np.clip(p[:, 2] / np.maximum(r, 1e-9), -1, 1))
     b1 = np.searchsorted(lay.elevations, e)
     inside = (b1 > 0) & (b1 < len(lay.elevations))
