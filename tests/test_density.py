@@ -117,7 +117,8 @@ def test_centred_channels_equal_the_whole_image_centring_to_the_bit() -> None:
         model = DensityModel(names, 2, (24, 32), hood)
         t = model.featurize.terrain
         lab = rgb_to_lab(x)
-        want = torch.cat([lab - image_median(lab, t), _log_chromaticity(srgb_to_linear(x), t)], 1)
+        lc = _log_chromaticity(srgb_to_linear(x))
+        want = torch.cat([lab - image_median(lab, t), lc - image_median(lc, t)], 1)
         with torch.no_grad():
             assert torch.equal(model.featurize(x), want)
 

@@ -216,8 +216,9 @@ def _chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) -> tor
     return rg - image_median(rg, terrain)
 
 
-def _log_chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) -> torch.Tensor:
-    """(log R/G, log B/G, (log R/G + log B/G) / sqrt 2) of linear RGB, minus the image's median.
+def _log_chromaticity(lin: torch.Tensor) -> torch.Tensor:
+    """(log R/G, log B/G, (log R/G + log B/G) / sqrt 2) of linear RGB; the features take each
+    channel's image median off (``PixelFeatures``).
 
     The first two are unchanged when the light's intensity changes. The third is the projection
     orthogonal to (-1, 1) / sqrt 2, the direction a pixel moves in (log R/G, log B/G) when it
@@ -225,12 +226,6 @@ def _log_chromaticity(lin: torch.Tensor, terrain: torch.Tensor | None = None) ->
     amount: a light of a higher colour temperature), so it is also unchanged, to first order,
     across a cast shadow of the same surface (Finlayson et al.'s illuminant-invariant image with
     the direction fixed, not fitted)."""
-    lc = _log_chromaticity_uncentred(lin)
-    return lc - image_median(lc, terrain)
-
-
-def _log_chromaticity_uncentred(lin: torch.Tensor) -> torch.Tensor:
-    """``_log_chromaticity`` before the image's median is taken off."""
     log_rgb = torch.log(lin.clamp(min=0) + _BLACK)
     rg = log_rgb[:, 0:1] - log_rgb[:, 1:2]
     bg = log_rgb[:, 2:3] - log_rgb[:, 1:2]
@@ -287,7 +282,7 @@ class PixelFeatures(nn.Module):
         def log_chromaticity(j: int) -> torch.Tensor:  # channel j of _log_chromaticity
             nonlocal log_chroma
             if log_chroma is None:
-                log_chroma = _log_chromaticity_uncentred(lin)
+                log_chroma = _log_chromaticity(lin)
             if j not in centred_lc:
                 c = log_chroma[:, j : j + 1]
                 centred_lc[j] = c - image_median(c, terrain)
