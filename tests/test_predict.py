@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -61,6 +62,8 @@ def model_pt(tmp_path_factory) -> Path:
                 "--params", str(params), *TINY])  # fmt: skip
     for name in ("model.pt", "model.ts", "model.onnx", "model_int8.onnx"):
         assert (out / name).is_file(), name
+    # the resume state (0.5 GB: weights, Adam and EMA of every seed) is not what is tested here
+    shutil.rmtree(out / "checkpoints")
     return out / "model.pt"
 
 

@@ -8,3 +8,4 @@ epochs: 2
 batch_size: 4
 grid_images: 2
 seeds: 2                  # two seeds: the aggregation over seeds runs end to end
+keep_checkpoints: 1       # the suite's disk: a ResNet-50 epoch checkpoint (weights, Adam, EMA) is 430 MB
