@@ -15,6 +15,7 @@ from terrainrisk.learn.dataset import FramesDataset, load_site_frames
 from terrainrisk.learn.density import (
     LOG_CHROMA_FEATURES,
     DensityModel,
+    FeatureCache,
     PixelFeatures,
     cast_shadows,
     check_features,
@@ -22,6 +23,7 @@ from terrainrisk.learn.density import (
     min_pool,
     rgb_to_lab,
     sample_driven_pixels,
+    share_feature_cache,
 )
 from terrainrisk.learn.export import export_onnx, export_torchscript
 from terrainrisk.learn.model import ModelConfig, check_input_size
@@ -417,6 +419,70 @@ def _cfgs(tmp_path, seeds: int = 2):
     cfg = TrainConfig(input_size=[32, 64], seeds=seeds, grid_images=1)
     labels = make_site(tmp_path / "labels" / "s", n=6)
     return model_cfg, cfg, labels
+
+
+def test_feature_cache_returns_the_features_of_each_image_to_the_bit() -> None:
+    torch.manual_seed(0)
+    x = torch.rand(5, 3, 24, 40)
+    hood = np.ones((24, 40), bool)
+    hood[20:, :] = False  # the hood: the bottom rows
+    plain = PixelFeatures(["lc_inv_mean3", "L_std5", "L_minstd5"])
+    hooded = PixelFeatures(["lc_inv_mean3", "L_std5", "L_minstd5"], hood)
+    other = PixelFeatures(["L", "L_std5", "L_minstd11"])
+    cache = FeatureCache()
+    with torch.no_grad():
+        # batches that mix looked-up and new images, in other orders and sizes than before
+        for featurize in (plain, hooded, other):
+            for batch in (x[:2], x[1:4], x[[4, 0, 2]], x, x[3:4]):
+                assert torch.equal(cache.features(featurize, batch), featurize(batch))
+    # each (settings, image) computed once: 5 images under three settings
+    assert cache.misses == 15 and cache.hits == 3 * (2 + 3 + 3 + 5 + 1) - 15
+    # another image, one bit apart, is not another's features
+    y = x.clone()
+    y[0, 0, 0, 0] = torch.nextafter(y[0, 0, 0, 0], torch.tensor(2.0))
+    with torch.no_grad():
+        assert torch.equal(cache.features(plain, y[:1]), plain(y[:1]))
+    assert cache.misses == 16
+
+
+def test_feature_cache_stays_within_its_budget() -> None:
+    x = torch.rand(6, 3, 24, 40)
+    featurize = PixelFeatures(["L", "L_std5"])
+    per_image = 2 * 24 * 40 * 4
+    cache = FeatureCache(budget_bytes=3 * per_image)
+    with torch.no_grad():
+        for _ in range(2):
+            assert torch.equal(cache.features(featurize, x), featurize(x))
+    assert cache.used_bytes == 3 * per_image
+    assert cache.misses == 6 + 3 and cache.hits == 3  # past the budget: computed each time
+
+
+def test_shared_feature_cache_fits_the_same_models_as_none(tmp_path) -> None:
+    """A variant's seeds sharing one cache (as train_site and the adaptation curve do) fit,
+    scale and score exactly as each computing its own features; export bypasses the cache."""
+    model_cfg, cfg, labels = _cfgs(tmp_path)
+    data = load_site_frames(labels, "s", 0.01)
+    n = len(data.frames)
+    train = FramesDataset(data.frames, np.arange(n - 2), (32, 64))
+    val = FramesDataset(data.frames, np.arange(n - 3, n), (32, 64))  # one frame in both
+    cache = FeatureCache()
+    x = torch.stack([val[i][0] for i in range(len(val))])
+    for seed in (0, 1):
+        alone = fit_density(model_cfg, seed, train, val)
+        shared = fit_density(model_cfg, seed, train, val, feature_cache=cache)
+        assert shared.feature_cache is cache and alone.feature_cache is None
+        for k, v in alone.state_dict().items():
+            assert torch.equal(v, shared.state_dict()[k]), k
+        with torch.no_grad():
+            assert torch.equal(alone.inference(x)[1], shared.inference(x)[1])
+        # traced with the cache shared: the graph computes the features itself
+        assert export_torchscript(shared, tmp_path / f"m{seed}.ts", check=x) == 0
+        traced = torch.jit.load(str(tmp_path / f"m{seed}.ts"))
+        with torch.no_grad():
+            assert torch.equal(traced(x + 0.01)[1], alone.inference(x + 0.01)[1])
+        share_feature_cache(shared, None)
+        assert shared.feature_cache is None
+    assert cache.hits > cache.misses  # the second seed and the validation looked them up
 
 
 def test_density_is_low_on_driven_terrain_high_elsewhere(tmp_path) -> None:

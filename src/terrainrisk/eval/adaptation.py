@@ -23,6 +23,7 @@ from terrainrisk.eval.evaluation import ModelScorer, evaluate, shadow_high_risk_
 from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
 from terrainrisk.eval.testsets import open_testset
 from terrainrisk.learn.dataset import load_site_frames
+from terrainrisk.learn.density import FeatureCache, share_feature_cache
 from terrainrisk.learn.model import ModelConfig, check_input_size
 from terrainrisk.learn.risk import LoadedModel, load_model
 from terrainrisk.learn.site_training import adapt_once, limit_drive, seconds_into_drive
@@ -94,7 +95,11 @@ def adaptation_curve(
     data = load_site_frames(labels, target, train_cfg.min_mask_share)
     drive_s = float(seconds_into_drive(data.frames).max())
     rows = []
+    # every point and seed scores the same test images, and the seeds of a point adapt on the
+    # same frames: a density model's features of each are computed once
+    cache = FeatureCache()
     source = load_model(source_model)
+    share_feature_cache(source.model, cache)
     base = _score(source, testset, ev, ts_cfg, cfg.max_images)
     rows += [{"seconds": 0.0, "seed": None, "frames": 0, **base}]
     for seconds in sorted(s for s in cfg.seconds if s > 0):
@@ -107,7 +112,7 @@ def adaptation_curve(
         for k in range(cfg.seeds):
             seed_cfg = dataclasses.replace(train_cfg, seed=train_cfg.seed + k, drive_seconds=use,
                                            init_from=str(source_model))  # fmt: skip
-            loaded = adapt_once(model_cfg, seed_cfg, subset, input_size)
+            loaded = adapt_once(model_cfg, seed_cfg, subset, input_size, cache)
             figures = _score(loaded, testset, ev, ts_cfg, cfg.max_images)
             rows.append({"seconds": use, "seed": seed_cfg.seed, "frames": len(subset.frames),
                          **figures})  # fmt: skip

@@ -93,6 +93,13 @@ class ModelScorer:
     def error_maps(self, images: np.ndarray) -> np.ndarray:
         return self._risk.error_maps(self.loaded, images, batch_size=self.batch_size)
 
+    def share_feature_cache(self, cache: Any) -> None:
+        """A density model looks its features up in ``cache`` (a ``FeatureCache`` shared by the
+        seeds scored on the same images); other models compute as before."""
+        from terrainrisk.learn.density import share_feature_cache
+
+        share_feature_cache(self.loaded.model, cache)
+
     def reconstruct(self, images: np.ndarray) -> np.ndarray:
         return self._risk.reconstruct(self.loaded, images)
 

@@ -134,6 +134,19 @@ def _jsonable(x: Any) -> Any:
     return str(x)
 
 
+def _feature_cache() -> Any:
+    from terrainrisk.learn.density import FeatureCache  # torch only when a model is evaluated
+
+    return FeatureCache()
+
+
+def _share(scorer: Scorer, cache: Any) -> None:
+    """``cache`` for a scorer that can use one (``ModelScorer``; test doubles need not)."""
+    share = getattr(scorer, "share_feature_cache", None)
+    if share is not None:
+        share(cache)
+
+
 def evaluate_model_file(
     cfg: EvaluateConfig,
     testset_cfg: TestsetConfig,
@@ -146,7 +159,10 @@ def evaluate_model_file(
     opts = cfg.options(testset_cfg)
     class_map = testset_cfg.class_map or cfg.class_map
     testset = open_testset(Path(testset_cfg.path), class_map=class_map)
+    # every seed scores the same images: a density model's features of each are computed once
+    cache = _feature_cache()
     scorer, model_info = scorer_factory(Path(model_path), cfg)
+    _share(scorer, cache)
     result = evaluate(testset, scorer, opts)
     testset_info = {
         "id": testset_id,
@@ -161,6 +177,7 @@ def evaluate_model_file(
     per_seed = [doc]
     for extra in seed_models(Path(model_path)):
         extra_scorer, extra_info = scorer_factory(extra, cfg)
+        _share(extra_scorer, cache)
         extra_doc = metrics(evaluate(testset, extra_scorer, opts), extra_scorer, extra_info, {})
         per_seed.append(extra_doc)
     doc["seeds"] = aggregate_seeds(per_seed)

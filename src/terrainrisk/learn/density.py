@@ -50,6 +50,7 @@ pixels) and without saturation in float32 up to ``u`` ~ 1e7, so the evaluation's
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import re
@@ -374,10 +375,64 @@ class PixelFeatures(nn.Module):
         return torch.cat(out, 1)
 
 
+class FeatureCache:
+    """``PixelFeatures`` of images, each image's computed once and then looked up.
+
+    A variant's seeds are fitted on different splits of the same frames, validated on others of
+    them, and scored on the same test images. So without a cache every frame's features were
+    computed 3-4 times, and the features are most of a density model's time outside EM.
+    ``features`` is keyed by the image's bytes and the featurizer's settings (the features, the
+    hood), so it can return nothing but what ``featurize(image)`` computes: the features of one
+    image do not depend on the others in its batch (tested to the bit), and so the outputs are
+    those computed without a cache. ``budget_bytes`` bounds the memory: images past it are
+    computed each time, as without a cache."""
+
+    def __init__(self, budget_bytes: int = 1 << 30) -> None:
+        self.budget_bytes = int(budget_bytes)
+        self.used_bytes = 0
+        self.hits = self.misses = 0
+        self._store: dict[tuple, torch.Tensor] = {}
+
+    @staticmethod
+    def _key(featurize: PixelFeatures, image: torch.Tensor) -> tuple:
+        t = featurize.terrain
+        hood = b"" if t is None else hashlib.blake2b(t.numpy().tobytes(), digest_size=16).digest()
+        digest = hashlib.blake2b(image.contiguous().numpy().tobytes(), digest_size=16).digest()
+        return tuple(featurize.features), hood, tuple(image.shape), str(image.dtype), digest
+
+    def features(self, featurize: PixelFeatures, x: torch.Tensor) -> torch.Tensor:
+        """``featurize(x)`` of images (N, 3, H, W): (N, D, H, W)."""
+        keys = [self._key(featurize, img) for img in x]
+        found = [self._store.get(k) for k in keys]
+        todo = [i for i, f in enumerate(found) if f is None]
+        self.hits += len(keys) - len(todo)
+        self.misses += len(todo)
+        if todo:  # the missing ones in one batch
+            computed = featurize(x[todo])
+            for i, f in zip(todo, computed, strict=True):
+                found[i] = f
+                if self.used_bytes + f.nbytes <= self.budget_bytes and keys[i] not in self._store:
+                    self._store[keys[i]] = f.clone()  # its own storage, not the batch's
+                    self.used_bytes += f.nbytes
+        return torch.stack(found)  # type: ignore[arg-type]
+
+
+def share_feature_cache(model: nn.Module, cache: FeatureCache | None) -> nn.Module:
+    """Let ``model`` (a ``DensityModel``; any other model is left as it is) look its features up
+    in ``cache`` (None: compute them, the default); returns the model."""
+    if isinstance(model, DensityModel):
+        model.feature_cache = cache
+    return model
+
+
 NLL_BLOCK_PIXELS = 1 << 16
 """``DensityModel.nll`` takes the mixture's terms over this many pixels at a time: its (pixels,
 components, D) temporaries then stay in the cache (8 images at 192 x 320: 74 against 158 ms on 2
 cores), and a pixel's terms are the same numbers in any block (tested)."""
+
+
+def _tracing() -> bool:
+    return torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export()
 
 
 class DensityModel(nn.Module):
@@ -393,6 +448,9 @@ class DensityModel(nn.Module):
             h, w = self.input_size
             terrain = polygon_mask(self.hood_polygon, w, h) == 0
         self.featurize = PixelFeatures(features, terrain)
+        # training and evaluation share one across a variant's seeds (share_feature_cache); not
+        # part of the module's state, and never used while tracing or exporting
+        self.feature_cache: FeatureCache | None = None
         d, k = len(features), int(components)
         self.register_buffer("feat_mean", torch.zeros(d))
         self.register_buffer("feat_std", torch.ones(d))
@@ -404,16 +462,17 @@ class DensityModel(nn.Module):
 
     def standardised(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) RGB -> (N, H, W, D) standardised features."""
-        f = self.featurize(x).permute(0, 2, 3, 1)
-        return (f - self.feat_mean) / self.feat_std
+        if self.feature_cache is not None and not _tracing():
+            f = self.feature_cache.features(self.featurize, x)
+        else:
+            f = self.featurize(x)
+        return (f.permute(0, 2, 3, 1) - self.feat_mean) / self.feat_std
 
     def nll(self, x: torch.Tensor) -> torch.Tensor:
         """Negative log-likelihood per pixel (N, H, W) of images in [0, 1]."""
         z = self.standardised(x)
         n = z.shape[0] * z.shape[1] * z.shape[2]
-        tracing = (
-            torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export()
-        )
+        tracing = _tracing()
         if tracing or n <= NLL_BLOCK_PIXELS:  # (an export's graph must not unroll a batch's blocks)
             return self._nll(z)
         flat = z.reshape(1, 1, n, z.shape[-1])
@@ -487,13 +546,14 @@ def cast_shadows(img: np.ndarray, mask: np.ndarray, rng: np.random.Generator) ->
 
 def sample_driven_pixels(
     images: list[np.ndarray], masks: list[np.ndarray], featurize: PixelFeatures, per_frame: int,
-    seed: int, shadows: float = 0.0,
+    seed: int, shadows: float = 0.0, cache: FeatureCache | None = None,
 ) -> np.ndarray:  # fmt: skip
     """Features (P, D) of at most ``per_frame`` random driven pixels of each frame (seeded).
 
     Only pixels with mask True are ever drawn. With ``shadows`` > 0, that share of each frame's
     pixels is drawn from a copy of the frame with synthetic cast shadows (``cast_shadows``)
-    instead, at the same driven pixels' positions.
+    instead, at the same driven pixels' positions. ``cache``: where the frames' features are
+    looked up (the shadowed copies, drawn anew for each seed, are not kept).
 
     Raises:
         InputError: no frame has a driven pixel.
@@ -506,7 +566,7 @@ def sample_driven_pixels(
             continue
         if idx.size > per_frame:
             idx = np.sort(rng.choice(idx, per_frame, replace=False))
-        f = _pixel_features(featurize, img)[idx]
+        f = _pixel_features(featurize, img, cache)[idx]
         if shadows > 0:
             n = int(round(shadows * len(idx)))
             pick = rng.choice(len(idx), n, replace=False)
@@ -517,11 +577,14 @@ def sample_driven_pixels(
     return np.concatenate(out).astype(np.float64)
 
 
-def _pixel_features(featurize: PixelFeatures, img: np.ndarray) -> np.ndarray:
-    """(H * W, D) features of one 8-bit RGB image (H, W, 3)."""
+def _pixel_features(
+    featurize: PixelFeatures, img: np.ndarray, cache: FeatureCache | None = None
+) -> np.ndarray:
+    """(H * W, D) features of one 8-bit RGB image (H, W, 3), as a FramesDataset item's image."""
     x = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).float()[None] / 255.0
     with torch.no_grad():
-        return featurize(x)[0].flatten(1).T.numpy()
+        f = featurize(x) if cache is None else cache.features(featurize, x)
+        return f[0].flatten(1).T.numpy()
 
 
 def fit_mixture(

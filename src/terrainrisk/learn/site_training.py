@@ -47,10 +47,12 @@ from terrainrisk.learn.dataset import (
 )
 from terrainrisk.learn.density import (
     DensityModel,
+    FeatureCache,
     fit_mixture,
     map_adapt,
     sample_driven_pixels,
     set_error_scale,
+    share_feature_cache,
 )
 from terrainrisk.learn.export import (
     ExportError,
@@ -171,20 +173,24 @@ def fit_density(
     init: DensityModel | None = None,
     relevance: float = 16.0,
     hood_polygon: list | None = None,
+    feature_cache: FeatureCache | None = None,
 ) -> DensityModel:
     """Fit a density model on the driven pixels of ``train_set`` (or MAP-adapt ``init`` to them);
     scale it on ``val_set``. ``hood_polygon`` (``sensors.camera.hood_polygon``) is left out of
-    the features' statistics with ``model.exclude_hood``; an ``init`` keeps its own."""
+    the features' statistics with ``model.exclude_hood``; an ``init`` keeps its own. The model
+    looks its features up in ``feature_cache`` (shared by a variant's seeds) until it is
+    shared with None."""
     if init is not None:
         hood_polygon = init.hood_polygon
     elif not model_cfg.exclude_hood:
         hood_polygon = None
     model = DensityModel(model_cfg.features, model_cfg.components, train_set.input_size,
                          hood_polygon)  # fmt: skip
+    share_feature_cache(model, feature_cache)
     frames = [train_set.load(int(r)) for r in train_set.indices]
     samples = sample_driven_pixels(
         [f[0] for f in frames], [f[1] for f in frames], model.featurize,
-        model_cfg.pixels_per_frame, seed, model_cfg.shadows,
+        model_cfg.pixels_per_frame, seed, model_cfg.shadows, feature_cache,
     )  # fmt: skip
     if init is not None:
         model.load_state_dict(init.state_dict())
@@ -243,8 +249,10 @@ def _train_one(
     stop_after: int | None,
     live_dir: Path | None = None,
     hood_polygon: list | None = None,
+    feature_cache: FeatureCache | None = None,
 ) -> tuple[nn.Module, dict[str, Any], FramesDataset, FramesDataset] | None:
-    """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0."""
+    """Train one seed (``cfg.seed``); None when interrupted (``stop_after``) or not rank 0. A
+    density model keeps looking its features up in ``feature_cache`` (``fit_density``)."""
     t0 = time.perf_counter()
     train_idx, val_idx = split_frames(
         data.frames, cfg.val_fraction, cfg.seed, cfg.split, cfg.split_blocks
@@ -257,8 +265,9 @@ def _train_one(
     init = load_init(cfg.init_from, model_cfg, input_size) if cfg.init_from else None
     if model_cfg.kind == "density":
         model: nn.Module = fit_density(
-            model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance, hood_polygon
-        )
+            model_cfg, cfg.seed, train_set, val_set, init, cfg.adapt_relevance, hood_polygon,
+            feature_cache,
+        )  # fmt: skip
     else:
         result = fit(
             model_cfg, cfg, train_set, val_set, out / "checkpoints" / f"seed_{cfg.seed}",
@@ -381,10 +390,12 @@ def _train_seeds(
     per_seed: list[dict[str, Any]] = []
     extra: list[tuple[int, dict[str, Any]]] = []
     primary = None
+    cache = FeatureCache() if model_cfg.kind == "density" else None
     for k, seed in enumerate(seeds):
         seed_cfg = dataclasses.replace(cfg, seed=seed)
         done = _train_one(model_cfg, seed_cfg, data, input_size, out, k == 0, stop_after,
-                          live_dir=tmp / "live", hood_polygon=hood_polygon)  # fmt: skip
+                          live_dir=tmp / "live", hood_polygon=hood_polygon,
+                          feature_cache=cache)  # fmt: skip
         if done is None:
             raise _Interrupted
         model, summary, train_set, val_set = done
@@ -396,6 +407,10 @@ def _train_seeds(
             extra.append((seed, obj))
     assert primary is not None
     model, obj, train_set, val_set = primary
+    if cache is not None:
+        share_feature_cache(model, None)  # the exports are checked against plain eager
+        log.info("density features of %d images computed, %d looked up (%.0f MB kept)",
+                 cache.misses, cache.hits, cache.used_bytes / 2**20)  # fmt: skip
     check = torch.stack([val_set[i][0] for i in range(min(2, len(val_set)))])
     ts_diff = export_torchscript(model, tmp / "model.ts", check=check, tol=cfg.export_tolerance)
     onnx_diff = None
@@ -447,18 +462,21 @@ def _train_seeds(
 
 
 def adapt_once(
-    model_cfg: ModelConfig, cfg: TrainConfig, data: SiteFrames, input_size: tuple[int, int]
-):
+    model_cfg: ModelConfig, cfg: TrainConfig, data: SiteFrames, input_size: tuple[int, int],
+    feature_cache: FeatureCache | None = None,
+):  # fmt: skip
     """Train (or adapt, with ``cfg.init_from``) one seed on ``data`` in memory: a LoadedModel.
 
-    VAE checkpoints go to a temporary folder that is removed afterwards.
+    VAE checkpoints go to a temporary folder that is removed afterwards. A density model looks
+    its features up in ``feature_cache`` (shared by the calls of one adaptation curve).
     """
     import tempfile
 
     from terrainrisk.learn.risk import LoadedModel
 
     with tempfile.TemporaryDirectory(prefix="terrainrisk-adapt-") as tmp:
-        done = _train_one(model_cfg, cfg, data, input_size, Path(tmp), False, None)
+        done = _train_one(model_cfg, cfg, data, input_size, Path(tmp), False, None,
+                          feature_cache=feature_cache)  # fmt: skip
     if done is None:
         raise InputError("adaptation: training did not finish")
     model, summary, _, _ = done
