@@ -462,7 +462,8 @@ class DensityModel(nn.Module):
 
     def standardised(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) RGB -> (N, H, W, D) standardised features."""
-        if self.feature_cache is not None and not _tracing():
+        # (on a GPU the features are cheap, and hashing would copy each image to the host)
+        if self.feature_cache is not None and x.device.type == "cpu" and not _tracing():
             f = self.feature_cache.features(self.featurize, x)
         else:
             f = self.featurize(x)
