@@ -394,15 +394,14 @@ class FeatureCache:
         self._store: dict[tuple, torch.Tensor] = {}
 
     @staticmethod
-    def _key(featurize: PixelFeatures, image: torch.Tensor) -> tuple:
-        t = featurize.terrain
-        hood = b"" if t is None else hashlib.blake2b(t.numpy().tobytes(), digest_size=16).digest()
-        digest = hashlib.blake2b(image.contiguous().numpy().tobytes(), digest_size=16).digest()
-        return tuple(featurize.features), hood, tuple(image.shape), str(image.dtype), digest
+    def _digest(t: torch.Tensor) -> bytes:
+        return hashlib.blake2b(t.contiguous().numpy().tobytes(), digest_size=16).digest()
 
     def features(self, featurize: PixelFeatures, x: torch.Tensor) -> torch.Tensor:
         """``featurize(x)`` of images (N, 3, H, W): (N, D, H, W)."""
-        keys = [self._key(featurize, img) for img in x]
+        t = featurize.terrain
+        settings = (tuple(featurize.features), b"" if t is None else self._digest(t))
+        keys = [(*settings, tuple(img.shape), str(img.dtype), self._digest(img)) for img in x]
         found = [self._store.get(k) for k in keys]
         todo = [i for i, f in enumerate(found) if f is None]
         self.hits += len(keys) - len(todo)
