@@ -452,6 +452,7 @@ model:
     - L_std5
     - L_minstd5
     - L_minstd11
+    - lc_rg_centred
     components: 6
     covariance: full
     reg_covar: 0.001

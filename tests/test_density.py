@@ -302,6 +302,58 @@ def test_smoothed_chromaticity_averages_the_noise_of_a_dark_patch() -> None:
     assert float(f[1][inner].std()) < 0.35 * float(f[0][inner].std())
 
 
+def _track_and_foliage(rng: np.random.Generator, h: int = 48, w: int = 64) -> np.ndarray:
+    """A frame (h, w, 3) uint8 with 8-bit noise: a sandy track in the lower two thirds, its left
+    half in the sun and its right half in a sky-lit shadow, below dark sky-lit foliage whose
+    ``lc_inv`` is the sunlit sand's but whose log(R/G) lies beyond the sand's in sun or shade."""
+    sand = np.array([0.6, 0.45, 0.3])
+    sky = np.array([0.232, 0.273, 0.316])
+    sun = sand * (sky + 1)
+    inv = np.log(sun[0] / sun[1]) + np.log(sun[2] / sun[1])  # log(R/G) + log(B/G)
+    rg = -0.3  # sunlit sand 0.25, in the shadow 0.12
+    lin = np.empty((h, w, 3))
+    lin[:] = sun
+    lin[:, w // 2 :] = sand * sky
+    lin[: h // 3] = 0.08 * np.array([np.exp(rg), 1.0, np.exp(inv - rg)])
+    srgb = _srgb(torch.from_numpy(lin).permute(2, 0, 1).clamp(max=1)).permute(1, 2, 0).numpy()
+    return np.clip(np.round(srgb * 255 + rng.normal(0, 2, srgb.shape)), 0, 255).astype(np.uint8)
+
+
+def test_default_features_tell_sky_lit_foliage_from_the_track_in_sun_and_shade() -> None:
+    """The forest site's failure (docs/risk_models.md "A forest site"): dark foliage lit by the
+    sky can share the sunlit track's shadow-invariant chromaticity and, flat, its texture. The
+    default features of conf/model/density.yaml, fitted on a track half in the sun and half in a
+    sky-lit shadow, call nearly all of that foliage less likely than the track's 99th percentile;
+    the invariant chromaticity and texture alone (the default before) call few of it so."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    conf = Path(__file__).resolve().parent.parent / "conf/model/density.yaml"
+    default = list(OmegaConf.load(conf).features)
+    rng = np.random.default_rng(5)
+    frames = [_track_and_foliage(rng) for _ in range(6)]
+    h, w = frames[0].shape[:2]
+    mask = np.zeros((h, w), bool)
+    mask[h // 3 + 3 :] = True  # the track, a few rows clear of the foliage
+    test = torch.from_numpy(_track_and_foliage(rng)).permute(2, 0, 1)[None].float() / 255
+    flagged = {}
+    for name, feats in (("default", default),
+                        ("before", ["lc_inv_mean3", "L_std5", "L_minstd5", "L_minstd11"])):  # fmt: skip
+        model = DensityModel(feats, 2, (h, w))
+        samples = sample_driven_pixels(frames, [mask] * len(frames), model.featurize, 1000, 0)
+        fit_mixture(model, samples, "full", 1e-3, 100, seed=0)
+        with torch.no_grad():
+            nll = model.nll(test)[0].numpy()
+        # away from the windows that reach an edge (foliage | track, sun | shadow, the border)
+        track = np.concatenate([nll[h // 3 + 6 : -3, 3 : w // 2 - 4].ravel(),
+                                nll[h // 3 + 6 : -3, w // 2 + 4 : -3].ravel()])  # fmt: skip
+        foliage = nll[3 : h // 3 - 4, 3:-3]
+        flagged[name] = float(np.mean(foliage > np.quantile(track, 0.99)))
+    assert flagged["default"] > 0.95, flagged
+    assert flagged["before"] < 0.5, flagged
+
+
 @pytest.mark.parametrize(
     "bad", [[], ["hue"], ["L_std4"], ["L_std1"], ["logY_std2"], ["r_chroma"], ["L_contrast4"],
             ["a_mean1"], ["Y_contrast5"], ["lc_inv"], ["logY_contrastpos4"], ["L_minstd4"],

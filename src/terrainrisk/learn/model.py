@@ -65,7 +65,13 @@ class ModelConfig:
     """Optional local file with backbone weights (a torchvision ResNet state_dict); '' = random init.
     Nothing is downloaded."""
     features: list[str] = field(
-        default_factory=lambda: ["lc_inv_mean3", "L_std5", "L_minstd5", "L_minstd11"]
+        default_factory=lambda: [
+            "lc_inv_mean3",
+            "L_std5",
+            "L_minstd5",
+            "L_minstd11",
+            "lc_rg_centred",
+        ]
     )
     """density: pixel features (terrainrisk.learn.density: L, a, b, *_centred, *_chroma_centred,
     lc_rg_centred, lc_bg_centred, lc_inv_centred, <L|logY|lc_inv>_<std|minstd><k>,
