@@ -1,0 +1,74 @@
+"""The picture of docs/risk_models.md "A forest site": a taiga test image, and what a site's density
+model (seed 0, fitted as the train stage fits it, the hood left out) flags at theta* with the
+four features of the default before and with the default's five (``lc_rg_centred`` added).
+
+    .venv/bin/python bench/forest_figure.py --data <clone with taiga's labels and test set> \
+        --site taiga --out docs/images/forest_trees.jpg
+
+The image is the test image with the most vegetation; theta* is the test set's (every image), as
+the evaluate stage finds it. Green: vegetation at or above theta* (found); magenta: vegetation
+below it (missed); red: ground at or above it (false alarm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_density_features as B  # noqa: E402
+
+from terrainrisk.eval.roc import ScoreHistogram, summarize  # noqa: E402
+from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
+
+BEFORE = ["lc_inv_mean3", "L_std5", "L_minstd5", "L_minstd11"]
+DEFAULT = [*BEFORE, "lc_rg_centred"]
+
+
+def _label(img: np.ndarray, text: str) -> None:
+    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="clone with labels and test sets")
+    ap.add_argument("--site", default="taiga", help="training site and test set")
+    ap.add_argument("--size", default="192,320", help="model input H,W")
+    ap.add_argument("--out", type=Path, default=Path("docs/images/forest_trees.jpg"))
+    a = ap.parse_args()
+    opts = argparse.Namespace(components=6, trim=0.05, shadows=0.0,
+                              size=tuple(int(v) for v in a.size.split(",")))  # fmt: skip
+    items = B.test_items(a.data, a.site, opts.size)
+    k = int(np.argmax([(lab == VEGETATION).sum() for _, lab, _ in items]))
+    rgb = read_sample(open_testset(a.data / "data/testsets" / a.site).samples[k])[0]
+    panels = [rgb.copy()]
+    _label(panels[0], f"{a.site} test image")
+    for name, feats in (("4 features (before)", BEFORE), ("+ lc_rg_centred (default)", DEFAULT)):
+        model = B.fitted(a.data, a.site, 0, feats, opts, hood=True)
+        hist = ScoreHistogram()
+        ups = list(B.upsampled_errors(model, items))
+        for up, (_, lab, _) in zip(ups, items, strict=True):
+            hist.add(up[lab == GROUND], up[lab == VEGETATION])
+        s = summarize(hist)
+        lab = items[k][1]
+        flagged = hist.binning.index(ups[k]) >= s.theta_edge
+        veg, ground = lab == VEGETATION, lab == GROUND
+        vis = (rgb * 0.55).astype(np.uint8)
+        vis[veg & flagged] = (60, 220, 90)
+        vis[veg & ~flagged] = (255, 40, 200)
+        vis[ground & flagged] = (255, 60, 60)
+        found = 100.0 * (veg & flagged).sum() / max(int(veg.sum()), 1)
+        _label(vis, f"{name}: AUROC {s.auroc:.3f}, {found:.0f} % of vegetation found")
+        panels.append(vis)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(a.out), cv2.cvtColor(np.concatenate(panels, 1), cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, 88])  # fmt: skip
+    print(f"wrote {a.out} (test image {k})")
+
+
+if __name__ == "__main__":
+    main()
