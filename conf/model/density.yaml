@@ -10,8 +10,9 @@
 # textured by that edge), fitted on the driven pixels, with the vehicle's hood left out of the
 # medians and windows (exclude_hood). The features and the hood's exclusion were chosen on the
 # held-out sites: redclay, meadow and saltpan; L_minstd5 with moor and steppe too; lc_rg_centred
-# on 2026-12-24 with taiga, a forest site on which the four others gave 0.842 in-site, checked on
-# autumn, written after it (docs/risk_models.md "A forest site"). Translation-equivariant and
+# on 2026-12-24 on nine sites, after taiga, a forest site on which the four others gave 0.842
+# in-site (autumn was written after the first screening; docs/risk_models.md "A forest site").
+# Translation-equivariant and
 # robust to a site's soil colour and exposure; see README "Risk models". Every conf/model file has
 # the same keys.
 kind: density
