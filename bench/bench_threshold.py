@@ -5,8 +5,9 @@ A trained model stores a label-free threshold (``calibration.threshold``, a vehi
 labels; Table I's theta* needs the test labels). Each rule here computes it from what the train
 stage has without labels: the errors of the validation frames' driven pixels (per frame) and of
 all their pixels (unlabelled, so allowed). This bench fits the models exactly as the train stage
-does (``sample_driven_pixels``, ``fit_mixture``, its train / validation split, ``set_error_scale``
-on the validation driven pixels), computes every rule's threshold in error units (the risk is a
+does (``site_training.fit_density`` with ``conf/model/<variant>.yaml``'s features, trim, hood and
+input size, its train / validation split, the error scale on the validation driven pixels),
+computes every rule's threshold in error units (the risk is a
 strictly increasing map of the error, so a threshold on one is a threshold on the other), and
 counts, on every test set, the ground pixels below it (Ground %) and the vegetation pixels at or
 above it (Vegetation %), as the evaluate stage does (the error map upsampled bilinearly to the
@@ -32,6 +33,7 @@ be added and re-measured without refitting.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import time
 from pathlib import Path
@@ -45,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT / "src"))
 from _machine import describe  # noqa: E402
 
+from terrainrisk.core.config import to_schema  # noqa: E402
 from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset  # noqa: E402
 from terrainrisk.learn.dataset import (  # noqa: E402
     FramesDataset,
@@ -53,19 +56,29 @@ from terrainrisk.learn.dataset import (  # noqa: E402
     resize_rgb,
     split_frames,
 )
-from terrainrisk.learn.density import (  # noqa: E402
-    DensityModel,
-    fit_mixture,
-    sample_driven_pixels,
-)
+from terrainrisk.learn.model import ModelConfig  # noqa: E402
 from terrainrisk.learn.risk import calibrate  # noqa: E402
-from terrainrisk.learn.site_training import scale_errors_on_validation  # noqa: E402
+from terrainrisk.learn.site_training import fit_density  # noqa: E402
 
 SITES = "arroyo,mojave,redclay,meadow"
-VARIANTS = {  # as conf/model/<variant>.yaml
-    "density": (["lc_inv_centred", "L_std5", "L_std11", "L_contrast21"], 0.05),
-    "colour": (["L", "a", "b", "L_std5"], 0.0),
-}
+
+
+def variant_config(variant: str) -> ModelConfig:
+    """``conf/model/<variant>.yaml``: the features, trim, hood and input size the train stage
+    fits that variant with (the bench measures the current defaults, not a copy of them)."""
+    from omegaconf import OmegaConf
+
+    return to_schema(OmegaConf.load(ROOT / "conf/model" / f"{variant}.yaml"), ModelConfig,
+                     f"model.{variant}")  # fmt: skip
+
+
+def hood_of(data: Path) -> list:
+    """``sensors.camera.hood_polygon`` of the clone's params.yaml."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(data / "params.yaml").sensors.camera.hood_polygon)
+
+
 STRIDE = 4
 
 
@@ -127,20 +140,18 @@ def _load(path: Path):
 
 
 def density_cell(a, variant: str, site: str, seed: int, tests_items) -> Path:
-    path = a.cache / f"{variant}_{site}_{seed}.npz"
+    cfg = variant_config(variant)
+    # keyed by the variant's settings too: a cache from another conf/ is not read back
+    key = hashlib.sha1(repr(cfg).encode()).hexdigest()[:10]
+    path = a.cache / f"{variant}_{key}_{site}_{seed}.npz"
     if path.is_file():
         return path
-    feats, trim = VARIANTS[variant]
-    train_set, val_set = _split(a.data, site, seed, a.size)
-    model = DensityModel(feats, 6, a.size)
-    frames = [train_set.load(int(r)) for r in train_set.indices]
-    samples = sample_driven_pixels([f[0] for f in frames], [f[1] for f in frames],
-                                   model.featurize, 2000, seed)  # fmt: skip
-    fit_mixture(model, samples, "full", 1e-3, 200, seed, 1, trim)
-    scale_errors_on_validation(model, val_set)
+    size = tuple(cfg.input_size) if cfg.input_size else a.size
+    train_set, val_set = _split(a.data, site, seed, size)
+    model = fit_density(cfg, seed, train_set, val_set, hood_polygon=hood_of(a.data))
     model.eval()
     err, mask = _val_errors(model, val_set)
-    tests = {t: _test_errors(model, items, a.size) for t, items in tests_items.items()}
+    tests = {t: _test_errors(model, items, size) for t, items in tests_items.items()}
     _save(path, err, mask, tests)
     return path
 
@@ -318,7 +329,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--variants", default="density,colour")
     ap.add_argument("--vae", action="append", default=[], help="site=clone with its vae model")
-    ap.add_argument("--size", default="96,160", help="model input H,W")
+    ap.add_argument("--size", default="96,160",
+                    help="model input H,W of a variant without its own input_size")  # fmt: skip
     ap.add_argument("--cache", type=Path, default=Path("/tmp/bench_threshold"))
     ap.add_argument("--rules", default="driven_p95,all_p75", help="library rules (old,new)")
     ap.add_argument("--extra", action="store_true", help="also the rules tried along the way")
