@@ -46,6 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT / "src"))
 from _machine import describe  # noqa: E402
+from bench_density_features import hood_of  # noqa: E402
 
 from terrainrisk.core.config import to_schema  # noqa: E402
 from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset  # noqa: E402
@@ -70,13 +71,6 @@ def variant_config(variant: str) -> ModelConfig:
 
     return to_schema(OmegaConf.load(ROOT / "conf/model" / f"{variant}.yaml"), ModelConfig,
                      f"model.{variant}")  # fmt: skip
-
-
-def hood_of(data: Path) -> list:
-    """``sensors.camera.hood_polygon`` of the clone's params.yaml."""
-    from omegaconf import OmegaConf
-
-    return OmegaConf.to_container(OmegaConf.load(data / "params.yaml").sensors.camera.hood_polygon)
 
 
 STRIDE = 4

@@ -16,21 +16,16 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_density_features as B  # noqa: E402
+from _figures import fit_options, flagged_at_theta, label, write_panels  # noqa: E402
 
-from terrainrisk.eval.roc import ScoreHistogram, summarize  # noqa: E402
 from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
 
 BEFORE = ["lc_inv_mean3", "L_std5", "L_minstd5", "L_minstd11"]
 DEFAULT = [*BEFORE, "lc_rg_centred"]
-
-
-def _label(img: np.ndarray, text: str) -> None:
-    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
 
 
 def main() -> None:
@@ -40,33 +35,25 @@ def main() -> None:
     ap.add_argument("--size", default="192,320", help="model input H,W")
     ap.add_argument("--out", type=Path, default=Path("docs/images/forest_trees.jpg"))
     a = ap.parse_args()
-    opts = argparse.Namespace(components=6, trim=0.05, shadows=0.0,
-                              size=tuple(int(v) for v in a.size.split(",")))  # fmt: skip
+    opts = fit_options(a.size)
     items = B.test_items(a.data, a.site, opts.size)
     k = int(np.argmax([(lab == VEGETATION).sum() for _, lab, _ in items]))
     rgb = read_sample(open_testset(a.data / "data/testsets" / a.site).samples[k])[0]
     panels = [rgb.copy()]
-    _label(panels[0], f"{a.site} test image")
+    label(panels[0], f"{a.site} test image")
     for name, feats in (("4 features (before)", BEFORE), ("+ lc_rg_centred (default)", DEFAULT)):
         model = B.fitted(a.data, a.site, 0, feats, opts, hood=True)
-        hist = ScoreHistogram()
-        ups = list(B.upsampled_errors(model, items))
-        for up, (_, lab, _) in zip(ups, items, strict=True):
-            hist.add(up[lab == GROUND], up[lab == VEGETATION])
-        s = summarize(hist)
+        flagged, s = flagged_at_theta(model, items, k)
         lab = items[k][1]
-        flagged = hist.binning.index(ups[k]) >= s.theta_edge
         veg, ground = lab == VEGETATION, lab == GROUND
         vis = (rgb * 0.55).astype(np.uint8)
         vis[veg & flagged] = (60, 220, 90)
         vis[veg & ~flagged] = (255, 40, 200)
         vis[ground & flagged] = (255, 60, 60)
         found = 100.0 * (veg & flagged).sum() / max(int(veg.sum()), 1)
-        _label(vis, f"{name}: AUROC {s.auroc:.3f}, {found:.0f} % of vegetation found")
+        label(vis, f"{name}: AUROC {s.auroc:.3f}, {found:.0f} % of vegetation found")
         panels.append(vis)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(a.out), cv2.cvtColor(np.concatenate(panels, 1), cv2.COLOR_RGB2BGR),
-                [cv2.IMWRITE_JPEG_QUALITY, 88])  # fmt: skip
+    write_panels(a.out, panels)
     print(f"wrote {a.out} (test image {k})")
 
 
