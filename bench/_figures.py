@@ -1,6 +1,6 @@
-"""What the pictures of docs/risk_models.md share (``hood_shadow_figure.py``, ``forest_figure.py``):
-a density model fitted as the train stage fits it, what it flags at the test set's theta*, and the
-panels written side by side."""
+"""What the pictures of docs/risk_models.md and README share (``hood_shadow_figure.py``,
+``forest_figure.py``, ``light_figure.py``): a density model fitted as the train stage fits it, what
+it flags at the test set's theta*, and the panels written side by side."""
 
 from __future__ import annotations
 

@@ -103,9 +103,29 @@ def _all_missing(tree: dict) -> bool:
     return all(_all_missing(v) if isinstance(v, dict) else v == "???" for v in tree.values())
 
 
+def _composed_site(preset: str) -> dict:
+    """conf/site/<preset>.yaml as `-S '+site@sites.<name>=<preset>'` composes it (a preset may
+    extend another through its defaults list)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base=None):
+        cfg = compose("config", overrides=[f"+site@sites.preset_under_test={preset}"])
+    return OmegaConf.to_container(cfg.sites.preset_under_test, resolve=True)
+
+
 @pytest.mark.parametrize("preset", sorted(p.stem for p in (ROOT / "conf/site").glob("*.yaml")))
 def test_every_site_preset_loads_and_validates(preset: str) -> None:
     """Each conf/site preset (the held-out ones too, which the default run does not compose) is a
     complete SiteConfig that the simulate stage accepts."""
-    site = to_schema(OmegaConf.load(ROOT / f"conf/site/{preset}.yaml"), SiteConfig, preset)
+    site = to_schema(OmegaConf.create(_composed_site(preset)), SiteConfig, preset)
     site.validate(f"sites.{preset}")
+
+
+@pytest.mark.parametrize("variant", ["arroyo_dusk", "arroyo_overcast"])
+def test_light_variants_are_arroyos_world_in_other_light(variant: str) -> None:
+    """The other-light presets keep every key of arroyo but the light (the same places: the same
+    seed, terrain, objects and palette), and do change the sun."""
+    base, other = _composed_site("arroyo"), _composed_site(variant)
+    assert set(other) == set(base)
+    assert {k for k in base if base[k] != other[k]} <= {"sun", "look"}
+    assert other["sun"] != base["sun"]
