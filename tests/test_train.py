@@ -135,6 +135,43 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path: Path) -> 
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["best.pt", "epoch_0001.pt"]
 
 
+def test_a_checkpoint_of_other_code_is_not_resumed(tmp_path: Path, monkeypatch) -> None:
+    """After an edit of the training code DVC re-runs the stage: the old checkpoints must not hand
+    back the old code's weights as the new run's."""
+    from terrainrisk.learn import training
+
+    train, val = _sets(make_site(tmp_path / "s", n=6), n_train=4)
+    cfg = tiny_cfg(epochs=2)
+    part = fit(TINY_MODEL, cfg, train, val, tmp_path / "ck", stop_after=1)
+    assert part.epochs_done == 1
+    same = fit(TINY_MODEL, cfg, train, val, tmp_path / "ck")
+    assert same.resumed_from == 1  # the same code resumes
+    real = training.code_identity
+    monkeypatch.setattr(training, "code_identity",
+                        lambda: {**real(), "terrainrisk.learn.model": "0" * 64})  # fmt: skip
+    edited = fit(TINY_MODEL, cfg, train, val, tmp_path / "ck")
+    assert edited.resumed_from is None and edited.epochs_done == 2
+
+
+def test_the_weight_code_covers_what_it_imports_from_the_package() -> None:
+    """Each WEIGHT_CODE module's top-level imports from the package, but core's helpers (errors,
+    atomic files), are in WEIGHT_CODE too, and torch's version is part of the identity."""
+    import ast
+    import importlib
+
+    from terrainrisk.learn import training
+
+    for name in training.WEIGHT_CODE:
+        tree = ast.parse(Path(importlib.import_module(name).__file__).read_text())
+        imported = {n.module for n in tree.body if isinstance(n, ast.ImportFrom) and n.module}
+        ours = {m for m in imported if m.startswith("terrainrisk.") and
+                not m.startswith("terrainrisk.core.")}  # fmt: skip
+        assert ours <= set(training.WEIGHT_CODE), (name, ours - set(training.WEIGHT_CODE))
+    ident = training.code_identity()
+    assert ident["torch"] == str(torch.__version__)
+    assert set(ident) == {"torch", *training.WEIGHT_CODE}
+
+
 def test_dvclive_logs_metrics_and_reconstruction_grids(tmp_path: Path) -> None:
     train, val = _sets(make_site(tmp_path / "s", n=6), n_train=4)
     fit(

@@ -27,7 +27,7 @@ num_workers: 4            # DataLoader workers
 pin_memory: true
 threads: 0                # torch CPU threads (0 = default)
 cache_frames: true        # keep decoded, resized frames in memory
-resume: true              # continue from models/<site>/checkpoints when params and data match
+resume: true              # continue from models/<site>/checkpoints when params, data and the training code (terrainrisk.learn.training.WEIGHT_CODE, torch) match
 keep_checkpoints: 2
 grid_images: 4            # validation frames in the per-epoch input | reconstruction | error grid (dvclive)
 calibration_percentiles: [50.0, 90.0, 95.0, 99.0, 99.9]

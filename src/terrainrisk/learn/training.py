@@ -52,6 +52,13 @@ _RUNTIME_KEYS = {
     "export_onnx", "onnx_opset", "export_tolerance", "export_onnx_int8", "int8_calibration_frames",
 }  # fmt: skip
 _MODEL_RUNTIME_KEYS = {"threshold"}  # the label-free threshold rule: calibration, not weights
+# The code that computes the weights: the loop, the model, its input pipeline and what the model
+# imports from the package at its top (what a function imports to check a setting is not weights). DVC re-runs the train stage after an edit of any of them; a checkpoint
+# of the old code must not be resumed then, or the stage hands back the old weights as new ones.
+WEIGHT_CODE = (
+    "terrainrisk.learn.training", "terrainrisk.learn.model", "terrainrisk.learn.dataset",
+    "terrainrisk.learn.density",
+)  # fmt: skip
 
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -256,11 +263,24 @@ def _init_distributed(world: int, device: torch.device) -> bool:
 # ----------------------------------------------------------------------------- helpers
 
 
+def code_identity() -> dict[str, str]:
+    """torch's version and the sha256 of each ``WEIGHT_CODE`` module's source file."""
+    import importlib
+
+    out = {"torch": str(torch.__version__)}
+    for name in WEIGHT_CODE:
+        source = Path(importlib.import_module(name).__file__)
+        out[name] = hashlib.sha256(source.read_bytes()).hexdigest()
+    return out
+
+
 def fingerprint(model_cfg: ModelConfig, cfg: TrainConfig, data: dict[str, Any]) -> str:
-    """sha256 of everything that determines the trained weights (for safe resume)."""
+    """sha256 of everything that determines the trained weights (for safe resume): the params,
+    the data and the code (``code_identity``)."""
     train = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _RUNTIME_KEYS}
     blob = json.dumps(
         {
+            "code": code_identity(),
             "model": {
                 k: v
                 for k, v in dataclasses.asdict(model_cfg).items()
@@ -752,10 +772,10 @@ def _save_checkpoints(run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path) -
 
 
 def _stale(ckpts: list[tuple[int, Path]], ckpt_dir: Path, rank: int) -> list:
-    """Checkpoints from other params or data: remove them so they cannot be resumed later."""
+    """Checkpoints from other params, data or code: remove them so they cannot be resumed later."""
     if rank == 0:
         log.warning(
-            "checkpoints in %s were made with other params or data (or resume is off); "
+            "checkpoints in %s were made with other params, data or code (or resume is off); "
             "starting afresh",
             ckpt_dir,
         )
