@@ -121,11 +121,15 @@ def test_every_site_preset_loads_and_validates(preset: str) -> None:
     site.validate(f"sites.{preset}")
 
 
-@pytest.mark.parametrize("variant", ["arroyo_dusk", "arroyo_overcast"])
-def test_light_variants_are_arroyos_world_in_other_light(variant: str) -> None:
-    """The other-light presets keep every key of arroyo but the light (the same places: the same
-    seed, terrain, objects and palette), and do change the sun."""
-    base, other = _composed_site("arroyo"), _composed_site(variant)
+@pytest.mark.parametrize(
+    ("base_name", "variant"),
+    [("arroyo", "arroyo_dusk"), ("arroyo", "arroyo_overcast"), ("mojave", "mojave_dusk"),
+     ("taiga", "taiga_sun")],
+)  # fmt: skip
+def test_light_variants_are_their_sites_world_in_other_light(base_name: str, variant: str) -> None:
+    """The other-light presets keep every key of their site but the light (the same places: the
+    same seed, terrain, objects and palette), and do change the sun."""
+    base, other = _composed_site(base_name), _composed_site(variant)
     assert set(other) == set(base)
     assert {k for k in base if base[k] != other[k]} <= {"sun", "look"}
     assert other["sun"] != base["sun"]

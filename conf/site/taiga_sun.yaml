@@ -1,6 +1,6 @@
 # taiga's world on a clear day (same seed, terrain, objects and palette: the same places, other
 # light). A 40 deg sun from the south under a blue sky, where taiga's own drive had a weak low sun
-# under a grey one. A test set only.
+# under a grey one. A test set only, for taiga's model (README "Same place, other light").
 defaults:
   - taiga
   - _self_
