@@ -311,7 +311,7 @@ stages:
   train:
     # one model variant (a key of params `model`) per site, trained over train.seeds seeds.
     # models/<site>/<variant>/checkpoints/ (resume after an interruption) is deliberately not an
-    # output: DVC would delete it before a re-run; the train stage discards checkpoints of other params.
+    # output: DVC would delete it before a re-run; the train stage discards checkpoints of other params or code.
     matrix:
       site: ${dataset.train_sites}
       variant: ${model}

@@ -567,6 +567,7 @@ train:
   cache_frames: true
   resume: true
   keep_checkpoints: 2
+  checkpoint_interval_s: 60.0
   grid_images: 4
   calibration_percentiles:
   - 50.0

@@ -25,7 +25,9 @@ TINY_MODEL = ModelConfig(decoder_channels=[32, 16, 8], bottleneck=16)
 
 
 def tiny_cfg(**kw) -> TrainConfig:
-    base = {"input_size": [32, 32], "epochs": 3, "batch_size": 4, "grid_images": 0}
+    # every epoch's resume state written, unless a test says otherwise (the epochs take < 1 s)
+    base = {"input_size": [32, 32], "epochs": 3, "batch_size": 4, "grid_images": 0,
+            "checkpoint_interval_s": 0.0}  # fmt: skip
     return TrainConfig(**{**base, **kw})
 
 
@@ -133,6 +135,26 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path: Path) -> 
     other = fit(TINY_MODEL, tiny_cfg(epochs=1, lr=5e-4), train, val, tmp_path / "b")
     assert other.resumed_from is None
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["best.pt", "epoch_0001.pt"]
+
+
+def test_the_resume_state_is_written_at_the_interval_and_after_the_last_epoch(
+    tmp_path: Path,
+) -> None:
+    """With an interval longer than the run, only the last epoch's (or the interrupted run's last
+    epoch's) resume state is written, and resuming from it still gives the uninterrupted weights."""
+    train, val = _sets(make_site(tmp_path / "s", n=10), n_train=8)
+    cfg = tiny_cfg(epochs=3, checkpoint_interval_s=3600.0)
+    full = fit(TINY_MODEL, cfg, train, val, tmp_path / "a")
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["best.pt", "epoch_0003.pt"]
+    part = fit(TINY_MODEL, cfg, train, val, tmp_path / "b", stop_after=2)
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["best.pt", "epoch_0002.pt"]
+    resumed = fit(TINY_MODEL, cfg, train, val, tmp_path / "b")
+    assert part.epochs_done == 2 and resumed.resumed_from == 2
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # the interval does not change what is computed: every-epoch checkpoints resume it too
+    every = fit(TINY_MODEL, tiny_cfg(epochs=3), train, val, tmp_path / "a")
+    assert every.resumed_from == 3
 
 
 def test_a_checkpoint_of_other_code_is_not_resumed(tmp_path: Path, monkeypatch) -> None:

@@ -35,6 +35,7 @@ threads: 0                # torch CPU threads (0 = default)
 cache_frames: true        # keep decoded, resized frames in memory
 resume: true              # continue from models/<site>/checkpoints when params, data and the training code (terrainrisk.learn.training.WEIGHT_CODE, torch) match
 keep_checkpoints: 2
+checkpoint_interval_s: 60.0   # write the ~200 MB resume state after an epoch only when 60 s have passed since the last (and after the last epoch); 0 = every epoch
 grid_images: 4            # validation frames in the per-epoch input | reconstruction | error grid (dvclive)
 calibration_percentiles: [50.0, 90.0, 95.0, 99.0, 99.9]
 risk_scale_percentile: 99.0      # risk = 1 - exp(-error / scale), scale = this percentile of driven val errors

@@ -48,6 +48,7 @@ _CKPT_RE = re.compile(r"^epoch_(\d{4,})\.pt$")
 # checkpoints (resume on another machine, with other workers, or with other output settings).
 _RUNTIME_KEYS = {
     "device", "num_workers", "pin_memory", "threads", "resume", "keep_checkpoints",
+    "checkpoint_interval_s",
     "grid_images", "cache_frames", "seeds", "calibration_percentiles", "risk_scale_percentile",
     "export_onnx", "onnx_opset", "export_tolerance", "export_onnx_int8", "int8_calibration_frames",
 }  # fmt: skip
@@ -134,9 +135,13 @@ class TrainConfig:
     """Keep decoded, resized frames in memory after their first use."""
     resume: bool = True
     """Resume from the newest checkpoint in <out>/checkpoints when it was made with the same
-    params and data; otherwise start afresh (stale checkpoints are removed)."""
+    params, data and code; otherwise start afresh (stale checkpoints are removed)."""
     keep_checkpoints: int = 2
     """Per-epoch checkpoints kept (the newest ones; best.pt is kept besides)."""
+    checkpoint_interval_s: float = 60.0
+    """The resume state (weights, optimizer, average: ~200 MB for ResNet-18) is written after an
+    epoch that ends at least this long after the last one written, and after the last epoch; 0 =
+    after every epoch. An interruption loses at most this much training."""
     grid_images: int = 4
     """Validation frames shown in the per-epoch input / reconstruction / error grid (0 = none)."""
     calibration_percentiles: list[float] = field(
@@ -187,6 +192,7 @@ class TrainConfig:
             ("device", self.device in ("auto", "cpu", "cuda"), "'auto', 'cpu' or 'cuda'"),
             ("num_workers", self.num_workers >= 0, ">= 0"),
             ("keep_checkpoints", self.keep_checkpoints >= 1, ">= 1"),
+            ("checkpoint_interval_s", self.checkpoint_interval_s >= 0, ">= 0"),
             ("input_size", len(self.input_size) == 2, "[H, W]"),
             ("risk_scale_percentile", 0 < self.risk_scale_percentile <= 100, "in (0, 100]"),
             ("threads", 0 <= self.threads <= 1024, "in [0, 1024] (0 = torch's default)"),
@@ -502,6 +508,7 @@ def fit(
                     max(0.0, 1.0 - 3.0 / max(steps, 1)))  # fmt: skip
     n_images = 0
     train_time = wait_time = 0.0
+    saved_at = time.monotonic()
     try:
         for epoch in range(run.start, end):
             sampler.set_epoch(epoch)
@@ -511,7 +518,9 @@ def fit(
             wait_time += stats.wait_seconds
             metrics = _end_epoch(run, stats, val_shard, epoch, cfg)
             if run.rank == 0:
-                _save_checkpoints(run, epoch, cfg, ckpt_dir)
+                due = time.monotonic() - saved_at >= cfg.checkpoint_interval_s
+                _save_checkpoints(run, epoch, cfg, ckpt_dir, resume_state=due or epoch + 1 == end)
+                saved_at = time.monotonic() if due else saved_at
                 if live is not None:
                     _log_live(live, metrics, run.kept, val_set, cfg, run.device)
                 if on_epoch is not None:
@@ -747,11 +756,16 @@ def _end_epoch(
     return metrics
 
 
-def _save_checkpoints(run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path) -> None:
-    """best.pt when this epoch improved, the full resume state, and prune old epochs."""
+def _save_checkpoints(
+    run: _Run, epoch: int, cfg: TrainConfig, ckpt_dir: Path, resume_state: bool = True
+) -> None:
+    """best.pt when this epoch improved; with ``resume_state`` the full resume state, and prune
+    old epochs. (best.pt is written at every improvement: ``select: best`` reads it at the end.)"""
     if run.best_epoch == epoch + 1:
         _save({"state_dict": run.kept.state_dict(), "epoch": epoch + 1, "val_loss":
                run.best_val}, ckpt_dir / "best.pt")  # fmt: skip
+    if not resume_state:
+        return
     _save(
         {
             "format": CHECKPOINT_FORMAT,
