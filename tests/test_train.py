@@ -175,6 +175,23 @@ def test_a_checkpoint_of_other_code_is_not_resumed(tmp_path: Path, monkeypatch) 
     assert edited.resumed_from is None and edited.epochs_done == 2
 
 
+def test_the_code_identity_ignores_comments_and_docstrings_not_code(
+    tmp_path: Path, monkeypatch
+) -> None:
+    from terrainrisk.learn import training
+
+    (tmp_path / "weight_code_probe.py").write_text('"""doc"""\ndef f(x):\n    return x + 1\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(training, "WEIGHT_CODE", ("weight_code_probe",))
+    base = training.code_identity()
+    (tmp_path / "weight_code_probe.py").write_text(
+        '"""other doc"""\n\n# why\ndef f(x):\n    """f."""\n    return x + 1  # one\n'
+    )
+    assert training.code_identity() == base
+    (tmp_path / "weight_code_probe.py").write_text('"""doc"""\ndef f(x):\n    return x + 2\n')
+    assert training.code_identity() != base
+
+
 def test_the_weight_code_covers_what_it_imports_from_the_package() -> None:
     """Each WEIGHT_CODE module's top-level imports from the package, but core's helpers (errors,
     atomic files), are in WEIGHT_CODE too, and torch's version is part of the identity."""

@@ -54,8 +54,9 @@ _RUNTIME_KEYS = {
 }  # fmt: skip
 _MODEL_RUNTIME_KEYS = {"threshold"}  # the label-free threshold rule: calibration, not weights
 # The code that computes the weights: the loop, the model, its input pipeline and what the model
-# imports from the package at its top (what a function imports to check a setting is not weights). DVC re-runs the train stage after an edit of any of them; a checkpoint
-# of the old code must not be resumed then, or the stage hands back the old weights as new ones.
+# imports from the package at its top (what a function imports to check a setting is not weights).
+# DVC re-runs the train stage after an edit of any of them; a checkpoint of the old code must not be
+# resumed then, or the stage hands back the old weights as new ones.
 WEIGHT_CODE = (
     "terrainrisk.learn.training", "terrainrisk.learn.model", "terrainrisk.learn.dataset",
     "terrainrisk.learn.density",
@@ -270,13 +271,21 @@ def _init_distributed(world: int, device: torch.device) -> bool:
 
 
 def code_identity() -> dict[str, str]:
-    """torch's version and the sha256 of each ``WEIGHT_CODE`` module's source file."""
+    """torch's version and, per ``WEIGHT_CODE`` module, the sha256 of its syntax tree without
+    docstrings: an edit of a comment, a docstring or the layout keeps the checkpoints."""
+    import ast
     import importlib
 
     out = {"torch": str(torch.__version__)}
     for name in WEIGHT_CODE:
-        source = Path(importlib.import_module(name).__file__)
-        out[name] = hashlib.sha256(source.read_bytes()).hexdigest()
+        tree = ast.parse(Path(importlib.import_module(name).__file__).read_text())
+        for node in ast.walk(tree):
+            body = getattr(node, "body", None)
+            if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                    and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):  # fmt: skip
+                node.body = body[1:] or [ast.Pass()]
+        out[name] = hashlib.sha256(ast.dump(tree).encode()).hexdigest()
     return out
 
 
