@@ -180,6 +180,8 @@ def main() -> None:
                     help="name=feature,feature,...[;hood] (repeatable; ';hood': model."
                     "exclude_hood with the clone's sensors.camera.hood_polygon)")  # fmt: skip
     ap.add_argument("--sites", default=SITES, help="training sites and test sets")
+    ap.add_argument("--tests", default="",
+                    help="further test sets, scored and not trained on (e.g. arroyo_dusk)")  # fmt: skip
     ap.add_argument("--select", default="redclay,meadow", help="held-out test sets that choose")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--components", type=int, default=6)
@@ -205,7 +207,7 @@ def main() -> None:
         feats, _, opts = a.candidate[0].split("=", 1)[1].partition(";")
         adaptation(a, feats.split(","), seeds, hood=opts == "hood")
         return
-    tests = {t: test_items(a.data, t, size) for t in sites}
+    tests = {t: test_items(a.data, t, size) for t in sites + [t for t in a.tests.split(",") if t]}
     summary = []
     for cand in a.candidate:
         name, spec = cand.split("=", 1)

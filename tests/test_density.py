@@ -749,3 +749,19 @@ def test_drive_seconds_keeps_the_first_seconds(tmp_path) -> None:
     assert limit_drive(data, 0.0) is data
     with pytest.raises(InputError, match="need at least 2"):
         limit_drive(data, 1e-9)
+
+
+def test_lrel_texture_is_unchanged_by_exposure_where_l_texture_is_not() -> None:
+    """The same scene at 0.3 of the light (linear RGB times 0.3, as at dusk): Lrel_std5 and
+    Lrel_minstd5 keep their values, L_std5 falls with the exposure."""
+    from terrainrisk.learn.density import PixelFeatures, srgb_to_linear
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(1, 3, 40, 60, generator=g) * 0.7 + 0.2
+    lin = srgb_to_linear(x) * 0.3
+    dim = torch.where(lin > 0.0031308, 1.055 * lin ** (1 / 2.4) - 0.055, 12.92 * lin)
+    f = PixelFeatures(["L_std5", "Lrel_std5", "Lrel_minstd5"])
+    bright, dark = f(x)[0], f(dim)[0]
+    assert float((dark[0] / bright[0]).median()) < 0.75
+    for i in (1, 2):
+        torch.testing.assert_close(dark[i], bright[i], rtol=1e-3, atol=1e-3)

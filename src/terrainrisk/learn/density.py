@@ -13,6 +13,9 @@ Features (``model.<variant>.features``), computed per image, at the model input 
   colour cast: the dominant surface of a forward-looking drive image is ground, so what stays is
   how a pixel differs from it (grey-green shrubs against any soil);
 - ``L_std<k>``: the local standard deviation of L in a k x k window (texture; k odd);
+- ``Lrel_std<k>``, ``Lrel_minstd<k>``: as ``L_std<k>`` on L scaled by 50 / the image's median L,
+  so a darker or brighter exposure of the same scene (dusk, overcast) keeps its texture; a cast
+  shadow inside the image still smooths it, as with L;
 - ``L_minstd<k>``, ``logY_minstd<k>``: the smallest ``_std<k>`` among the k x k windows that
   contain the pixel (Kuwahara's choice of the most homogeneous window). A shrub is textured in
   every window; ground next to it, or in its cast shadow, has a window that sees only ground;
@@ -70,7 +73,7 @@ BASE_FEATURES = (
     "L", "a", "b", "L_centred", "a_centred", "b_centred", "r_chroma_centred", "g_chroma_centred",
     *LOG_CHROMA_FEATURES,
 )  # fmt: skip
-_STD_RE = re.compile(r"^(L|logY|lc_inv)_(std|minstd)(\d+)$")
+_STD_RE = re.compile(r"^(L|Lrel|logY|lc_inv)_(std|minstd)(\d+)$")
 _WINDOW_RE = re.compile(r"^(L|a|b|logY|lc_inv)_(mean|contrast|contrastpos)(\d+)$")
 # the 8-bit black level: floors linear RGB / luminance before a log
 _BLACK = 1.0 / 255.0
@@ -78,6 +81,11 @@ _BLACK = 1.0 / 255.0
 # CIELAB L and ~0.01 of log luminance at mid-grey
 _STD_FLOOR_L = 0.25
 _STD_FLOOR_LOG_Y = 0.005
+# Lrel: L's deviations over (the image's median L + 16), i.e. over 116 Y^(1/3) of the median, so
+# that a change of exposure (Y times k: L + 16 times k^(1/3)) leaves them as they are; times 66,
+# L units at a mid-grey (L 50) median
+_L_OFFSET = 16.0
+_MID_L = 66.0
 COVARIANCES = ("full", "diag")
 
 
@@ -272,12 +280,14 @@ class PixelFeatures(nn.Module):
         # (a selection over every pixel) were a third of the features' time, and a channel's
         # median does not depend on the others (the same values as centring all three)
         centred_lab: dict[int, torch.Tensor] = {}
+        median_lab: dict[int, torch.Tensor] = {}
         centred_lc: dict[int, torch.Tensor] = {}
 
         def centred(i: int) -> torch.Tensor:  # channel i of CIELAB, centred, (N, 1, H, W)
             if i not in centred_lab:
                 c = lab[:, i : i + 1]
-                centred_lab[i] = c - image_median(c, terrain)
+                median_lab[i] = image_median(c, terrain)
+                centred_lab[i] = c - median_lab[i]
             return centred_lab[i]
 
         def log_chromaticity(j: int) -> torch.Tensor:  # channel j of _log_chromaticity
@@ -318,6 +328,9 @@ class PixelFeatures(nn.Module):
                     c, floor = log_lum(), _STD_FLOOR_LOG_Y
                 elif source == "lc_inv":  # a difference of logs too: log Y's floor
                     c, floor = lc_inv(), _STD_FLOOR_LOG_Y
+                elif source == "Lrel":  # L's texture over the image's median L: not exposure's
+                    c = centred(0)
+                    c, floor = c * (_MID_L / (median_lab[0] + _L_OFFSET)), _STD_FLOOR_L
                 else:
                     c, floor = centred(0), _STD_FLOOR_L
                 if source not in centred64:
