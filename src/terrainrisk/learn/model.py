@@ -74,7 +74,7 @@ class ModelConfig:
         ]
     )
     """density: pixel features (terrainrisk.learn.density: L, a, b, *_centred, *_chroma_centred,
-    lc_rg_centred, lc_bg_centred, lc_inv_centred, <L|logY|lc_inv>_<std|minstd><k>,
+    lc_rg_centred, lc_bg_centred, lc_inv_centred, <L|Lrel|logY|lc_inv>_<std|minstd><k>,
     <L|a|b|logY|lc_inv>_<mean|contrast|contrastpos><k>)."""
     components: int = 6
     """density: Gaussian mixture components."""
