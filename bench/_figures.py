@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from terrainrisk.eval.roc import ScoreHistogram, summarize
-from terrainrisk.eval.testsets import GROUND, VEGETATION
+from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample
 
 
 def fit_options(size: str) -> argparse.Namespace:
@@ -32,6 +32,22 @@ def flagged_at_theta(model, items, k: int):
         hist.add(up[lab == GROUND], up[lab == VEGETATION])
     s = summarize(hist)
     return hist.binning.index(ups[k]) >= s.theta_edge, s
+
+
+def test_image(data: Path, testset: str, k: int) -> np.ndarray:
+    """Test image ``k`` of ``testset`` in the clone ``data``, RGB at its full size."""
+    return read_sample(open_testset(data / "data/testsets" / testset).samples[k])[0]
+
+
+def vegetation_overlay(rgb: np.ndarray, lab: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    """The image darkened, with vegetation at or above theta* green (found), below it magenta
+    (missed), and ground at or above it red (false alarm)."""
+    veg, ground = lab == VEGETATION, lab == GROUND
+    vis = (rgb * 0.55).astype(np.uint8)
+    vis[veg & flagged] = (60, 220, 90)
+    vis[veg & ~flagged] = (255, 40, 200)
+    vis[ground & flagged] = (255, 60, 60)
+    return vis
 
 
 def label(img: np.ndarray, text: str) -> None:

@@ -20,9 +20,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_density_features as B  # noqa: E402
-from _figures import fit_options, flagged_at_theta, label, write_panels  # noqa: E402
+from _figures import (  # noqa: E402
+    fit_options,
+    flagged_at_theta,
+    label,
+    test_image,
+    vegetation_overlay,
+    write_panels,
+)
 
-from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
+from terrainrisk.eval.testsets import VEGETATION  # noqa: E402
 
 BEFORE = ["lc_inv_mean3", "L_std5", "L_minstd5", "L_minstd11"]
 DEFAULT = [*BEFORE, "lc_rg_centred"]
@@ -38,18 +45,14 @@ def main() -> None:
     opts = fit_options(a.size)
     items = B.test_items(a.data, a.site, opts.size)
     k = int(np.argmax([(lab == VEGETATION).sum() for _, lab, _ in items]))
-    rgb = read_sample(open_testset(a.data / "data/testsets" / a.site).samples[k])[0]
+    rgb = test_image(a.data, a.site, k)
     panels = [rgb.copy()]
     label(panels[0], f"{a.site} test image")
     for name, feats in (("4 features (before)", BEFORE), ("+ lc_rg_centred (default)", DEFAULT)):
         model = B.fitted(a.data, a.site, 0, feats, opts, hood=True)
         flagged, s = flagged_at_theta(model, items, k)
-        lab = items[k][1]
-        veg, ground = lab == VEGETATION, lab == GROUND
-        vis = (rgb * 0.55).astype(np.uint8)
-        vis[veg & flagged] = (60, 220, 90)
-        vis[veg & ~flagged] = (255, 40, 200)
-        vis[ground & flagged] = (255, 60, 60)
+        veg = items[k][1] == VEGETATION
+        vis = vegetation_overlay(rgb, items[k][1], flagged)
         found = 100.0 * (veg & flagged).sum() / max(int(veg.sum()), 1)
         label(vis, f"{name}: AUROC {s.auroc:.3f}, {found:.0f} % of vegetation found")
         panels.append(vis)

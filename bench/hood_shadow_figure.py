@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_density_features as B  # noqa: E402
-from _figures import fit_options, flagged_at_theta, label, write_panels  # noqa: E402
+from _figures import fit_options, flagged_at_theta, label, test_image, write_panels  # noqa: E402
 
-from terrainrisk.eval.testsets import GROUND, open_testset, read_sample  # noqa: E402
+from terrainrisk.eval.testsets import GROUND  # noqa: E402
 
 FEATURES = ["lc_inv_mean3", "L_std5", "L_minstd11"]
 
@@ -37,7 +37,7 @@ def main() -> None:
     opts = fit_options(a.size)
     items = B.test_items(a.data, a.site, opts.size)
     k = int(np.argmax([(shadow & (lab == GROUND)).sum() for _, lab, shadow in items]))
-    rgb = read_sample(open_testset(a.data / "data/testsets" / a.site).samples[k])[0]
+    rgb = test_image(a.data, a.site, k)
     panels = [rgb.copy()]
     label(panels[0], f"{a.site} test image")
     for hood in (False, True):

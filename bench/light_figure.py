@@ -22,9 +22,16 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_density_features as B  # noqa: E402
-from _figures import fit_options, flagged_at_theta, label, write_panels  # noqa: E402
+from _figures import (  # noqa: E402
+    fit_options,
+    flagged_at_theta,
+    label,
+    test_image,
+    vegetation_overlay,
+    write_panels,
+)
 
-from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
+from terrainrisk.eval.testsets import VEGETATION  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 LIGHTS = (("noon", "arroyo"), ("dusk", "arroyo_dusk"), ("overcast", "arroyo_overcast"))
@@ -44,14 +51,9 @@ def main() -> None:
         items = B.test_items(a.data, testset, opts.size)
         if k is None:
             k = int(np.argmax([(lab == VEGETATION).sum() for _, lab, _ in items]))
-        rgb = read_sample(open_testset(a.data / "data/testsets" / testset).samples[k])[0]
+        rgb = test_image(a.data, testset, k)
         flagged, s = flagged_at_theta(model, items, k)
-        lab = items[k][1]
-        veg, ground = lab == VEGETATION, lab == GROUND
-        vis = (rgb * 0.55).astype(np.uint8)
-        vis[veg & flagged] = (60, 220, 90)
-        vis[veg & ~flagged] = (255, 40, 200)
-        vis[ground & flagged] = (255, 60, 60)
+        vis = vegetation_overlay(rgb, items[k][1], flagged)
         top = rgb.copy()
         label(top, f"{testset} ({name})")
         label(vis, f"arroyo model: AUROC {s.auroc:.3f} on the test set")
