@@ -12,8 +12,8 @@ from test_eval import make_testset
 from test_train_fixture import make_site
 
 from terrainrisk.eval.adaptation import AdaptConfig, adaptation_curve, summarise, write_curve
-from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig
-from terrainrisk.eval.report import adaptation_markdown, load_adaptation
+from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig, evaluate_model_file
+from terrainrisk.eval.report import ReportConfig, adaptation_markdown, load_adaptation, write_report
 from terrainrisk.learn.model import ModelConfig
 from terrainrisk.learn.site_training import train_site
 from terrainrisk.learn.training import TrainConfig
@@ -58,6 +58,35 @@ def test_curve_points_seeds_shadow_share_and_report(tmp_path: Path, caplog) -> N
     table = load_adaptation(tmp_path / "eval")
     md = adaptation_markdown(table, "shadow_ground_high_pct", 1)
     assert f"{at.loc[0.7, 'shadow_ground_high_pct_mean']:.1f} ±" in md and "0.7 s" in md
+
+
+def test_label_free_figures_at_0_s_are_the_evaluate_stages_and_reach_the_report(
+    tmp_path: Path,
+) -> None:
+    model_cfg, train_cfg, source = _source(tmp_path)
+    target = make_site(tmp_path / "labels" / "t", n=8, seed=3)
+    ts = TestsetConfig(path=str(make_testset(tmp_path / "ts", n=2)))
+    curve = adaptation_curve(model_cfg, train_cfg, AdaptConfig(seconds=[0.0, 0.7], seeds=2),
+                             EvaluateConfig(), ts, source, "t", target)  # fmt: skip
+    # 0 s is the source model as it is: its label-free cell is the evaluate stage's (Table I's)
+    doc = evaluate_model_file(EvaluateConfig(), ts, "t", source, tmp_path / "eval" / "s__t")
+    base = curve.iloc[0]
+    assert base["lf_ground_pct"] == pytest.approx(doc["label_free"]["ground_pct"], abs=1e-3)
+    assert base["lf_vegetation_pct"] == pytest.approx(doc["label_free"]["vegetation_pct"], abs=1e-3)
+    assert (
+        curve[["lf_ground_pct", "lf_vegetation_pct"]].apply(lambda c: c.between(0, 100)).all().all()
+    )
+    summary = summarise(curve)
+    assert {"lf_ground_pct_mean", "lf_ground_pct_std", "lf_vegetation_pct_std"} <= set(summary)
+    assert summary.set_index("seconds").loc[0.0, "lf_vegetation_pct_std"] == 0.0
+
+    write_curve(tmp_path / "eval" / "adaptation" / "s_to_t", curve, "s_to_t", "density")
+    write_report(ReportConfig(), tmp_path / "eval", tmp_path / "reports")
+    md = (tmp_path / "reports" / "table1.md").read_text()
+    at = summary.set_index("seconds")
+    assert "label-free threshold" in md
+    want = f"{at.loc[0.7, 'lf_ground_pct_mean']:.1f} ± {at.loc[0.7, 'lf_ground_pct_std']:.1f} / "
+    assert want in md
 
 
 def test_shadow_share_is_na_without_shadow_masks(tmp_path: Path) -> None:

@@ -71,10 +71,19 @@ def _score(loaded: LoadedModel, testset, ev: EvaluateConfig, ts_cfg: TestsetConf
            max_images: int) -> dict:  # fmt: skip
     opts = dataclasses.replace(ev.options(ts_cfg), n_samples=0, max_images=max_images)
     result = evaluate(testset, ModelScorer(loaded, batch_size=ev.batch_size), opts)
-    s = result.summary
+    s, lf, px = result.summary, result.lf_counts, result.group_pixels
     shadow = shadow_high_risk_pct(result)
+
+    def pct(num: int, den: int) -> float:
+        return 100.0 * num / den if den else np.nan
+
+    # at theta* (the test labels' best threshold, the paper's figures) and at the model's own
+    # label-free threshold: an adapted model is calibrated again on the new drive's frames, so the
+    # second pair shows whether the threshold a user would deploy holds there
     return {"auroc": s.auroc, "ground_pct": s.ground_pct, "vegetation_pct": s.vegetation_pct,
-            "shadow_ground_high_pct": np.nan if shadow is None else shadow}  # fmt: skip
+            "shadow_ground_high_pct": np.nan if shadow is None else shadow,
+            "lf_ground_pct": pct(lf["ground_low"], px["ground"]),
+            "lf_vegetation_pct": pct(lf["vegetation_high"], px["vegetation"])}  # fmt: skip
 
 
 def adaptation_curve(
@@ -88,7 +97,8 @@ def adaptation_curve(
     labels: Path,
 ) -> pd.DataFrame:
     """One row per (seconds, seed): frames used, AUROC, Ground %, Vegetation % and the share of
-    shadowed ground flagged at theta* (NaN where the test set has no shadow masks)."""
+    shadowed ground flagged at theta* (NaN where the test set has no shadow masks), and Ground %
+    and Vegetation % at the model's label-free threshold (``lf_*``)."""
     cfg.validate()
     input_size = check_input_size(model_cfg, train_cfg.input_size)
     testset = open_testset(Path(ts_cfg.path), class_map=ts_cfg.class_map or ev.class_map)
@@ -124,9 +134,9 @@ def adaptation_curve(
 def summarise(curve: pd.DataFrame) -> pd.DataFrame:
     """Mean and sample std of the figures per seconds value."""
     g = curve.groupby("seconds")
-    out = g[["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]].agg(
-        ["mean", "std"]
-    )
+    figures = ["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]
+    figures += [c for c in ("lf_ground_pct", "lf_vegetation_pct") if c in curve]
+    out = g[figures].agg(["mean", "std"])
     out.columns = [f"{a}_{b}" for a, b in out.columns]
     out.insert(0, "frames", g["frames"].max())
     out.insert(1, "seeds", g["auroc"].count())
@@ -136,8 +146,8 @@ def summarise(curve: pd.DataFrame) -> pd.DataFrame:
     out.loc[has_shadow, "shadow_ground_high_pct_std"] = out.loc[
         has_shadow, "shadow_ground_high_pct_std"
     ].fillna(0.0)
-    return out.reset_index().fillna({"auroc_std": 0.0, "ground_pct_std": 0.0,
-                                     "vegetation_pct_std": 0.0})  # fmt: skip
+    zero_std = ["auroc", "ground_pct", "vegetation_pct", "lf_ground_pct", "lf_vegetation_pct"]
+    return out.reset_index().fillna({f"{c}_std": 0.0 for c in zero_std if f"{c}_std" in out})
 
 
 def curve_figure(summary: pd.DataFrame, path: Path, title: str) -> None:

@@ -412,21 +412,25 @@ def load_adaptation(eval_dir: str | Path) -> pd.DataFrame | None:
     return df[["pair", *[c for c in df.columns if c != "pair"]]]
 
 
-def adaptation_markdown(df: pd.DataFrame, figure: str = "auroc", decimals: int = 3) -> str:
-    """``figure`` (mean +- std over seeds; AUROC by default) against seconds of new-site driving,
-    one row per pair; n/a where a pair has no such point or figure."""
+def _mean_std_cell(by: pd.DataFrame, name: str, sec: float, decimals: int) -> str:
+    """``name``'s "mean ± std" at ``sec`` seconds of a pair's summary; n/a without it."""
+    mean = by[f"{name}_mean"].get(sec, np.nan) if f"{name}_mean" in by else np.nan
+    if pd.isna(mean):
+        return "n/a"
+    std = by[f"{name}_std"].get(sec, 0.0)
+    return f"{mean:.{decimals}f} ± {0.0 if pd.isna(std) else std:.{decimals}f}"
+
+
+def adaptation_markdown(df: pd.DataFrame, figure: str | tuple[str, ...] = "auroc",
+                        decimals: int = 3) -> str:  # fmt: skip
+    """``figure`` (mean +- std over seeds; AUROC by default; several: one cell "a / b") against
+    seconds of new-site driving, one row per pair; n/a where a pair has no such point or figure."""
+    figures = (figure,) if isinstance(figure, str) else tuple(figure)
     secs = sorted(df["seconds"].unique())
     rows = []
     for pair, g in df.groupby("pair", sort=True):
         by = g.set_index("seconds")
-        cells = []
-        for sec in secs:
-            mean = by[f"{figure}_mean"].get(sec, np.nan) if f"{figure}_mean" in by else np.nan
-            if pd.isna(mean):
-                cells.append("n/a")
-                continue
-            std = by[f"{figure}_std"].get(sec, 0.0)
-            cells.append(f"{mean:.{decimals}f} ± {0.0 if pd.isna(std) else std:.{decimals}f}")
+        cells = [" / ".join(_mean_std_cell(by, f, sec, decimals) for f in figures) for sec in secs]
         rows.append([pair.replace("_to_", " → ")] + cells)
     head = ["Source → new site"] + [f"{s:g} s" for s in secs]
     return _md_table(head, rows)
@@ -494,6 +498,16 @@ def write_report(cfg: ReportConfig, eval_dir: Path, out: Path) -> None:
                 "\nShadowed ground flagged high-risk at theta* (%, mean ± std over seeds), from "
                 "the same points:\n\n"
                 + adaptation_markdown(adapt, "shadow_ground_high_pct", cfg.decimals)
+                + "\n"
+            )
+        if (
+            "lf_ground_pct_mean" in adapt
+        ):  # summaries written before the adapt stage had them lack it
+            md += (
+                "\nGround % / Vegetation % at each model's own label-free threshold (what a "
+                "deployed model flags; an adapted model is calibrated again on the new drive's "
+                "frames), mean ± std over seeds, from the same points:\n\n"
+                + adaptation_markdown(adapt, ("lf_ground_pct", "lf_vegetation_pct"), cfg.decimals)
                 + "\n"
             )
     out.mkdir(parents=True, exist_ok=True)
