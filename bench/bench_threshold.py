@@ -103,8 +103,10 @@ def test_items(data: Path, testset: str):
     ]
 
 
-def _test_errors(model, items, size) -> tuple[np.ndarray, np.ndarray]:
-    """(ground errors, vegetation errors) on every STRIDE-th label pixel, as evaluate upsamples."""
+def _test_errors(model, items, size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ground errors, vegetation errors) on every STRIDE-th label pixel, as evaluate upsamples,
+    and every pixel's error at the model's resolution (every 2nd row and column; no label
+    needed: what a threshold recalibrated on the scored images sees)."""
     x = np.stack([resize_rgb(i, size).transpose(2, 0, 1) for i, _ in items])
     err = _errors(model, torch.from_numpy(x).float() / 255.0)
     g, v = [], []
@@ -113,13 +115,13 @@ def _test_errors(model, items, size) -> tuple[np.ndarray, np.ndarray]:
         up, lab = up[::STRIDE, ::STRIDE], lab[::STRIDE, ::STRIDE]
         g.append(up[lab == GROUND])
         v.append(up[lab == VEGETATION])
-    return np.concatenate(g), np.concatenate(v)
+    return np.concatenate(g), np.concatenate(v), err[:, ::2, ::2].ravel().astype(np.float32)
 
 
 def _save(path: Path, err, mask, tests: dict) -> None:
     arrays = {"val_err": err.astype(np.float32), "val_mask": mask}
-    for t, (g, v) in tests.items():
-        arrays[f"test_{t}_ground"], arrays[f"test_{t}_veg"] = g, v
+    for t, (g, v, a) in tests.items():
+        arrays[f"test_{t}_ground"], arrays[f"test_{t}_veg"], arrays[f"test_{t}_all"] = g, v, a
     np.savez_compressed(path, **arrays)
 
 
@@ -129,14 +131,14 @@ def _load(path: Path):
     for k in z.files:
         if k.startswith("test_") and k.endswith("_ground"):
             t = k[5:-7]
-            tests[t] = (z[k], z[f"test_{t}_veg"])
+            tests[t] = (z[k], z[f"test_{t}_veg"], z[f"test_{t}_all"])
     return z["val_err"], z["val_mask"], tests
 
 
 def density_cell(a, variant: str, site: str, seed: int, tests_items) -> Path:
     cfg = variant_config(variant)
     # keyed by the variant's settings too: a cache from another conf/ is not read back
-    key = hashlib.sha1(repr(cfg).encode()).hexdigest()[:10]
+    key = hashlib.sha1((repr(cfg) + "|all").encode()).hexdigest()[:10]
     path = a.cache / f"{variant}_{key}_{site}_{seed}.npz"
     if path.is_file():
         return path
@@ -153,7 +155,7 @@ def density_cell(a, variant: str, site: str, seed: int, tests_items) -> Path:
 def vae_cell(a, site: str, clone: Path, tests_items) -> Path:
     from terrainrisk.learn.risk import load_model
 
-    path = a.cache / f"vae_{site}_0.npz"
+    path = a.cache / f"vae_{site}_0_all.npz"
     if path.is_file():
         return path
     loaded = load_model(clone / "models" / site / "vae" / "model.pt")
@@ -245,6 +247,17 @@ def _rules(names: list[str], extra: bool) -> dict:
     return rules
 
 
+def _test_rules(names: list[str]) -> dict:
+    """Rule name -> f(every pixel's error over the scored test set's images) -> threshold: the
+    library's all_p<q> recomputed on the images being scored instead of the training drive's
+    validation frames (label-free: no mask, no label; "recal_" + the rule's name)."""
+
+    def recal(q: float):
+        return lambda every: float(np.percentile(every, q))
+
+    return {f"recal_{n}": recal(float(n[len("all_p") :])) for n in names if n.startswith("all_p")}
+
+
 def _oracle(g: np.ndarray, v: np.ndarray) -> float:
     """The best min(Ground %, Vegetation %) any threshold gives (needs the test labels)."""
     cand = np.quantile(np.concatenate([g, v]), np.linspace(0.002, 0.998, 500))
@@ -266,13 +279,14 @@ def report(variant: str, models, rules: dict, sites: list[str], select: list[str
     best: dict[tuple[str, str], list[float]] = {}
     for site, _seed, path in models:
         err, mask, tests = _load(path)
-        for t, (g, v) in tests.items():
+        for t, (g, v, _) in tests.items():
             best.setdefault((site, t), []).append(_oracle(g, v))
         for rname, rule in rules.items():
-            thr = rule(err, mask)
-            for t, (g, v) in tests.items():
+            thr = None if rname.startswith("recal_") else rule(err, mask)
+            for t, (g, v, every) in tests.items():
+                at = rule(every) if thr is None else thr
                 got.setdefault((rname, site, t), []).append(
-                    (100 * float((g < thr).mean()), 100 * float((v >= thr).mean()))
+                    (100 * float((g < at).mean()), 100 * float((v >= at).mean()))
                 )
     n_seeds = len({s for _, s, _ in models})
     trained = list(dict.fromkeys(s for s, _, _ in models))
@@ -328,6 +342,10 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/bench_threshold"))
     ap.add_argument("--rules", default="driven_p95,all_p75", help="library rules (old,new)")
     ap.add_argument("--extra", action="store_true", help="also the rules tried along the way")
+    ap.add_argument("--tests", default="",
+                    help="further test sets, scored by every model, trained on by none")  # fmt: skip
+    ap.add_argument("--recalibrate", action="store_true",
+                    help="also each all_p rule recomputed on the scored test set's images")  # fmt: skip
     a = ap.parse_args()
     torch.set_num_threads(1)
     a.size = tuple(int(v) for v in a.size.split(","))
@@ -336,7 +354,8 @@ def main() -> None:
     select = a.select.split(",")
     print(describe())
     t0 = time.perf_counter()
-    tests_items = {t: test_items(a.data, t) for t in sites}
+    extra_tests = [t for t in a.tests.split(",") if t]
+    tests_items = {t: test_items(a.data, t) for t in sites + extra_tests}
     cells: dict[str, list[tuple[str, int, Path]]] = {}
     for variant in a.variants.split(","):
         for site in sites:
@@ -348,8 +367,10 @@ def main() -> None:
         site, clone = spec.split("=", 1)
         cells.setdefault("vae", []).append((site, 0, vae_cell(a, site, Path(clone), tests_items)))
     rules = _rules(a.rules.split(","), a.extra)
+    if a.recalibrate:
+        rules |= _test_rules(list(rules))
     for variant, models in cells.items():
-        report(variant, models, rules, sites, select)
+        report(variant, models, rules, sites + extra_tests, select)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 
