@@ -224,6 +224,26 @@ def test_no_vegetation_gives_undefined_auroc(tmp_path: Path) -> None:
     json.dumps(m, allow_nan=False)  # no NaN smuggled into metrics.json
 
 
+def test_no_vegetation_stage_run_writes_its_figures_without_warnings(tmp_path: Path) -> None:
+    """A site without vegetation (a bare test region) is an input, not an error: the stage writes
+    every output, the ROC figure says why it has no curve, and matplotlib has nothing to warn of."""
+    import warnings
+
+    root = make_testset(tmp_path / "ts", n=2, shadow=False)
+    for p in (root / "labels").glob("*.png"):
+        lab = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        lab[lab == BUSH] = TRAIL
+        cv2.imwrite(str(p), lab)
+    out = tmp_path / "eval" / "x__t"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        doc = run(EvaluateConfig(n_samples=2), TestsetConfig(path=str(root)), "t",
+                  tmp_path / "model.pt", out, scorer_factory=_factory(IntensityScorer()))  # fmt: skip
+    assert doc["auroc"] is None
+    for name in ("roc.png", "error_histograms.png", "samples.png"):
+        assert (out / "figures" / name).stat().st_size > 0
+
+
 def test_stem_paired_set_with_config_class_map(tmp_path: Path) -> None:
     root = make_testset(tmp_path / "ts", n=3, shadow=False, index=False, classes=False)
     with pytest.raises(InputError, match="no classes.yaml"):

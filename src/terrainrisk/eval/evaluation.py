@@ -600,7 +600,8 @@ def roc_figure(roc: pd.DataFrame, doc: dict, path: Path, title: str = "") -> Non
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_title(title or "ROC")
-    ax.legend(loc="lower right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # an undefined ROC draws no curve to name
+        ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
