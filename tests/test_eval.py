@@ -224,7 +224,9 @@ def test_no_vegetation_gives_undefined_auroc(tmp_path: Path) -> None:
     json.dumps(m, allow_nan=False)  # no NaN smuggled into metrics.json
 
 
-def test_no_vegetation_stage_run_writes_its_figures_without_warnings(tmp_path: Path) -> None:
+def test_no_vegetation_stage_run_writes_its_figures_without_warnings(
+    tmp_path: Path, caplog
+) -> None:
     """A site without vegetation (a bare test region) is an input, not an error: the stage writes
     every output, the ROC figure says why it has no curve, and matplotlib has nothing to warn of."""
     import warnings
@@ -235,11 +237,13 @@ def test_no_vegetation_stage_run_writes_its_figures_without_warnings(tmp_path: P
         lab[lab == BUSH] = TRAIL
         cv2.imwrite(str(p), lab)
     out = tmp_path / "eval" / "x__t"
+    caplog.set_level(logging.INFO)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         doc = run(EvaluateConfig(n_samples=2), TestsetConfig(path=str(root)), "t",
                   tmp_path / "model.pt", out, scorer_factory=_factory(IntensityScorer()))  # fmt: skip
     assert doc["auroc"] is None
+    assert "AUROC undefined (no vegetation" in caplog.text and "None +- None" not in caplog.text
     for name in ("roc.png", "error_histograms.png", "samples.png"):
         assert (out / "figures" / name).stat().st_size > 0
 

@@ -196,6 +196,10 @@ def evaluate_model_file(
         doc["ground_pct"],
         doc["vegetation_pct"],
     )
-    log.info("%s: AUROC over %d seeds %s +- %s", out, doc["seeds"]["n"],
-             doc["seeds"]["auroc"]["mean"], doc["seeds"]["auroc"]["std"])  # fmt: skip
+    over = doc["seeds"]["auroc"]
+    if over["mean"] is None:  # a test set without vegetation or ground: warned above
+        log.info("%s: AUROC undefined (%s)", out, doc["auroc_undefined_reason"])
+    else:
+        log.info("%s: AUROC over %d seeds %s +- %s", out, doc["seeds"]["n"], over["mean"],
+                 over["std"])  # fmt: skip
     return doc
