@@ -1,0 +1,9 @@
+# Arroyo's world on twice its relief: the same seed, objects, palette and light, every terrain
+# amplitude doubled (slopes of 25-30 degrees beside the trail, which stays flattened). With
+# cliffs.yaml, a check of the label goals on steep ground (README "Steep ground"), not a site any
+# default was chosen on.
+defaults:
+  - arroyo
+  - _self_
+terrain:
+  amplitudes_m: [14.0, 5.0, 1.0, 0.16, 0.05]
