@@ -1,5 +1,5 @@
-# Arroyo's world on four times its relief: slopes of 40-50 degrees beside the flattened trail,
-# steeper than a vehicle drives, but what a mountain track runs between. See hills.yaml.
+# Arroyo's world on four times its relief, the trail still flattened: of the ground its LiDARs see,
+# 50 % slopes at 10-20 degrees and 30 % at 20-30 (arroyo: 88 % under 10). See hills.yaml.
 defaults:
   - arroyo
   - _self_
