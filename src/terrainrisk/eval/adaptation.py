@@ -71,19 +71,16 @@ def _score(loaded: LoadedModel, testset, ev: EvaluateConfig, ts_cfg: TestsetConf
            max_images: int) -> dict:  # fmt: skip
     opts = dataclasses.replace(ev.options(ts_cfg), n_samples=0, max_images=max_images)
     result = evaluate(testset, ModelScorer(loaded, batch_size=ev.batch_size), opts)
-    s, lf, px = result.summary, result.lf_counts, result.group_pixels
+    s = result.summary
     shadow = shadow_high_risk_pct(result)
-
-    def pct(num: int, den: int) -> float:
-        return 100.0 * num / den if den else np.nan
-
+    lf_ground, lf_vegetation = result.label_free_pct()
     # at theta* (the test labels' best threshold, the paper's figures) and at the model's own
     # label-free threshold: an adapted model is calibrated again on the new drive's frames, so the
     # second pair shows whether the threshold a user would deploy holds there
     return {"auroc": s.auroc, "ground_pct": s.ground_pct, "vegetation_pct": s.vegetation_pct,
             "shadow_ground_high_pct": np.nan if shadow is None else shadow,
-            "lf_ground_pct": pct(lf["ground_low"], px["ground"]),
-            "lf_vegetation_pct": pct(lf["vegetation_high"], px["vegetation"])}  # fmt: skip
+            "lf_ground_pct": np.nan if lf_ground is None else lf_ground,
+            "lf_vegetation_pct": np.nan if lf_vegetation is None else lf_vegetation}  # fmt: skip
 
 
 def adaptation_curve(
@@ -134,9 +131,8 @@ def adaptation_curve(
 def summarise(curve: pd.DataFrame) -> pd.DataFrame:
     """Mean and sample std of the figures per seconds value."""
     g = curve.groupby("seconds")
-    figures = ["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct"]
-    figures += [c for c in ("lf_ground_pct", "lf_vegetation_pct") if c in curve]
-    out = g[figures].agg(["mean", "std"])
+    out = g[["auroc", "ground_pct", "vegetation_pct", "shadow_ground_high_pct", "lf_ground_pct",
+             "lf_vegetation_pct"]].agg(["mean", "std"])  # fmt: skip
     out.columns = [f"{a}_{b}" for a, b in out.columns]
     out.insert(0, "frames", g["frames"].max())
     out.insert(1, "seeds", g["auroc"].count())
@@ -147,7 +143,7 @@ def summarise(curve: pd.DataFrame) -> pd.DataFrame:
         has_shadow, "shadow_ground_high_pct_std"
     ].fillna(0.0)
     zero_std = ["auroc", "ground_pct", "vegetation_pct", "lf_ground_pct", "lf_vegetation_pct"]
-    return out.reset_index().fillna({f"{c}_std": 0.0 for c in zero_std if f"{c}_std" in out})
+    return out.reset_index().fillna({f"{c}_std": 0.0 for c in zero_std})
 
 
 def curve_figure(summary: pd.DataFrame, path: Path, title: str) -> None:

@@ -190,6 +190,12 @@ class EvalResult:
     def raw_max(self) -> float | None:
         return self.hist.hi_seen if math.isfinite(self.hist.hi_seen) else None
 
+    def label_free_pct(self) -> tuple[float | None, float | None]:
+        """(Ground %, Vegetation %) at the model's label-free threshold; None where the test set
+        has no pixel of that group."""
+        lf, px = self.lf_counts, self.group_pixels
+        return _pct(lf["ground_low"], px["ground"]), _pct(lf["vegetation_high"], px["vegetation"])
+
     def normalise(self, raw: np.ndarray | float) -> np.ndarray:
         """Min-max over the test set's ground and vegetation pixels, clipped to [0, 1]."""
         lo, hi = self.raw_min or 0.0, self.raw_max or 1.0
@@ -422,7 +428,8 @@ def shadow_high_risk_pct(result: EvalResult) -> float | None:
 
 def metrics(result: EvalResult, scorer: Scorer, model: dict, testset: dict) -> dict:
     """The metrics.json document: the paper's figures, label-free figures, shadows, provenance."""
-    s, lf, px = result.summary, result.lf_counts, result.group_pixels
+    s, lf = result.summary, result.lf_counts
+    lf_ground, lf_vegetation = result.label_free_pct()
     theta_raw = s.theta
     shadow_high = shadow_high_risk_pct(result)
     theta_cal = (
@@ -444,8 +451,8 @@ def metrics(result: EvalResult, scorer: Scorer, model: dict, testset: dict) -> d
         ),
         "label_free": {
             "threshold": _r(result.label_free_threshold),
-            "ground_pct": _r(_pct(lf["ground_low"], px["ground"]), 3),
-            "vegetation_pct": _r(_pct(lf["vegetation_high"], px["vegetation"]), 3),
+            "ground_pct": _r(lf_ground, 3),
+            "vegetation_pct": _r(lf_vegetation, 3),
             "shadow_ground_high_risk_pct": _r(
                 _pct(lf["shadow_ground_high"], lf["shadow_ground"]), 3
             ),

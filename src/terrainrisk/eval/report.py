@@ -500,9 +500,8 @@ def write_report(cfg: ReportConfig, eval_dir: Path, out: Path) -> None:
                 + adaptation_markdown(adapt, "shadow_ground_high_pct", cfg.decimals)
                 + "\n"
             )
-        if (
-            "lf_ground_pct_mean" in adapt
-        ):  # summaries written before the adapt stage had them lack it
+        # adaptation summaries written before the adapt stage gave the label-free figures lack them
+        if "lf_ground_pct_mean" in adapt:
             md += (
                 "\nGround % / Vegetation % at each model's own label-free threshold (what a "
                 "deployed model flags; an adapted model is calibrated again on the new drive's "
