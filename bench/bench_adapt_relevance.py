@@ -23,10 +23,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "src"), str(Path(__file__).parent)]
 os.environ.setdefault("TQDM_DISABLE", "1")
 
+from _clone import add_clone_args, clone_folders, clone_sections  # noqa: E402
 from _machine import describe  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
-from terrainrisk.core.config import to_schema  # noqa: E402
 from terrainrisk.eval.adaptation import AdaptConfig, adaptation_curve, summarise  # noqa: E402
 from terrainrisk.eval.model_evaluation import EvaluateConfig, TestsetConfig  # noqa: E402
 from terrainrisk.learn.model import ModelConfig  # noqa: E402
@@ -35,15 +34,7 @@ from terrainrisk.learn.training import TrainConfig  # noqa: E402
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--data", type=Path, required=True, help="pipeline clone (params.yaml, models/)"
-    )
-    ap.add_argument(
-        "--labels", type=Path, help="folder of labels/<site> (default: --data/data/labels)"
-    )
-    ap.add_argument(
-        "--testsets", type=Path, help="folder of test sets (default: --data/data/testsets)"
-    )
+    add_clone_args(ap)
     ap.add_argument(
         "--pairs", required=True, help="source:target,... (the target's test set has its name)"
     )
@@ -52,13 +43,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--variant", default="density")
     a = ap.parse_args()
-    labels = a.labels or a.data / "data/labels"
-    testsets = a.testsets or a.data / "data/testsets"
-    params = OmegaConf.load(a.data / "params.yaml")
-    model_cfg = to_schema(OmegaConf.select(params, f"model.{a.variant}"), ModelConfig,
-                          f"model.{a.variant}")  # fmt: skip
-    train_cfg = to_schema(OmegaConf.select(params, "train"), TrainConfig, "train")
-    ev = to_schema(OmegaConf.select(params, "evaluate"), EvaluateConfig, "evaluate")
+    labels, testsets = clone_folders(a)
+    model_cfg, train_cfg, ev = clone_sections(
+        a, (ModelConfig, f"model.{a.variant}"), (TrainConfig, "train"), (EvaluateConfig, "evaluate")
+    )
     cfg = AdaptConfig(variant=a.variant, seconds=[float(s) for s in a.seconds.split(",")],
                       seeds=a.seeds)  # fmt: skip
     print(describe())

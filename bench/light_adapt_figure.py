@@ -29,10 +29,9 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from _clone import add_clone_args, clone_folders, clone_sections  # noqa: E402
 from _figures import label, vegetation_overlay, write_panels  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
-from terrainrisk.core.config import to_schema  # noqa: E402
 from terrainrisk.eval.evaluation import ModelScorer  # noqa: E402
 from terrainrisk.eval.testsets import GROUND, VEGETATION, open_testset, read_sample  # noqa: E402
 from terrainrisk.learn.dataset import load_site_frames  # noqa: E402
@@ -68,27 +67,16 @@ MIN_VEGETATION_PX = 2000  # a view with less is not about vegetation
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--data", type=Path, required=True, help="pipeline clone (params.yaml, models/)"
-    )
-    ap.add_argument(
-        "--labels", type=Path, help="folder of labels/<site> (default: --data/data/labels)"
-    )
-    ap.add_argument(
-        "--testsets", type=Path, help="folder of test sets (default: --data/data/testsets)"
-    )
+    add_clone_args(ap)
     ap.add_argument("--site", default="mojave")
     ap.add_argument(
         "--seconds", type=float, default=5.0, help="seconds of the dusk drive adapted on"
     )
     ap.add_argument("--out", type=Path, default=Path("docs/images/other_light_adapt.jpg"))
     a = ap.parse_args()
-    labels = a.labels or a.data / "data/labels"
-    testsets = a.testsets or a.data / "data/testsets"
+    labels, testsets = clone_folders(a)
     dusk = f"{a.site}_dusk"
-    params = OmegaConf.load(a.data / "params.yaml")
-    model_cfg = to_schema(OmegaConf.select(params, "model.density"), ModelConfig, "model.density")
-    train_cfg = to_schema(OmegaConf.select(params, "train"), TrainConfig, "train")
+    model_cfg, train_cfg = clone_sections(a, (ModelConfig, "model.density"), (TrainConfig, "train"))
     source = a.data / "models" / a.site / "density" / "model.pt"
     noon_model = load_model(source)
     drive = load_site_frames(labels / dusk, dusk, train_cfg.min_mask_share)
